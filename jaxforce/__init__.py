@@ -1,0 +1,18 @@
+"""jaxforce: PUMA 560 impedance force control in JAX, tuned by vmapped particle swarm optimisation.
+
+Reproduces "PSO based Adaptive Force Controller for 6 DOF Robot Manipulators" (Thunyajareern,
+Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX configuration.
+"""
+
+from jaxforce import pso, refine
+from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
+from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
+from jaxforce.robot import Robot, puma560, with_payload
+from jaxforce.simulate import Trajectory, ise, simulate
+from jaxforce.task import Task
+
+__all__ = [
+    "Robot", "Task", "Trajectory", "coriolis_torque", "fk", "fk_links", "forward_dynamics",
+    "gravity_torque", "ik", "ise", "jacobian", "mass_matrix", "pose_error", "pso", "puma560",
+    "refine", "rnea", "simulate", "with_payload",
+]

@@ -1,0 +1,128 @@
+"""Scalar 3-vector, 3x3 and small-matrix algebra on tuples of arrays.
+
+Everything in the physics is written on tuples of scalars (structure-of-arrays style) instead of
+small ``jnp`` matrices: under ``jax.vmap`` each scalar becomes one array over the batch and every
+operation is elementwise, which XLA fuses into a few loops. Batched 3x3 matmuls and 6x6 LAPACK
+calls vectorise badly on CPU; this is several times faster.
+
+Python numbers are treated as compile-time constants: ``mul(0.0, x)`` is ``0.0`` and
+``mul(1.0, x)`` is ``x``, so the base frame, the fixed joint-1 axis and zero velocities cost
+nothing.
+"""
+
+from __future__ import annotations
+
+from functools import reduce
+from typing import Any, Sequence
+
+import jax.numpy as jnp
+
+Scalar = Any  # a jax/numpy scalar or a Python number (a constant)
+Vec3 = tuple[Scalar, Scalar, Scalar]
+Mat3 = tuple[Vec3, Vec3, Vec3]  # rows
+
+
+def _is(x: Scalar, c: float) -> bool:
+    return isinstance(x, (int, float)) and x == c
+
+
+def add(a: Scalar, b: Scalar) -> Scalar:
+    """Returns a + b, folding Python zeros."""
+    if _is(a, 0.0):
+        return b
+    if _is(b, 0.0):
+        return a
+    return a + b
+
+
+def sub(a: Scalar, b: Scalar) -> Scalar:
+    """Returns a - b, folding Python zeros."""
+    if _is(b, 0.0):
+        return a
+    if _is(a, 0.0):
+        return -b
+    return a - b
+
+
+def mul(a: Scalar, b: Scalar) -> Scalar:
+    """Returns a * b, folding Python zeros and ones."""
+    if _is(a, 0.0) or _is(b, 0.0):
+        return 0.0
+    if _is(a, 1.0):
+        return b
+    if _is(b, 1.0):
+        return a
+    return a * b
+
+
+def dot(u: Sequence[Scalar], v: Sequence[Scalar]) -> Scalar:
+    """Returns the inner product of two equal-length tuples."""
+    return reduce(add, (mul(a, b) for a, b in zip(u, v)), 0.0)
+
+
+def vadd(u: Vec3, v: Vec3) -> Vec3:
+    """Returns u + v."""
+    return tuple(add(a, b) for a, b in zip(u, v))
+
+
+def vsub(u: Vec3, v: Vec3) -> Vec3:
+    """Returns u - v."""
+    return tuple(sub(a, b) for a, b in zip(u, v))
+
+
+def vscale(s: Scalar, v: Vec3) -> Vec3:
+    """Returns s * v."""
+    return tuple(mul(s, a) for a in v)
+
+
+def cross(u: Vec3, v: Vec3) -> Vec3:
+    """Returns the cross product u x v."""
+    return (
+        sub(mul(u[1], v[2]), mul(u[2], v[1])),
+        sub(mul(u[2], v[0]), mul(u[0], v[2])),
+        sub(mul(u[0], v[1]), mul(u[1], v[0])),
+    )
+
+
+def matvec(R: Mat3, v: Vec3) -> Vec3:
+    """Returns R v."""
+    return tuple(dot(row, v) for row in R)
+
+
+def matTvec(R: Mat3, v: Vec3) -> Vec3:
+    """Returns R^T v."""
+    return tuple(dot(col, v) for col in zip(*R))
+
+
+def matmul(A: Mat3, B: Mat3) -> Mat3:
+    """Returns A B."""
+    cols = tuple(zip(*B))
+    return tuple(tuple(dot(row, col) for col in cols) for row in A)
+
+
+def column(R: Mat3, j: int) -> Vec3:
+    """Returns column j of R."""
+    return (R[0][j], R[1][j], R[2][j])
+
+
+def cholesky_solve(A: Sequence[Sequence[Scalar]], b: Sequence[Scalar]) -> list[Scalar]:
+    """Returns x with A x = b for symmetric positive definite A (unrolled Cholesky, lower part used).
+
+    Non-positive pivots give NaN (sqrt of a negative), which the closed loop reports as a failed run.
+    """
+    n = len(b)
+    L: list[list[Scalar]] = [[0.0] * n for _ in range(n)]
+    inv_diag: list[Scalar] = [0.0] * n
+    for j in range(n):
+        s = sub(A[j][j], dot(L[j][:j], L[j][:j]))
+        L[j][j] = jnp.sqrt(s)
+        inv_diag[j] = 1.0 / L[j][j]
+        for i in range(j + 1, n):
+            L[i][j] = mul(sub(A[i][j], dot(L[i][:j], L[j][:j])), inv_diag[j])
+    y: list[Scalar] = [0.0] * n
+    for i in range(n):
+        y[i] = mul(sub(b[i], dot(L[i][:i], y[:i])), inv_diag[i])
+    x: list[Scalar] = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = mul(sub(y[i], dot([L[k][i] for k in range(i + 1, n)], x[i + 1 :])), inv_diag[i])
+    return x

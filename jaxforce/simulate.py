@@ -1,0 +1,206 @@
+"""The closed force-control loop of the paper's Fig. 1 as one jitted ``lax.scan``, and its metrics.
+
+One step (k, t = k·dt), in this order (DESIGN.md §2; the order moves numbers at the 1e-3 level):
+
+1. measure the tool position x and ẋ at the current q (plant kinematics);
+2. contact force f from the wall (eq. 18);
+3. latch the force switch: on |= (x > x_wall) or (x_r(t) ≥ x_goal);
+4. force reference f_r ← f_r + β (f_d·on − f_r), β = 1 − e^(−dt/c) (eq. 17, exact);
+5. accumulate ISE += (f_r − f)² dt (eq. 23, rectangle rule);
+6. impedance filter [Δx, Δẋ] ← Φ [Δx, Δẋ] + Γ (f_r − f) (eq. 16, exact ZOH);
+7. commanded pose: x_c = x_r(t) + Δx, y, z and the orientation held at the start;
+8. IK (eq. 5–8), warm-started from the previous q_d → q_d; q̇_d = (q_d − q_d,prev)/dt,
+   q̈_d = (q̇_d − q̇_d,prev)/dt;
+9. computed torque τ = RNEA(q, q̇, q̈_r) + Jᵀ F_ext with q̈_r of eq. (13)–(15) (eq. 11);
+10. plant: q̈ = forward_dynamics(plant, q, q̇, τ, F_ext) (eq. 10), semi-implicit Euler
+    (q̇ += dt q̈; q += dt q̇) or RK4 (τ held, the wall force re-evaluated at each stage).
+
+A run fails (ISE = +inf) when any state is non-finite, or the tool gets more than 0.3 m from the
+wall plane (|x − x_wall|) or more than 0.3 m sideways from its start line (y, z).
+The start pose q0 is damped least-squares IK from qn (50 iterations) to the start point with
+fk(qn)'s orientation; the arm starts at rest.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxforce import _algebra as A
+from jaxforce._checks import check_array
+from jaxforce.control import (contact_force, impedance_zoh, joint_acceleration_ref, ramp,
+                              reference_gain)
+from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
+from jaxforce.kinematics import ik_rp, jacobian_from_frames, link_frames
+from jaxforce.task import Task
+
+QN = np.array([0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0])  # the toolbox's nominal pose qn
+WORKSPACE_RADIUS = 0.3  # m, see the module docstring
+_START_IK_ITERS = 50
+
+
+class LoopState(NamedTuple):
+    """Carry of the closed-loop scan (one particle). Vectors are tuples of scalars (see _algebra)."""
+
+    q: tuple  # 6 × () joint angles, rad
+    qd: tuple  # 6 × () joint speeds, rad/s
+    q_des: tuple  # 6 × () previous IK solution q_d
+    qd_des: tuple  # 6 × () previous desired joint speed q̇_d
+    dx: tuple  # 2 × () impedance filter state Δx (m), Δẋ (m/s)
+    f_ref: jax.Array  # () filtered force reference f_r, N
+    on: jax.Array  # () bool, force reference switched on (latched)
+    ise: jax.Array  # () accumulated ∫(f_r − f)² dt, N² s
+    failed: jax.Array  # () bool, the run blew up or left the workspace
+
+
+class Trajectory(NamedTuple):
+    """Per-step record of a simulation (leading axis: time, n_steps samples at t = k·dt)."""
+
+    t: jax.Array  # (n,) time, s
+    q: jax.Array  # (n, 6) joint angles, rad
+    qd: jax.Array  # (n, 6) joint speeds, rad/s
+    tool: jax.Array  # (n, 3) tool position in the base frame, m
+    x_ref: jax.Array  # (n,) approach ramp x_r, m
+    x_cmd: jax.Array  # (n,) commanded x_c = x_r + Δx, m
+    f: jax.Array  # (n,) contact force, N
+    f_ref: jax.Array  # (n,) filtered force reference f_r, N
+    tau: jax.Array  # (n, 6) joint torques, N m
+    f_desired: jax.Array  # () f_d, N
+    x_wall: jax.Array  # () wall position, m
+    failed: jax.Array  # () bool, the run blew up or left the workspace
+
+
+def start_pose(task: Task) -> tuple[list, A.Mat3]:
+    """Returns (q0 as 6 scalars, R0): the IK start configuration and the held orientation fk(qn)."""
+    qn = jnp.asarray(QN, dtype=jnp.result_type(float))
+    R0, _ = link_frames(task.robot, qn)[6]
+    p0 = tuple(task.start[i] for i in range(3))
+    q0 = ik_rp(task.robot, R0, p0, qn, _START_IK_ITERS, task.ik_damping, 1.0)
+    return q0, R0
+
+
+def _axpy(a, x, y):
+    """Returns a·x + y for tuples x, y."""
+    return tuple(a * xi + yi for xi, yi in zip(x, y))
+
+
+def _rollout(params: jax.Array, task: Task, record: bool):
+    robot = task.robot
+    plant = task.plant if task.plant is not None else robot
+    dt = task.dt
+    q0, R0 = start_pose(task)
+    dtype = q0[0].dtype
+    params = jnp.asarray(params, dtype)
+    phi, gamma = impedance_zoh(params, dt)
+    beta = reference_gain(dt, task.ref_time_constant)
+    y0, z0 = task.start[1], task.start[2]
+
+    def wall(frames, qd):
+        """Returns (f, tool position, base-frame wrench of the tool on the wall) at a plant state."""
+        p = frames[6][1]
+        xd = A.dot(jacobian_from_frames(frames)[0], qd)
+        f = contact_force(p[0], xd, task.k_env, task.b_env, task.x_wall)
+        return f, p, (f, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def plant_qdd(q, qd, tau, frames=None):
+        frames = link_frames(plant, q) if frames is None else frames
+        return tuple(forward_dynamics_frames(plant, frames, qd, tau, wall(frames, qd)[2]))
+
+    def step(s: LoopState, k):
+        t = k * dt
+        frames = link_frames(robot, s.q)
+        plant_frames = frames if task.plant is None else link_frames(plant, s.q)
+        f, p, wrench = wall(plant_frames, s.qd)
+        x_ref = ramp(t, task.start[0], task.ramp_slope, task.x_goal)
+        on = s.on | (p[0] > task.x_wall) | (x_ref >= task.x_goal)
+        f_ref = s.f_ref + beta * (task.f_desired * on - s.f_ref)
+        err = f_ref - f
+        ise = s.ise + err * err * dt
+        dx = (phi[0, 0] * s.dx[0] + phi[0, 1] * s.dx[1] + gamma[0] * err,
+              phi[1, 0] * s.dx[0] + phi[1, 1] * s.dx[1] + gamma[1] * err)
+        x_cmd = x_ref + dx[0]
+        q_des = tuple(ik_rp(robot, R0, (x_cmd, y0, z0), s.q_des, task.ik_iters, task.ik_damping,
+                            task.ik_gain))
+        qd_des = tuple((a - b) / dt for a, b in zip(q_des, s.q_des))
+        qdd_des = tuple((a - b) / dt for a, b in zip(qd_des, s.qd_des))
+        qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2,
+                                         task.feedforward)
+        tau = tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, wrench))
+        if task.integrator == "euler":
+            qdd = plant_qdd(s.q, s.qd, tau, plant_frames)
+            qd = _axpy(dt, qdd, s.qd)
+            q = _axpy(dt, qd, s.q)
+        else:
+            k1a = plant_qdd(s.q, s.qd, tau, plant_frames)
+            k2v = _axpy(0.5 * dt, k1a, s.qd)
+            k2a = plant_qdd(_axpy(0.5 * dt, s.qd, s.q), k2v, tau)
+            k3v = _axpy(0.5 * dt, k2a, s.qd)
+            k3a = plant_qdd(_axpy(0.5 * dt, k2v, s.q), k3v, tau)
+            k4v = _axpy(dt, k3a, s.qd)
+            k4a = plant_qdd(_axpy(dt, k3v, s.q), k4v, tau)
+            q = tuple(qi + dt / 6 * (a + 2 * b + 2 * c + d)
+                      for qi, a, b, c, d in zip(s.q, s.qd, k2v, k3v, k4v))
+            qd = tuple(vi + dt / 6 * (a + 2 * b + 2 * c + d)
+                       for vi, a, b, c, d in zip(s.qd, k1a, k2a, k3a, k4a))
+        away = (jnp.abs(p[0] - task.x_wall) > WORKSPACE_RADIUS) | \
+            (jnp.hypot(p[1] - y0, p[2] - z0) > WORKSPACE_RADIUS)
+        finite = jnp.isfinite(ise)
+        for v in q + qd:
+            finite = finite & jnp.isfinite(v)
+        new = LoopState(q, qd, q_des, qd_des, dx, f_ref, on, ise, s.failed | away | ~finite)
+        if not record:
+            return new, None
+        return new, (t, s.q, s.qd, p, x_ref, x_cmd, f, f_ref, tau)
+
+    zero = jnp.zeros((), dtype)
+    zeros6 = (zero,) * 6
+    init = LoopState(tuple(q0), zeros6, tuple(q0), zeros6, (zero, zero), zero, jnp.array(False),
+                     zero, jnp.array(False))
+    steps = jnp.arange(task.n_steps, dtype=dtype)
+    return jax.lax.scan(step, init, steps)
+
+
+def _fitness(final: LoopState) -> jax.Array:
+    # The one place where a failed or non-finite run becomes +inf.
+    return jnp.where(final.failed | ~jnp.isfinite(final.ise), jnp.inf, final.ise)
+
+
+@jax.jit
+def _ise(params: jax.Array, task: Task) -> jax.Array:
+    final, _ = _rollout(params, task, record=False)
+    return _fitness(final)
+
+
+@jax.jit
+def _simulate(params: jax.Array, task: Task) -> Trajectory:
+    final, out = _rollout(params, task, record=True)
+    t, q, qd, tool, x_ref, x_cmd, f, f_ref, tau = out
+    q, qd, tool, tau = (jnp.stack(v, axis=-1) for v in (q, qd, tool, tau))
+    return Trajectory(t, q, qd, tool, x_ref, x_cmd, f, f_ref, tau,
+                      jnp.asarray(task.f_desired, f.dtype), jnp.asarray(task.x_wall, f.dtype), final.failed)
+
+
+def ise(params: jax.Array, task: Task) -> jax.Array:
+    """Returns the fitness of eq. (23), ∫(f_r − f)² dt (N² s), for impedance params (m, b, k).
+
+    A run that fails (non-finite state, tool leaving the workspace) returns +inf, never NaN.
+    Works under ``jit``, ``vmap`` (over params: one call for a swarm; over Task leaves such as
+    k_env) and ``grad``. Only the final state is kept, so memory does not grow with the horizon.
+    """
+    return _ise(check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer)
+                else _shape3(params), task)
+
+
+def simulate(params: jax.Array, task: Task) -> Trajectory:
+    """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k)."""
+    return _simulate(check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer)
+                     else _shape3(params), task)
+
+
+def _shape3(params: jax.Array) -> jax.Array:
+    if params.shape != (3,):
+        raise ValueError(f"params must have shape (3,) = (m, b, k), got {params.shape}")
+    return params
