@@ -204,3 +204,41 @@ def _shape3(params: jax.Array) -> jax.Array:
     if params.shape != (3,):
         raise ValueError(f"params must have shape (3,) = (m, b, k), got {params.shape}")
     return params
+
+
+def metrics(traj: Trajectory) -> dict[str, jax.Array]:
+    """Returns the step-response figures of a contact-force trajectory (SI units).
+
+    - ``ise``: ∫(f_r − f)² dt (eq. 23, rectangle rule; +inf if the run failed);
+    - ``peak_force``: max f; ``overshoot_pct``: max(0, max f − f_d)/f_d·100;
+    - ``steady_force``: mean f over the last 10 % of the horizon; ``steady_state_error``: f_d − that;
+    - ``settling_time``: time from the force switch-on until f stays within ±2 % of f_d around
+      ``steady_force`` (+inf if it is outside that band at the end);
+    - ``contact_time``: first time f > 0 (+inf if never); ``final_x``: tool x at the end.
+    Works under ``jax.vmap`` over trajectories.
+    """
+    t, f, f_ref = traj.t, traj.f, traj.f_ref
+    dt = t[1] - t[0] if t.shape[0] > 1 else jnp.asarray(1.0, t.dtype)
+    f_d = traj.f_desired
+    ise_value = jnp.where(traj.failed, jnp.inf, jnp.sum((f_ref - f) ** 2) * dt)
+    tail = max(1, t.shape[0] // 10)
+    steady = jnp.mean(f[-tail:])
+    outside = jnp.abs(f - steady) > 0.02 * f_d
+    idx = jnp.arange(t.shape[0])
+    last_out = jnp.max(jnp.where(outside, idx, -1))
+    switched = f_ref > 0
+    t_on = jnp.where(jnp.any(switched), t[jnp.argmax(switched)], jnp.inf)
+    settle = jnp.where(outside[-1] | traj.failed, jnp.inf,
+                       jnp.maximum(0.0, (last_out + 1) * dt - t_on))
+    touching = f > 0
+    peak = jnp.max(f)
+    return {
+        "ise": ise_value,
+        "peak_force": peak,
+        "overshoot_pct": jnp.maximum(0.0, peak - f_d) / f_d * 100.0,
+        "steady_force": steady,
+        "steady_state_error": f_d - steady,
+        "settling_time": settle,
+        "contact_time": jnp.where(jnp.any(touching), t[jnp.argmax(touching)], jnp.inf),
+        "final_x": traj.tool[-1, 0],
+    }

@@ -1,0 +1,84 @@
+"""Where the optimiser meets the robot: PSO (and optional optax refinement) of the impedance
+parameters (m, b, k) on the closed-loop ISE.
+
+``pso`` knows nothing about robots and ``simulate`` nothing about PSO; this module joins them.
+Each PSO iteration evaluates the whole swarm with one ``jax.vmap`` of the closed-loop scan.
+Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with the paper's
+swarm size (10 particles × 15 iterations); ``variant="paper"`` runs eq. 19–22 as printed.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+from jaxforce import pso, refine
+from jaxforce.simulate import _ise
+from jaxforce.task import Task
+
+LOWER = (0.1, 0.1, 0.1)  # paper section III: lower limit of m, b, k
+UPPER = (1000.0, 1000.0, 1000.0)  # upper limit
+
+
+class TuneResult(NamedTuple):
+    """Outcome of ``tune`` (leading batch axes when vmapped)."""
+
+    params: jax.Array  # (3,) tuned (m, b, k): kg, N s/m, N/m
+    fitness: jax.Array  # () ISE of ``params``, N² s
+    pso_fitness: jax.Array  # () ISE after PSO, before refinement
+    swarm: pso.PSOResult  # per-iteration PSO history
+    refine_history: Optional[jax.Array]  # (refine_steps + 1,) ISE during refinement, or None
+
+
+def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
+    """Returns the (n,) ISE of every particle, in one ``jax.vmap`` call of the closed loop."""
+    return jax.vmap(_ise, in_axes=(0, None))(positions, task)
+
+
+def _tune(task: Task, key: jax.Array, n_particles: int, iters: int, variant: str, log_space: bool,
+          boundary: str, refine_steps: int, lower, upper, callback: Optional[Callable],
+          learning_rate: float) -> TuneResult:
+    lower = jnp.asarray(lower, dtype=jnp.result_type(float))
+    upper = jnp.asarray(upper, dtype=jnp.result_type(float))
+    swarm = pso.minimize(swarm_ise, key, lower, upper, n_particles, iters, args=(task,),
+                         variant=variant, log_space=log_space, boundary=boundary, callback=callback)
+    params, fitness, history = swarm.best_position, swarm.best_fitness, None
+    if refine_steps > 0:
+        r = refine.refine(_ise, params, lower, upper, args=(task,), steps=refine_steps,
+                          learning_rate=learning_rate)
+        params, fitness, history = r.x, r.loss_after, r.history
+    return TuneResult(params, fitness, swarm.best_fitness, swarm, history)
+
+
+def tune(task: Task, key: jax.Array, n_particles: int = 10, iters: int = 15, *,
+         variant: str = "standard", log_space: Optional[bool] = None, boundary: str = "clip",
+         refine_steps: int = 0, lower: Any = LOWER, upper: Any = UPPER,
+         callback: Optional[Callable] = None, learning_rate: float = 0.05) -> TuneResult:
+    """Returns impedance parameters (m, b, k) minimising the ISE of ``task`` (eq. 23).
+
+    PSO (``pso.minimize``) over the box [lower, upper]; ``log_space`` defaults to True for the
+    standard variant and False for the paper's (which searched the linear box). With
+    ``refine_steps > 0`` the PSO best is polished by Adam in log-parameter space (``refine``),
+    which never returns a worse point. Jit- and vmap-friendly: ``jax.vmap`` over keys gives
+    independent restarts, over ``k_env`` (via ``task.replace``) a stiffness sweep in one call.
+    """
+    if log_space is None:
+        log_space = variant != "paper"
+    if not isinstance(refine_steps, int) or refine_steps < 0:
+        raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+    return _tune(task, key, n_particles, iters, variant, log_space, boundary, refine_steps,
+                 lower, upper, callback, learning_rate)
+
+
+def tune_sweep(task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int = 10,
+               iters: int = 15, **options: Any) -> TuneResult:
+    """Returns ``tune`` results for every stiffness in ``k_envs`` (leading axis), in one vmapped call.
+
+    The same key is used for every stiffness (common random numbers), so differences between
+    rows come from the environment, not the draw.
+    """
+    k_envs = jnp.asarray(k_envs, dtype=jnp.result_type(float))
+    run = jax.jit(jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **options)))
+    return run(k_envs)
