@@ -31,6 +31,7 @@ import numpy as np
 
 from jaxforce import _algebra as A
 from jaxforce._checks import check_array
+from jaxforce.adapt import nearest_index, rls_update
 from jaxforce.control import (contact_force, impedance_zoh, joint_acceleration_ref, ramp,
                               reference_gain)
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
@@ -54,6 +55,11 @@ class LoopState(NamedTuple):
     on: jax.Array  # () bool, force reference switched on (latched)
     ise: jax.Array  # () accumulated ∫(f_r − f)² dt, N² s
     failed: jax.Array  # () bool, the run blew up or left the workspace
+    f_past: tuple  # sensor_delay × () true forces of the last steps (oldest first), N
+    k_hat: jax.Array  # () RLS stiffness estimate, N/m (adapter)
+    rls_p: jax.Array  # () RLS covariance (adapter)
+    k_gains: jax.Array  # () stiffness the current impedance gains were chosen for, N/m
+    zoh: tuple  # (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1) current impedance filter discretisation
 
 
 class Trajectory(NamedTuple):
@@ -68,6 +74,8 @@ class Trajectory(NamedTuple):
     f: jax.Array  # (n,) contact force, N
     f_ref: jax.Array  # (n,) filtered force reference f_r, N
     tau: jax.Array  # (n, 6) joint torques, N m
+    f_measured: jax.Array  # (n,) force the controller saw (noise, delay), N
+    k_hat: jax.Array  # (n,) adapter's stiffness estimate (nominal k_env without a schedule), N/m
     f_desired: jax.Array  # () f_d, N
     x_wall: jax.Array  # () wall position, m
     failed: jax.Array  # () bool, the run blew up or left the workspace
@@ -95,32 +103,63 @@ def _rollout(params: jax.Array, task: Task, record: bool):
     dtype = q0[0].dtype
     params = jnp.asarray(params, dtype)
     phi, gamma = impedance_zoh(params, dt)
+    zoh0 = (phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1], gamma[0], gamma[1])
+    schedule = task.schedule
+    if schedule is not None:
+        phis, gammas = jax.vmap(impedance_zoh, (0, None))(jnp.asarray(schedule.params, dtype), dt)
+        zoh_table = (phis[:, 0, 0], phis[:, 0, 1], phis[:, 1, 0], phis[:, 1, 1], gammas[:, 0], gammas[:, 1])
+    k_after = task.k_env if task.k_env_after is None else task.k_env_after
+    x_wall_after = task.x_wall if task.x_wall_after is None else task.x_wall_after
     beta = reference_gain(dt, task.ref_time_constant)
     y0, z0 = task.start[1], task.start[2]
 
-    def wall(frames, qd):
+    def environment(t):
+        """Returns (k_env, x_wall) in force at time t (the mid-task switch)."""
+        if task.k_env_after is None and task.x_wall_after is None:
+            return task.k_env, task.x_wall
+        after = t >= task.switch_time
+        return jnp.where(after, k_after, task.k_env), jnp.where(after, x_wall_after, task.x_wall)
+
+    def wall(frames, qd, t):
         """Returns (f, tool position, base-frame wrench of the tool on the wall) at a plant state."""
         p = frames[6][1]
         xd = A.dot(jacobian_from_frames(frames)[0], qd)
-        f = contact_force(p[0], xd, task.k_env, task.b_env, task.x_wall)
+        k_env, x_wall = environment(t)
+        f = contact_force(p[0], xd, k_env, task.b_env, x_wall)
         return f, p, (f, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-    def plant_qdd(q, qd, tau, frames=None):
+    def plant_qdd(q, qd, tau, t, frames=None):
         frames = link_frames(plant, q) if frames is None else frames
-        return tuple(forward_dynamics_frames(plant, frames, qd, tau, wall(frames, qd)[2]))
+        return tuple(forward_dynamics_frames(plant, frames, qd, tau, wall(frames, qd, t)[2]))
 
     def step(s: LoopState, k):
         t = k * dt
         frames = link_frames(robot, s.q)
         plant_frames = frames if task.plant is None else link_frames(plant, s.q)
-        f, p, wrench = wall(plant_frames, s.qd)
+        f, p, _ = wall(plant_frames, s.qd, t)
+        # what the controller measures: delayed and noisy force; the tool position from encoders
+        f_meas = s.f_past[0] if task.sensor_delay else f
+        f_past = (s.f_past[1:] + (f,)) if task.sensor_delay else ()
+        if task.noise_key is not None:
+            noise = jax.random.normal(jax.random.fold_in(task.noise_key, k.astype(jnp.int32)), (), dtype)
+            f_meas = f_meas + task.force_noise_std * noise
+        wrench = (f_meas, 0.0, 0.0, 0.0, 0.0, 0.0)
         x_ref = ramp(t, task.start[0], task.ramp_slope, task.x_goal)
         on = s.on | (p[0] > task.x_wall) | (x_ref >= task.x_goal)
         f_ref = s.f_ref + beta * (task.f_desired * on - s.f_ref)
-        err = f_ref - f
-        ise = s.ise + err * err * dt
-        dx = (phi[0, 0] * s.dx[0] + phi[0, 1] * s.dx[1] + gamma[0] * err,
-              phi[1, 0] * s.dx[0] + phi[1, 1] * s.dx[1] + gamma[1] * err)
+        ise = s.ise + (f_ref - f) ** 2 * dt  # the true force error (eq. 23)
+        err = f_ref - f_meas
+        k_hat, rls_p, k_gains, zoh = s.k_hat, s.rls_p, s.k_gains, s.zoh
+        if schedule is not None:
+            depth = p[0] - task.x_wall
+            k_hat, rls_p = rls_update(k_hat, rls_p, depth, f_meas, task.rls_forgetting,
+                                      (f_meas > 0) & (depth > 1e-4))
+            drift = jnp.abs(jnp.log(k_hat / k_gains)) > jnp.log(task.retune_ratio)
+            idx = nearest_index(schedule, k_hat)
+            zoh = tuple(jnp.where(drift, table[idx], cur) for table, cur in zip(zoh_table, zoh))
+            k_gains = jnp.where(drift, k_hat, k_gains)
+        dx = (zoh[0] * s.dx[0] + zoh[1] * s.dx[1] + zoh[4] * err,
+              zoh[2] * s.dx[0] + zoh[3] * s.dx[1] + zoh[5] * err)
         x_cmd = x_ref + dx[0]
         q_des = tuple(ik_rp(robot, R0, (x_cmd, y0, z0), s.q_des, task.ik_iters, task.ik_damping,
                             task.ik_gain))
@@ -130,17 +169,17 @@ def _rollout(params: jax.Array, task: Task, record: bool):
                                          task.feedforward)
         tau = tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, wrench))
         if task.integrator == "euler":
-            qdd = plant_qdd(s.q, s.qd, tau, plant_frames)
+            qdd = plant_qdd(s.q, s.qd, tau, t, plant_frames)
             qd = _axpy(dt, qdd, s.qd)
             q = _axpy(dt, qd, s.q)
         else:
-            k1a = plant_qdd(s.q, s.qd, tau, plant_frames)
+            k1a = plant_qdd(s.q, s.qd, tau, t, plant_frames)
             k2v = _axpy(0.5 * dt, k1a, s.qd)
-            k2a = plant_qdd(_axpy(0.5 * dt, s.qd, s.q), k2v, tau)
+            k2a = plant_qdd(_axpy(0.5 * dt, s.qd, s.q), k2v, tau, t + 0.5 * dt)
             k3v = _axpy(0.5 * dt, k2a, s.qd)
-            k3a = plant_qdd(_axpy(0.5 * dt, k2v, s.q), k3v, tau)
+            k3a = plant_qdd(_axpy(0.5 * dt, k2v, s.q), k3v, tau, t + 0.5 * dt)
             k4v = _axpy(dt, k3a, s.qd)
-            k4a = plant_qdd(_axpy(dt, k3v, s.q), k4v, tau)
+            k4a = plant_qdd(_axpy(dt, k3v, s.q), k4v, tau, t + dt)
             q = tuple(qi + dt / 6 * (a + 2 * b + 2 * c + d)
                       for qi, a, b, c, d in zip(s.q, s.qd, k2v, k3v, k4v))
             qd = tuple(vi + dt / 6 * (a + 2 * b + 2 * c + d)
@@ -150,15 +189,18 @@ def _rollout(params: jax.Array, task: Task, record: bool):
         finite = jnp.isfinite(ise)
         for v in q + qd:
             finite = finite & jnp.isfinite(v)
-        new = LoopState(q, qd, q_des, qd_des, dx, f_ref, on, ise, s.failed | away | ~finite)
+        new = LoopState(q, qd, q_des, qd_des, dx, f_ref, on, ise, s.failed | away | ~finite,
+                        f_past, k_hat, rls_p, k_gains, zoh)
         if not record:
             return new, None
-        return new, (t, s.q, s.qd, p, x_ref, x_cmd, f, f_ref, tau)
+        return new, (t, s.q, s.qd, p, x_ref, x_cmd, f, f_ref, tau, f_meas, k_hat)
 
     zero = jnp.zeros((), dtype)
     zeros6 = (zero,) * 6
+    k_nominal = jnp.asarray(task.k_env, dtype)
     init = LoopState(tuple(q0), zeros6, tuple(q0), zeros6, (zero, zero), zero, jnp.array(False),
-                     zero, jnp.array(False))
+                     zero, jnp.array(False), (zero,) * task.sensor_delay, k_nominal,
+                     jnp.asarray(1e6, dtype), k_nominal, zoh0)
     steps = jnp.arange(task.n_steps, dtype=dtype)
     return jax.lax.scan(step, init, steps)
 
@@ -177,9 +219,9 @@ def _ise(params: jax.Array, task: Task) -> jax.Array:
 @jax.jit
 def _simulate(params: jax.Array, task: Task) -> Trajectory:
     final, out = _rollout(params, task, record=True)
-    t, q, qd, tool, x_ref, x_cmd, f, f_ref, tau = out
+    t, q, qd, tool, x_ref, x_cmd, f, f_ref, tau, f_meas, k_hat = out
     q, qd, tool, tau = (jnp.stack(v, axis=-1) for v in (q, qd, tool, tau))
-    return Trajectory(t, q, qd, tool, x_ref, x_cmd, f, f_ref, tau,
+    return Trajectory(t, q, qd, tool, x_ref, x_cmd, f, f_ref, tau, f_meas, k_hat,
                       jnp.asarray(task.f_desired, f.dtype), jnp.asarray(task.x_wall, f.dtype), final.failed)
 
 

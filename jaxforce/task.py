@@ -16,11 +16,12 @@ import jax
 import numpy as np
 
 from jaxforce._checks import is_concrete
+from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
 from jaxforce.robot import Robot, puma560
 
 INTEGRATORS = ("euler", "rk4")
-STATIC_FIELDS = ("dt", "duration", "feedforward", "integrator", "ik_iters")
+STATIC_FIELDS = ("dt", "duration", "feedforward", "integrator", "ik_iters", "sensor_delay")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -38,6 +39,17 @@ class Task:
       ik_iters, ik_damping, ik_gain: damped least-squares IK per control step (eq. 5–8).
       integrator: "euler" (semi-implicit, default) or "rk4".
       robot: the controller's model. plant: the simulated arm (None = same as ``robot``).
+
+    Beyond the paper (all off by default):
+      switch_time, k_env_after, x_wall_after: at t >= switch_time the wall becomes
+        (k_env_after, x_wall_after) (None = unchanged) — a soft-to-hard material change.
+      force_noise_std, noise_key: Gaussian force-sensor noise (N) drawn from ``noise_key``
+        (a ``jax.random.key``, required when the noise is on); the same draw for every particle.
+      sensor_delay: force-sensor delay in control steps (static).
+      schedule: an ``adapt.GainSchedule``; when set, an RLS estimate of k_env (forgetting
+        ``rls_forgetting``) switches the impedance gains to the schedule's nearest entry whenever
+        it drifts by more than the factor ``retune_ratio`` from the stiffness of the current gains.
+    The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
     """
 
     dt: float = 1e-3
@@ -59,6 +71,15 @@ class Task:
     integrator: str = "euler"
     robot: Robot = dataclasses.field(default_factory=puma560)
     plant: Optional[Robot] = None
+    switch_time: Any = float("inf")
+    k_env_after: Any = None
+    x_wall_after: Any = None
+    force_noise_std: Any = 0.0
+    noise_key: Any = None
+    sensor_delay: int = 0
+    schedule: Any = None
+    rls_forgetting: Any = 0.995
+    retune_ratio: Any = 1.1
 
     def __post_init__(self) -> None:
         for name in ("start", "K1", "K2"):
@@ -98,6 +119,8 @@ def _validate(task: Task) -> None:
         _fail("robot", "a Robot (e.g. puma560())", type(task.robot).__name__)
     if task.plant is not None and not isinstance(task.plant, Robot):
         _fail("plant", "None or a Robot", type(task.plant).__name__)
+    if not isinstance(task.sensor_delay, int) or isinstance(task.sensor_delay, bool) or not 0 <= task.sensor_delay <= 100:
+        _fail("sensor_delay", "an integer number of steps in [0, 100]", task.sensor_delay)
     ranges = {
         "k_env": (0.0, False, "a finite number >= 0 (N/m)"),
         "b_env": (0.0, False, "a finite number >= 0 (N s/m)"),
@@ -108,9 +131,15 @@ def _validate(task: Task) -> None:
         "ref_time_constant": (0.0, True, "a finite number > 0 (s)"),
         "ik_damping": (0.0, False, "a finite number >= 0"),
         "ik_gain": (0.0, True, "a finite number > 0"),
+        "force_noise_std": (0.0, False, "a finite number >= 0 (N)"),
+        "k_env_after": (0.0, False, "None or a finite number >= 0 (N/m)"),
+        "x_wall_after": (None, None, "None or a finite number (m)"),
+        "retune_ratio": (1.0, False, "a finite number >= 1"),
     }
     for name, (low, strict, allowed) in ranges.items():
         v = getattr(task, name)
+        if v is None and name.endswith("_after"):
+            continue
         if not is_concrete(v):
             continue
         arr = np.asarray(v, dtype=float)
@@ -118,6 +147,17 @@ def _validate(task: Task) -> None:
             _fail(name, allowed, v)
         if low is not None and (arr <= low if strict else arr < low):
             _fail(name, allowed, v)
+    st = task.switch_time
+    if is_concrete(st) and (np.shape(st) != () or np.isnan(st) or st < 0):
+        _fail("switch_time", "a number >= 0 (s) or inf (no switch)", st)
+    lam = task.rls_forgetting
+    if is_concrete(lam) and (np.shape(lam) != () or not 0 < float(lam) <= 1):
+        _fail("rls_forgetting", "a number in (0, 1]", lam)
+    if is_concrete(task.force_noise_std) and task.noise_key is None and float(task.force_noise_std) > 0:
+        _fail("noise_key", "a jax.random.key when force_noise_std > 0", None)
+    if task.schedule is not None:
+        if not isinstance(task.schedule, GainSchedule):
+            _fail("schedule", "None or an adapt.GainSchedule", type(task.schedule).__name__)
     for name in ("K1", "K2"):
         v = getattr(task, name)
         if is_concrete(v) and (np.shape(v) != (6,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0)):
