@@ -3,7 +3,7 @@
 Beyond the paper (which re-tunes offline for a known stiffness): while in contact the controller
 estimates k_env from the measured force and tool position, and when the estimate drifts from the
 stiffness its current impedance gains were chosen for, it switches to the gains that a PSO tuned
-for the nearest stiffness of a precomputed grid (``tune.gain_schedule``: one vmapped PSO over the
+for the nearest stiffness of a precomputed grid (``robust.gain_schedule``: one vmapped PSO over the
 grid). The estimator assumes the wall position is known (the nominal ``Task.x_wall``).
 """
 

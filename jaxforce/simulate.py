@@ -81,9 +81,9 @@ class Trajectory(NamedTuple):
     failed: jax.Array  # () bool, the run blew up or left the workspace
 
 
-def start_pose(task: Task) -> tuple[list, A.Mat3]:
+def start_pose(task: Task, dtype=None) -> tuple[list, A.Mat3]:
     """Returns (q0 as 6 scalars, R0): the IK start configuration and the held orientation fk(qn)."""
-    qn = jnp.asarray(QN, dtype=jnp.result_type(float))
+    qn = jnp.asarray(QN, dtype=dtype or jnp.result_type(float))
     R0, _ = link_frames(task.robot, qn)[6]
     p0 = tuple(task.start[i] for i in range(3))
     q0 = ik_rp(task.robot, R0, p0, qn, _START_IK_ITERS, task.ik_damping, 1.0)
@@ -95,13 +95,24 @@ def _axpy(a, x, y):
     return tuple(a * xi + yi for xi, yi in zip(x, y))
 
 
+def _cast(tree, dtype):
+    """Returns ``tree`` with every floating leaf as ``dtype`` (keys and integers untouched)."""
+    def cast(x):
+        return jnp.asarray(x, dtype) if jnp.issubdtype(jnp.result_type(x), jnp.floating) else x
+    return jax.tree.map(cast, tree)
+
+
 def _rollout(params: jax.Array, task: Task, record: bool):
+    # The simulation runs in the floating dtype of params (float32 unless x64 is on and params
+    # are float64), whatever the dtype of the robot's NumPy tables.
+    params = jnp.asarray(params)
+    dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)
+    params = params.astype(dtype)
+    task = _cast(task, dtype)
     robot = task.robot
     plant = task.plant if task.plant is not None else robot
     dt = task.dt
-    q0, R0 = start_pose(task)
-    dtype = q0[0].dtype
-    params = jnp.asarray(params, dtype)
+    q0, R0 = start_pose(task, dtype)
     phi, gamma = impedance_zoh(params, dt)
     zoh0 = (phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1], gamma[0], gamma[1])
     schedule = task.schedule

@@ -78,7 +78,7 @@ class Task:
     noise_key: Any = None
     sensor_delay: int = 0
     schedule: Any = None
-    rls_forgetting: Any = 0.995
+    rls_forgetting: Any = 0.95  # memory ~20 steps: 0.995 took > 0.9 s to follow 500 -> 2000 N/m
     retune_ratio: Any = 1.1
 
     def __post_init__(self) -> None:

@@ -1,11 +1,20 @@
-"""Shared fixtures. x64 is switched on per test (never at import), as the library leaves it alone."""
+"""Shared fixtures. x64 is switched on per test (never at import), as the library leaves it alone.
 
-import json
-from pathlib import Path
+The test run (like the CLI) asks XLA CPU for its classic fusion emitters: the derivative of the
+closed-loop step compiles in about a minute with them and does not finish in ten without
+(run time is the same). Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
+"""
 
-import jax
-import numpy as np
-import pytest
+import os
+
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+
+import json  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture

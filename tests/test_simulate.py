@@ -99,8 +99,7 @@ def test_vmapped_ise_equals_the_loop_and_float32_is_close(x64):
     np.testing.assert_allclose(batched, looped, rtol=1e-10)
     finite = np.isfinite(looped)
     assert finite.sum() > 32
-    short32 = jax.tree.map(lambda x: np.asarray(x, np.float32) if isinstance(x, np.ndarray) else x, SHORT)
-    f32 = np.asarray(jax.jit(jax.vmap(_ise, (0, None)))(jnp.asarray(P, jnp.float32), short32))
+    f32 = np.asarray(jax.jit(jax.vmap(_ise, (0, None)))(jnp.asarray(P, jnp.float32), SHORT))
     assert f32.dtype == np.float32
     ok = finite & (looped < 1e4)
     np.testing.assert_allclose(f32[ok], looped[ok], rtol=1e-2)

@@ -1,0 +1,128 @@
+"""Tuning over a distribution of environments: robust PSO (mean / worst / CVaR of the ISE) and
+the gain schedule of the online adapter (one vmapped PSO over a stiffness grid).
+
+Beyond the paper, which tunes for one known wall. An *environment batch* is a dict of arrays with
+a common leading axis E — ``k_env`` (N/m), ``x_wall`` (m), ``b_env`` (N s/m) and optionally
+``plant`` (a ``Robot`` whose leaves are stacked along E) — that replaces those ``Task`` fields.
+A swarm is scored with one nested ``jax.vmap`` (particles × environments) per PSO iteration.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxforce import pso
+from jaxforce.adapt import GainSchedule
+from jaxforce.robot import Robot
+from jaxforce.simulate import _ise
+from jaxforce.task import Task
+from jaxforce.tune import LOWER, UPPER, TuneResult, tune_sweep
+
+OBJECTIVES = ("mean", "worst", "cvar")
+
+
+def environments(task: Task, k_env_samples: Any, x_wall_offsets: Any = None,
+                 b_env_samples: Any = None, plants: Optional[Sequence[Robot]] = None) -> dict:
+    """Returns the environment batch: environment i is (k_env[i], x_wall + offset[i], b_env[i], plant[i]).
+
+    Every given sample array has the same length E (a scalar is broadcast); omitted ones keep the
+    task's value. ``plants`` (E robots of one structure, e.g. ``with_payload(puma560(friction=True), m)``)
+    replaces the simulated arm only; the controller keeps ``task.robot``.
+    """
+    dtype = jnp.result_type(float)
+    k = jnp.atleast_1d(jnp.asarray(k_env_samples, dtype))
+    n = k.shape[0]
+    if plants is not None:
+        n = max(n, len(plants))
+    sizes = [np.size(v) for v in (k_env_samples, x_wall_offsets, b_env_samples) if v is not None]
+    if plants is not None:
+        sizes.append(len(plants))
+    if any(s not in (1, n) for s in sizes) or n < 1:
+        raise ValueError(f"environment samples must share one length E >= 1 (or be scalars), got sizes {sizes}")
+    full = lambda v: jnp.broadcast_to(jnp.atleast_1d(jnp.asarray(v, dtype)), (n,))
+    envs = {"k_env": full(k)}
+    if x_wall_offsets is not None:
+        envs["x_wall"] = task.x_wall + full(x_wall_offsets)
+    if b_env_samples is not None:
+        envs["b_env"] = full(b_env_samples)
+    if plants is not None:
+        plants = list(plants) * (n if len(plants) == 1 else 1)
+        envs["plant"] = jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(x, dtype) for x in leaves]), *plants)
+    return envs
+
+
+def env_ise(params: jax.Array, task: Task, envs: dict) -> jax.Array:
+    """Returns the (E,) ISE (N² s, +inf for a failed run) of impedance params (m, b, k) in each environment."""
+    return jax.vmap(lambda env: _ise(params, task.replace(**env)))(envs)
+
+
+def worst_mean(values: jax.Array, n_worst: jax.Array) -> jax.Array:
+    """Returns the mean of the ``n_worst`` largest entries of ``values`` (E,) (+inf if any of them is)."""
+    ranked = jnp.sort(values)[::-1]
+    take = jnp.arange(values.shape[0]) < n_worst
+    return jnp.sum(jnp.where(take, ranked, 0.0)) / n_worst
+
+
+def swarm_env_ise(positions: jax.Array, task: Task, envs: dict) -> jax.Array:
+    """Returns the (n, E) ISE of every particle (n, 3) in every environment: one nested vmap."""
+    return jax.vmap(env_ise, in_axes=(0, None, None))(positions, task, envs)
+
+
+def swarm_robust_ise(positions: jax.Array, task: Task, envs: dict, n_worst: jax.Array) -> jax.Array:
+    """Returns the (n,) robust fitness of a swarm: per particle, the mean ISE of its ``n_worst`` worst
+    environments (E = mean, 1 = worst case, ceil(αE) = CVaR_α). One nested vmap: particles × environments.
+    """
+    per_env = swarm_env_ise(positions, task, envs)
+    return jax.vmap(worst_mean, in_axes=(0, None))(per_env, n_worst)
+
+
+def n_worst_of(objective: str, n_envs: int, alpha: float = 0.2) -> int:
+    """Returns how many worst environments the objective averages ("mean": E, "worst": 1, "cvar": ceil(αE))."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    if objective == "mean":
+        return n_envs
+    if objective == "worst":
+        return 1
+    if not 0 < alpha <= 1:
+        raise ValueError(f"alpha must be in (0, 1], got {alpha!r}")
+    return max(1, math.ceil(alpha * n_envs - 1e-9))
+
+
+def tune_robust(task: Task, k_env_samples: Any, key: jax.Array, objective: str = "mean",
+                alpha: float = 0.2, n_particles: int = 10, iters: int = 15, *,
+                x_wall_offsets: Any = None, b_env_samples: Any = None,
+                plants: Optional[Sequence[Robot]] = None, variant: str = "standard",
+                log_space: Optional[bool] = None, boundary: str = "clip", lower: Any = LOWER,
+                upper: Any = UPPER, **pso_options: Any) -> TuneResult:
+    """Returns impedance params (m, b, k) minimising the mean / worst / CVaR_α ISE over environments.
+
+    The environments are ``environments(task, k_env_samples, x_wall_offsets, b_env_samples, plants)``;
+    CVaR_α is the mean ISE of the worst ceil(α E) of them. A failed environment (+inf) makes the
+    particle's fitness +inf under every objective. Same PSO as ``tune`` (same key and options with a
+    single environment give the same result); ``pso_options`` go to ``pso.minimize``.
+    """
+    if log_space is None:
+        log_space = variant != "paper"
+    envs = environments(task, k_env_samples, x_wall_offsets, b_env_samples, plants)
+    n_envs = envs["k_env"].shape[0]
+    n_worst = jnp.asarray(n_worst_of(objective, n_envs, alpha), jnp.result_type(float))
+    dtype = jnp.result_type(float)
+    lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
+    swarm = pso.minimize(swarm_robust_ise, key, lower, upper, n_particles, iters,
+                         args=(task, envs, n_worst), variant=variant, log_space=log_space,
+                         boundary=boundary, **pso_options)
+    return TuneResult(swarm.best_position, swarm.best_fitness, swarm.best_fitness, swarm, None)
+
+
+def gain_schedule(task: Task, k_grid: Any, key: jax.Array, **tune_options: Any) -> GainSchedule:
+    """Returns the ``GainSchedule`` of gains tuned for every stiffness of ``k_grid`` (sorted ascending),
+    from one vmapped PSO (``tune_sweep``, same key for every stiffness)."""
+    k_grid = jnp.sort(jnp.atleast_1d(jnp.asarray(k_grid, jnp.result_type(float))))
+    result = tune_sweep(task, k_grid, key, **tune_options)
+    return GainSchedule(k_grid, result.params)

@@ -1,0 +1,50 @@
+"""tune: PSO joined to the closed-loop ISE (one vmap per iteration) and optional refinement."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxforce as jf
+from jaxforce.tune import swarm_ise
+
+
+def test_tune_beats_the_median_of_random_gains():
+    task = jf.Task(k_env=500.0)
+    result = jf.tune(task, jax.random.key(0), 10, 15, variant="paper")
+    samples = jax.random.uniform(jax.random.key(1), (1000, 3), minval=0.1, maxval=1000.0)
+    random_ise = np.asarray(jax.jit(swarm_ise)(samples, task))
+    median = np.median(np.where(np.isfinite(random_ise), random_ise, np.inf))
+    assert np.isfinite(float(result.fitness)) and float(result.fitness) <= median
+    np.testing.assert_allclose(float(jf.ise(result.params, task)), float(result.fitness), rtol=1e-5)
+    hist = np.asarray(result.swarm.history_gbest)
+    assert hist.shape == (16,) and np.all(np.diff(hist) <= 0)
+
+
+def test_same_key_same_result_and_refinement_never_hurts():
+    task = jf.Task(duration=0.5)
+    a = jf.tune(task, jax.random.key(3), 6, 3, refine_steps=5)
+    b = jf.tune(task, jax.random.key(3), 6, 3, refine_steps=5)
+    np.testing.assert_array_equal(np.asarray(a.params), np.asarray(b.params))
+    assert float(a.fitness) <= float(a.pso_fitness)
+    np.testing.assert_allclose(float(jf.ise(a.params, task)), float(a.fitness), rtol=1e-5)
+    assert a.refine_history.shape == (6,)
+
+
+def test_sweep_is_one_vmapped_call_matching_single_tunes():
+    task = jf.Task(duration=0.5)
+    k_envs = jnp.array([500.0, 2000.0])
+    sweep = jf.tune_sweep(task, k_envs, jax.random.key(0), 6, 3)
+    assert sweep.params.shape == (2, 3)
+    for i, k in enumerate([500.0, 2000.0]):
+        single = jf.tune(task.replace(k_env=k), jax.random.key(0), 6, 3)
+        np.testing.assert_allclose(np.asarray(sweep.fitness[i]), np.asarray(single.fitness), rtol=1e-4)
+
+
+def test_bad_tune_options_raise():
+    with pytest.raises(ValueError, match="refine_steps"):
+        jf.tune(jf.Task(duration=0.1), jax.random.key(0), refine_steps=-1)
+    with pytest.raises(ValueError, match="n_particles"):
+        jf.tune(jf.Task(duration=0.1), jax.random.key(0), 0)
+    with pytest.raises(ValueError, match="variant"):
+        jf.tune(jf.Task(duration=0.1), jax.random.key(0), variant="genetic")
