@@ -89,7 +89,9 @@ def _refine(loss_fn: LossFn, x0: jax.Array, lower: jax.Array, upper: jax.Array, 
         if optimizer == "lbfgs":
             value, grad = value_and_grad(u, state=opt_state)
         else:
-            value, grad = jax.value_and_grad(objective)(u)
+            # Forward mode: a handful of parameters, and a long scan inside loss_fn — the JVP is
+            # cheaper to run and much cheaper to compile than reverse mode here.
+            grad, value = jax.jacfwd(lambda v: (lambda f: (f, f))(objective(v)), has_aux=True)(u)
         finite = jnp.isfinite(value) & jnp.all(jnp.isfinite(grad))
         value = jnp.where(finite, value, jnp.inf)
         is_best = value < best_loss

@@ -3,11 +3,17 @@
 The test run (like the CLI) asks XLA CPU for its classic fusion emitters: the derivative of the
 closed-loop step compiles in about a minute with them and does not finish in ten without
 (run time is the same). Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
+Compiles dominate the suite's time; the README runs it on two pytest-xdist workers.
 """
 
 import os
 
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+# One persistent compilation cache for the run, shared by xdist workers and subprocesses; it
+# lives in the checkout's .pytest_cache, so a fresh clone starts empty.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                   ".pytest_cache", "jax-compilation-cache"))
 
 import json  # noqa: E402
 from pathlib import Path  # noqa: E402

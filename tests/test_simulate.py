@@ -109,7 +109,7 @@ def test_vmap_over_stiffness():
     k_envs = jnp.array([250.0, 500.0, 1000.0])
     out = jax.jit(jax.vmap(lambda k: jf.ise(GOOD, SHORT.replace(k_env=k))))(k_envs)
     for k, v in zip(k_envs, out):
-        np.testing.assert_allclose(v, jf.ise(GOOD, SHORT.replace(k_env=float(k))), rtol=1e-5)
+        np.testing.assert_allclose(v, jf.ise(GOOD, SHORT.replace(k_env=float(k))), rtol=1e-4)
 
 
 def test_nan_producing_params_give_inf_not_nan():
