@@ -25,6 +25,7 @@ from jaxforce.simulate import _simulate, metrics, simulate
 from jaxforce.task import Task
 from jaxforce.tune import tune, tune_sweep
 
+OUTPUT_FILES = ("extended.md", "extended.json", "robust.png", "switch.png", "mismatch.png")
 K_ENVS = (250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)  # N/m, the sweep of the robust study
 
 

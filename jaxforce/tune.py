@@ -9,6 +9,7 @@ swarm size (10 particles × 15 iterations); ``variant="paper"`` runs eq. 19–22
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
@@ -77,8 +78,13 @@ def tune_sweep(task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int =
     """Returns ``tune`` results for every stiffness in ``k_envs`` (leading axis), in one vmapped call.
 
     The same key is used for every stiffness (common random numbers), so differences between
-    rows come from the environment, not the draw.
+    rows come from the environment, not the draw. Compiled once per structure and options.
     """
     k_envs = jnp.asarray(k_envs, dtype=jnp.result_type(float))
-    run = jax.jit(jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **options)))
-    return run(k_envs)
+    return _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+
+
+@functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))
+def _sweep(task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int, iters: int,
+           options: tuple) -> TuneResult:
+    return jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **dict(options)))(k_envs)

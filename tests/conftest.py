@@ -8,7 +8,8 @@ Compiles dominate the suite's time; the README runs it on two pytest-xdist worke
 
 import os
 
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 # One persistent compilation cache for the run, shared by xdist workers and subprocesses; it
 # lives in the checkout's .pytest_cache, so a fresh clone starts empty.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",

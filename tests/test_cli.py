@@ -1,0 +1,150 @@
+"""Tests of jaxforce.cli: --help everywhere, bad arguments exit 2 with one line naming them, and
+the simulate/tune commands' JSON. In-process (``main(argv)``) so compilations are shared."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from jaxforce.cli import main
+
+COMMANDS = ("reproduce", "simulate", "tune")
+
+
+def run_main(argv, capsys):
+    """Returns (exit status, stdout, stderr) of ``jaxforce argv``."""
+    try:
+        status = main(argv)
+    except SystemExit as e:
+        status = e.code
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.mark.parametrize("argv", [[], *([c] for c in COMMANDS)])
+def test_help_exits_zero_and_describes_the_command(argv, capsys):
+    status, out, _ = run_main([*argv, "--help"], capsys)
+    assert status == 0
+    assert out.startswith(f"usage: jaxforce{' ' + argv[0] if argv else ''}")
+
+
+BAD = [
+    (["tune", "--particles", "0"], "--particles"),
+    (["tune", "--iters", "-1"], "--iters"),
+    (["tune", "--variant", "gradient"], "--variant"),
+    (["tune", "--k-env", "-500"], "--k-env"),
+    (["tune", "--k-env", "inf"], "--k-env"),
+    (["tune", "--seed", "1.5"], "--seed"),
+    (["tune", "--refine-steps", "-3"], "--refine-steps"),
+    (["tune", "--duration", "0"], "--duration"),
+    (["simulate", "--m", "0", "--b", "1", "--k", "1"], "--m"),
+    (["simulate", "--m", "1", "--b", "nan", "--k", "1"], "--b"),
+    (["simulate", "--m", "1", "--b", "1", "--k", "-2"], "--k"),
+    (["simulate", "--m", "1", "--b", "1", "--k", "abc"], "--k"),
+    (["simulate", "--m", "1", "--b", "1"], "--k"),
+    (["simulate", "--k-env", "-1", "--m", "1", "--b", "1", "--k", "1"], "--k-env"),
+    (["simulate", "--m", "1", "--b", "1", "--k", "1", "--plot", "force.txt"], "--plot"),
+    # Task's own ValueError, caught by the CLI:
+    (["simulate", "--m", "1", "--b", "1", "--k", "1", "--duration", "1e-6"], "duration"),
+    (["reproduce", "--particles", "0"], "--particles"),
+    (["reproduce", "--seeds", "0"], "--seeds"),
+    (["reproduce", "--variant", "fast"], "--variant"),
+    (["reproduce", "--duration", "-1"], "--duration"),
+    (["reproduce", "--iters", "nan"], "--iters"),
+    (["frobnicate"], "frobnicate"),
+    ([], "COMMAND"),
+]
+
+
+@pytest.mark.parametrize("argv, name", BAD, ids=[" ".join(a) or "no-command" for a, _ in BAD])
+def test_bad_argument_exits_2_with_one_line_naming_it(argv, name, capsys):
+    status, out, err = run_main(argv, capsys)
+    assert status == 2
+    assert out == ""
+    assert err.count("\n") == 1 and err.endswith("\n"), err
+    assert name in err
+    assert "Traceback" not in err
+
+
+def test_unwritable_out_dir_exits_2_naming_out(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    status, _, err = run_main(["reproduce", "--quick", "--out", str(blocker / "results")], capsys)
+    assert status == 2
+    assert err.count("\n") == 1 and "--out" in err and str(blocker) in err
+
+
+def test_unwritable_plot_file_exits_2_naming_plot(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    status, _, err = run_main(["simulate", "--m", "1", "--b", "1", "--k", "1",
+                               "--plot", str(blocker / "f.png")], capsys)
+    assert status == 2 and err.count("\n") == 1 and "--plot" in err
+
+
+def test_python_m_jaxforce_reports_bad_argument_without_traceback():
+    proc = subprocess.run([sys.executable, "-m", "jaxforce", "tune", "--particles", "0"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "jaxforce tune: error: argument --particles: must be an integer >= 1, got '0'"]
+
+
+def run_cli(argv):
+    """Returns (exit status, stdout, stderr) of `python -m jaxforce argv` in a subprocess, which
+    inherits conftest's persistent compilation cache: the notebooks run the same reduced shapes."""
+    proc = subprocess.run([sys.executable, "-m", "jaxforce", *argv], capture_output=True, text=True,
+                          timeout=600)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+# The reduced sizes of the notebooks (experiments.QUICK): T = 0.5 s, 4 particles × 2 iterations.
+QUICK_TUNE = ["--particles", "4", "--iters", "2", "--duration", "0.5"]
+
+
+def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
+    plot = tmp_path / "response.png"
+    status, out, err = run_cli(["simulate", "--k-env", "1000", "--m", "0.1", "--b", "13", "--k", "0.8",
+                                "--duration", "0.5", "--json", "--plot", str(plot)])
+    assert status == 0, err
+    data = json.loads(out)
+    assert data["k_env"] == 1000.0 and data["params"] == {"m": 0.1, "b": 13.0, "k": 0.8}
+    assert set(data["metrics"]) >= {"ise", "overshoot_pct", "settling_time", "steady_state_error"}
+    assert data["metrics"]["ise"] > 0 and data["failed"] is False
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "compiles" in err  # progress says that the first call compiles
+
+
+def test_tune_json_reports_params_fitness_and_timing():
+    status, out, err = run_cli(["tune", "--k-env", "800", "--seed", "2", "--quiet", "--json",
+                                *QUICK_TUNE])
+    assert status == 0, err
+    assert err == ""  # --quiet
+    data = json.loads(out)
+    assert set(data["params"]) == {"m", "b", "k"}
+    assert all(0.1 <= v <= 1000 for v in data["params"].values())
+    assert data["fitness"] == min(data["history_gbest"])
+    assert len(data["history_gbest"]) == 3
+    assert data["compile_s"] > 0 and data["run_s"] > 0 and data["particles_per_s"] > 0
+
+
+def test_tune_prints_progress_and_a_summary():
+    status, out, err = run_cli(["tune", "--k-env", "1200", *QUICK_TUNE])
+    assert status == 0, err
+    assert err.startswith("compiling standard PSO")
+    assert "running standard PSO" in err
+    assert "tuned (m, b, k) = (" in out and "particle simulations/s" in out
+
+
+def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, monkeypatch, capsys):
+    from jaxforce import experiments as E
+    from jaxforce import studies
+
+    calls = {}
+    monkeypatch.setattr(E, "reproduce", lambda out, config, progress: {"timing": {"total_s": 0.0}})
+    monkeypatch.setattr(E, "sweep_table", lambda summary: "")
+    monkeypatch.setattr(studies, "run_all", lambda out, quick, key: calls.update(out=out, quick=quick))
+    status, out, _ = run_main(["reproduce", "--quick", "--extended", "--quiet", "--out", str(tmp_path)], capsys)
+    assert status == 0 and calls["quick"] is True and str(calls["out"]) == str(tmp_path)
+    assert "extended.md" in out
