@@ -23,14 +23,6 @@ LOWER, UPPER = jnp.full(3, 0.1), jnp.full(3, 1000.0)
 X0 = jnp.array([10.0, 10.0, 10.0])
 
 
-@pytest.fixture
-def x64():
-    old = jax.config.read("jax_enable_x64")
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", old)
-
-
 @pytest.mark.parametrize("optimizer, steps, lr", [("adam", 150, 0.1), ("lbfgs", 25, 0.0)])
 def test_reaches_the_minimum_of_a_smooth_positive_function(optimizer, steps, lr):
     res = rf.refine(ratio_bowl, X0, LOWER, UPPER, args=(CENTRE,), steps=steps,
