@@ -48,7 +48,11 @@ Task:    ``Task`` (dataclass; a dict of overrides is accepted wherever a task is
 Runs:    ``simulate(params, task)`` -> dict of per-step arrays,
          ``simulate_ise(params, task)`` -> float (one particle),
          ``simulate_ise_batched(params (n, 3), task)`` -> (n,) (vectorised over
-         particles with broadcasting / einsum / batched ``np.linalg.solve``).
+         particles with broadcasting / einsum / batched ``np.linalg.solve``),
+         ``simulate_ise_soa(params (n, 3), task)`` -> (n,) (vectorised for speed:
+         structure of arrays with the particle axis last, composite-rigid-body
+         mass matrix, unrolled 6x6 Cholesky; several times faster than
+         ``simulate_ise_batched`` from ~100 particles on).
 
 Command line::
 
@@ -686,6 +690,253 @@ def simulate_ise_batched(params, task=None):
 
 
 # ----------------------------------------------------------------------------
+# Many particles, written for speed: structure of arrays, particle axis last
+# ----------------------------------------------------------------------------
+#
+# What a careful NumPy programmer does once the batched version above is too slow:
+# every vector is a (3, n) array and every matrix a list of such columns, so each
+# operation is one NumPy call over all particles on contiguous memory; no tiny
+# 4x4 products, no einsum over 3x3 blocks, no per-matrix LAPACK calls (the 6x6
+# systems are solved by an unrolled Cholesky); the joint-space inertia comes from
+# the composite-rigid-body algorithm instead of six RNEA passes.
+
+_ROLL1 = np.array([1, 2, 0])
+_ROLL2 = np.array([2, 0, 1])
+_COM_MASS = [(MASS[j], COM[j], INERTIA_DIAG[j]) for j in range(6)]
+
+
+def _scross(a, b):
+    """Cross product of (3, n) arrays (or a (3, 1) constant against (3, n))."""
+    return a[_ROLL1] * b[_ROLL2] - a[_ROLL2] * b[_ROLL1]
+
+
+def _sdot(a, b):
+    """Inner product over the first axis: (3, n) x (3, n) -> (n,)."""
+    return (a * b).sum(axis=0)
+
+
+def fk_soa(q):
+    """q (6, n) -> 7 frames, each (X, Y, Z, p): axes and origin as (3, n) arrays, base frame."""
+    n = q.shape[1]
+    ct, st = np.cos(q), np.sin(q)
+    eye = np.eye(3)
+    X, Y, Z = (np.repeat(eye[:, i:i + 1], n, axis=1) for i in range(3))
+    p = np.zeros((3, n))
+    frames = [(X, Y, Z, p)]
+    for i in range(6):
+        c, s, ca, sa = ct[i], st[i], _CA[i], _SA[i]
+        Xn = X * c + Y * s                 # columns of R_{i-1} Rz(theta) Tz Tx Rx(alpha)
+        u = Y * c - X * s
+        Yn = u * ca + Z * sa
+        Zn = Z * ca - u * sa
+        p = p + DH_A[i] * Xn + DH_D[i] * Z
+        X, Y, Z = Xn, Yn, Zn
+        frames.append((X, Y, Z, p))
+    return frames
+
+
+def _jacobian_soa(frames):
+    """6 columns [z_{i-1} x (p6 - p_{i-1}); z_{i-1}], each (6, n)."""
+    p6 = frames[6][3]
+    return [np.concatenate([_scross(f[2], p6 - f[3]), f[2]]) for f in frames[:6]]
+
+
+def _cholesky_solve_soa(A, b):
+    """Solves A x = b for SPD A given as A[i][j] (n,) arrays (lower part), b (6, n)."""
+    m = len(b)
+    L = [[None] * m for _ in range(m)]
+    inv = [None] * m
+    for j in range(m):
+        s = A[j][j] - sum(L[j][k] * L[j][k] for k in range(j)) if j else A[j][j]
+        L[j][j] = np.sqrt(s)
+        inv[j] = 1.0 / L[j][j]
+        for i in range(j + 1, m):
+            t = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j)) if j else A[i][j]
+            L[i][j] = t * inv[j]
+    y = [None] * m
+    for i in range(m):
+        t = b[i] - sum(L[i][k] * y[k] for k in range(i)) if i else b[i]
+        y[i] = t * inv[i]
+    x = [None] * m
+    for i in reversed(range(m)):
+        t = y[i] - sum(L[k][i] * x[k] for k in range(i + 1, m)) if i < m - 1 else y[i]
+        x[i] = t * inv[i]
+    return np.array(x)
+
+
+def _ik_soa(target_p, R0cols, q_init, iters, damping, gain):
+    q = q_init
+    lam2 = damping * damping
+    for _ in range(iters):
+        frames = fk_soa(q)
+        X, Y, Z, p = frames[6]
+        e = np.concatenate([target_p - p,
+                            0.5 * (_scross(X, R0cols[0]) + _scross(Y, R0cols[1])
+                                   + _scross(Z, R0cols[2]))])
+        Jc = np.array(_jacobian_soa(frames))                   # (6 cols, 6 rows, n)
+        JJt = [[_sdot(Jc[:, r], Jc[:, c]) + (lam2 if r == c else 0.0) for c in range(r + 1)]
+               for r in range(6)]
+        A = [[JJt[max(r, c)][min(r, c)] for c in range(6)] for r in range(6)]
+        y = _cholesky_solve_soa(A, e)
+        q = q + gain * (Jc * y[None]).sum(axis=1)                # J^T y
+    return q
+
+
+def _geometry_soa(frames):
+    """Per link j: (z_{j-1}, p_{j-1}, p_j, COM c_j, (X, Y, Z) of frame j)."""
+    out = []
+    for j in range(6):
+        X, Y, Z, p = frames[j + 1]
+        c = p + COM[j][0] * X + COM[j][1] * Y + COM[j][2] * Z
+        out.append((frames[j][2], frames[j][3], p, c, (X, Y, Z)))
+    return out
+
+
+def _inertia_times(axes, diag, v):
+    """I v for the base-frame inertia R diag R^T (axes = columns of R), v (3, n)."""
+    return sum(d * a * _sdot(a, v) for d, a in zip(diag, axes) if d != 0.0)
+
+
+def _rnea_soa(geom, qd, qdd, base_acc, f_tip):
+    n = qd.shape[1]
+    w = np.zeros((3, n))
+    wd = np.zeros((3, n))
+    acc = np.repeat(np.asarray(base_acc, dtype=float)[:, None], n, axis=1)
+    forces, moments = [], []
+    for j in range(6):
+        z, p_prev, p, c, axes = geom[j]
+        zqd = z * qd[j]
+        wd = wd + z * qdd[j] + _scross(w, zqd)
+        w = w + zqd
+        r = p - p_prev
+        acc = acc + _scross(wd, r) + _scross(w, _scross(w, r))
+        rc = c - p
+        acc_c = acc + _scross(wd, rc) + _scross(w, _scross(w, rc))
+        forces.append(MASS[j] * acc_c)
+        diag = INERTIA_DIAG[j]
+        moments.append(_inertia_times(axes, diag, wd) + _scross(w, _inertia_times(axes, diag, w)))
+    f = f_tip[:3].copy()
+    nm = f_tip[3:].copy()
+    tau = np.empty((6, n))
+    for j in range(5, -1, -1):
+        z, p_prev, p, c, _ = geom[j]
+        nm = nm + _scross(p - p_prev, f) + _scross(c - p_prev, forces[j]) + moments[j]
+        f = f + forces[j]
+        tau[j] = _sdot(z, nm) + ARMATURE[j] * qdd[j]
+    return tau
+
+
+def _crba_soa(geom):
+    """M[i][j] (n,) arrays: M_ij = z_i.(Io_j z_j + s_j x m_j) + (z_j x s_j + Mc_j m_j).m_i."""
+    axes = [g[0] for g in geom]
+    moms = [_scross(g[1], g[0]) for g in geom]                   # p_{j-1} x z_{j-1}
+    M = [[None] * 6 for _ in range(6)]
+    mc = 0.0
+    s = 0.0
+    Io = None                                                    # (3, 3, n) about the base origin
+    for j in range(5, -1, -1):
+        _, _, _, c, (X, Y, Z) = geom[j]
+        m = MASS[j]
+        I = sum(d * a[:, None] * a[None] for d, a in zip(INERTIA_DIAG[j], (X, Y, Z)) if d != 0.0)
+        if m != 0.0:
+            I = I + m * (_sdot(c, c) * np.eye(3)[:, :, None] - c[:, None] * c[None])
+        Io = I if Io is None else Io + I
+        mc = mc + m
+        s = s + m * c
+        z, mj = axes[j], moms[j]
+        L = (Io * z[None]).sum(axis=1) + _scross(s, mj)
+        h = _scross(z, s) + mc * mj
+        for i in range(j + 1):
+            M[i][j] = M[j][i] = _sdot(axes[i], L) + _sdot(h, moms[i])
+        M[j][j] = M[j][j] + ARMATURE[j]
+    return M
+
+
+def simulate_ise_soa(params, task=None):
+    """Fitness of n particles at once, params (n, 3) -> (n,), structure-of-arrays NumPy.
+
+    Same loop and the same failure handling as ``simulate_ise_batched`` (a failed particle is
+    frozen, the loop stops once all have failed); agrees with ``simulate_ise`` to rounding.
+    """
+    task = as_task(task)
+    if task.feedforward not in ("velocity", "full", "none"):
+        raise ValueError(f"unknown feedforward {task.feedforward!r}")
+    params = np.atleast_2d(np.asarray(params, dtype=float))
+    n = params.shape[0]
+    dt = task.dt
+    zoh = [impedance_zoh(m, b, k, dt) for m, b, k in params]
+    p00, p01, p10, p11 = (np.array([z[0][i, j] for z in zoh]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    g0, g1 = (np.array([z[1][i] for z in zoh]) for i in range(2))
+    beta = 1.0 - math.exp(-dt / task.ref_time_constant)
+    K1 = np.asarray(task.K1, dtype=float)[:, None]
+    K2 = np.asarray(task.K2, dtype=float)[:, None]
+    sx, sy, sz = (float(v) for v in task.start)
+
+    R0, _, q0 = initial_pose(task)
+    R0cols = [R0[:, i:i + 1] for i in range(3)]
+    target = np.empty((3, n))
+    target[1] = sy
+    target[2] = sz
+
+    q = np.repeat(q0[:, None], n, axis=1)
+    qd = np.zeros((6, n))
+    q_d_prev = q.copy()
+    qd_d_prev = np.zeros((6, n))
+    dx = np.zeros(n)
+    dxd = np.zeros(n)
+    f_r = np.zeros(n)
+    on = np.zeros(n, dtype=bool)
+    ise = np.zeros(n)
+    failed = np.zeros(n, dtype=bool)
+    F = np.zeros((6, n))
+    zeros6 = np.zeros((6, n))
+    g_acc = -GRAVITY
+
+    with np.errstate(all="ignore"):
+        for k in range(task.n_steps):
+            t = k * dt
+            frames = fk_soa(q)
+            x, y, z = frames[6][3]
+            J = _jacobian_soa(frames)
+            xdot = sum(J[i][0] * qd[i] for i in range(6))
+            contact = x > task.x_wall
+            f = np.where(contact, np.maximum(0.0, task.k_env * (x - task.x_wall) + task.b_env * xdot), 0.0)
+            x_ref = min(sx + task.ramp_slope * t, task.x_goal)
+            on = on | contact | (x_ref >= task.x_goal)
+            f_r = f_r + beta * (task.f_desired * on - f_r)
+            err = f_r - f
+            ise = np.where(failed, ise, ise + err * err * dt)
+            dx, dxd = p00 * dx + p01 * dxd + g0 * err, p10 * dx + p11 * dxd + g1 * err
+            target[0] = x_ref + dx
+            q_d = _ik_soa(target, R0cols, q_d_prev, task.ik_iters, task.ik_damping, task.ik_gain)
+            qd_d = (q_d - q_d_prev) / dt
+            if task.feedforward == "none":
+                qdd_r = K1 * (q_d - q) - K2 * qd
+            else:
+                qdd_r = K1 * (q_d - q) + K2 * (qd_d - qd)
+                if task.feedforward == "full":
+                    qdd_r = qdd_r + (qd_d - qd_d_prev) / dt
+            F[0] = f
+            geom = _geometry_soa(frames)
+            tau = _rnea_soa(geom, qd, qdd_r, g_acc, F)
+            bias = _rnea_soa(geom, qd, zeros6, g_acc, F)
+            qdd = _cholesky_solve_soa(_crba_soa(geom), tau - bias)
+            qd_new = qd + dt * qdd
+            q_new = q + dt * qd_new
+            bad = (~np.all(np.isfinite(qd_new), axis=0)) | (np.abs(x - task.x_wall) > 0.3) \
+                | (np.hypot(y - sy, z - sz) > 0.3)
+            failed = failed | bad
+            qd = np.where(failed, qd, qd_new)
+            q = np.where(failed, q, q_new)
+            q_d_prev = np.where(failed, q_d_prev, q_d)
+            qd_d_prev = np.where(failed, qd_d_prev, qd_d)
+            if failed.all():
+                break
+
+    return np.where(failed | ~np.isfinite(ise), np.inf, ise)
+
+
+# ----------------------------------------------------------------------------
 # Command line
 # ----------------------------------------------------------------------------
 
@@ -699,8 +950,9 @@ def _main(argv=None):
                     help="draw particles log-uniformly in [0.1, 1000]^3 instead (seed 0)")
     ap.add_argument("--k-env", type=float, default=500.0)
     ap.add_argument("--feedforward", default="velocity", choices=("velocity", "full", "none"))
-    ap.add_argument("--mode", default="both", choices=("single", "batched", "both"),
-                    help="per-particle loop, batched over particles, or both")
+    ap.add_argument("--mode", default="both", choices=("single", "batched", "soa", "both"),
+                    help="per-particle loop, batched over particles (plain or structure of "
+                         "arrays), or single + batched + soa")
     ap.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = ap.parse_args(argv)
 
@@ -731,12 +983,20 @@ def _main(argv=None):
                    batched_ise=ise_b.tolist())
         print(f"batched:      {el:.3f} s, {work / el:,.0f} particle-steps/s")
         print("  ISE:", " ".join(f"{v:.10g}" for v in ise_b))
+    if args.mode in ("soa", "both"):
+        t0 = time.perf_counter()
+        ise_a = simulate_ise_soa(params, task)
+        el = time.perf_counter() - t0
+        out.update(soa_seconds=el, soa_particle_steps_per_s=work / el, soa_ise=ise_a.tolist())
+        print(f"soa:          {el:.3f} s, {work / el:,.0f} particle-steps/s")
+        print("  ISE:", " ".join(f"{v:.10g}" for v in ise_a))
     if args.mode == "both":
-        fin = np.isfinite(ise_s) & np.isfinite(ise_b)
-        rel = np.max(np.abs(ise_s[fin] - ise_b[fin]) / np.abs(ise_s[fin])) if fin.any() else 0.0
-        same_inf = bool(np.all(np.isfinite(ise_s) == np.isfinite(ise_b)))
-        out.update(max_rel_diff=float(rel), same_failures=same_inf)
-        print(f"  max rel diff single vs batched: {rel:.2e}; same failures: {same_inf}")
+        for name, other in (("batched", ise_b), ("soa", ise_a)):
+            fin = np.isfinite(ise_s) & np.isfinite(other)
+            rel = np.max(np.abs(ise_s[fin] - other[fin]) / np.abs(ise_s[fin])) if fin.any() else 0.0
+            same_inf = bool(np.all(np.isfinite(ise_s) == np.isfinite(other)))
+            out.update({f"max_rel_diff_{name}": float(rel), f"same_failures_{name}": same_inf})
+            print(f"  max rel diff single vs {name}: {rel:.2e}; same failures: {same_inf}")
     if args.json:
         print(json.dumps(out))
     return 0
