@@ -1,0 +1,919 @@
+"""Closed-loop throughput of jaxforce: particle-steps per second, side by side with baselines.
+
+One *particle-step* is one particle (one impedance parameter set (m, b, k)) through one 1 ms
+control + plant step of the paper's task; one *particle* is the whole horizon (2000 steps). The
+same particles (log-uniform draws in the PSO box [0.1, 1000]^3, seed 0, with particle 0 fixed to
+the paper-like (1, 60, 10) so that no swarm fails as a whole) go through
+
+1. ``vmap``: one jitted ``jax.vmap`` of the closed loop over the swarm, ``jaxforce.tune.swarm_ise``
+   (what the PSO evaluates each iteration) -- the product;
+2. ``loop``: a Python loop calling the jitted single-particle ``jaxforce.ise`` per particle
+   (each call blocked on, as a serial search needs the fitness);
+3. ``numpy``: ``benchmarks/numpy_reference.py`` per particle (float64, a Python loop over time);
+4. ``numpy_batched``: the same, vectorised over particles the obvious way (4x4 matrices,
+   einsum, batched ``np.linalg.solve``; float64);
+5. ``numpy_soa``: vectorised over particles for speed (structure of arrays, particle axis last,
+   CRBA, unrolled Cholesky; float64) -- the "careful NumPy" the floor is set against;
+6. ``pinocchio`` (optional): Pinocchio's C++ FK / Jacobian / RNEA / CRBA driven from the same
+   Python loop (float64); skipped cleanly when ``import pinocchio`` fails (it is no dependency:
+   ``--pinocchio-python`` names an interpreter that has it, e.g. a venv with ``pip install pin``);
+
+plus, optionally, ``shard`` (``vmap`` with the swarm sharded over two forced host devices,
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``), a horizon comparison, and one whole
+``jaxforce.tune`` (10 x 15 paper PSO) and the 6-stiffness ``tune_sweep``.
+
+Every measurement runs in a fresh subprocess (a *worker*) so that compile time, x64 mode and
+peak memory of one configuration do not leak into another: float32 workers leave
+``jax_enable_x64`` off, float64 workers switch it on (``jax.config.update``) before anything is
+traced; the output dtype is checked. Compile time (trace + lower + XLA compile) is reported
+apart from the first call and from the steady state, the median of ``--repeats`` timed calls
+after that warm-up call, each ended by ``block_until_ready``. Memory is the worker process's
+resident set: ``peak_rss_mib`` is the whole process peak (VmHWM: imports, compile and run), and
+``run_peak_rss_mib`` the peak during the timed calls only (VmHWM reset through
+``/proc/self/clear_refs`` after compiling; null where the kernel refuses).
+
+Slow baselines are run from the smallest size up and skipped -- not extrapolated -- once the
+next size would take longer than ``--cap`` seconds judging from the rate already measured;
+their repeats are cut to what fits the cap (the number used is recorded).
+
+``--markdown RECORD.json`` prints a record as the Markdown tables of ``benchmarks/RESULTS.md``.
+
+Examples::
+
+    python benchmarks/particles_per_second.py                       # the full record (minutes)
+    python benchmarks/particles_per_second.py --sizes 1 4 --steps 50 --dtypes float32 \\
+        --no-loop --no-tune --extra-horizons --out /tmp/bench       # tiny mode (the test)
+
+Writes ``<out>/<host>-<date>.json`` (``-gpu`` appended with ``--device gpu``) and prints a table.
+Exit status: 0 on success, 1 if a measurement failed, 2 if ``--device gpu`` finds no GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+DT = 1e-3
+PAPER_PARAMS = (1.0, 60.0, 10.0)
+SWEEP_K_ENVS = (250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)  # the reproduce command's sweep
+SHARD_FLAG = "--xla_force_host_platform_device_count=2"
+CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"  # what the jaxforce CLI runs with
+SCHEMA = 1
+
+
+# ============================================================================================
+# shared helpers (no JAX at module level: the NumPy and Pinocchio workers never import it)
+
+def particles(n: int) -> np.ndarray:
+    """Returns (n, 3) impedance parameters: log-uniform in [0.1, 1000]^3 (seed 0), row 0 = (1, 60, 10)."""
+    p = 10.0 ** np.random.default_rng(0).uniform(-1.0, 3.0, size=(n, 3))
+    p[0] = PAPER_PARAMS
+    return p
+
+
+def _proc_status_kib(field: str):
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def peak_rss_mib() -> float:
+    """Returns the peak resident set of this process so far (VmHWM, else ru_maxrss), MiB."""
+    kib = _proc_status_kib("VmHWM")
+    if kib is None:
+        import resource
+        kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return kib / 1024.0
+
+
+def rss_mib():
+    """Returns the current resident set (VmRSS) in MiB, or None off Linux."""
+    kib = _proc_status_kib("VmRSS")
+    return None if kib is None else kib / 1024.0
+
+
+def reset_peak_rss() -> bool:
+    """Resets VmHWM to the current RSS (Linux >= 4.0); returns whether it worked."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def loadavg():
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def _cpu_s() -> float:
+    """Returns the CPU time (user + system, all threads) of this process so far, s."""
+    return time.process_time()
+
+
+def _per_cpu_s(work: float, cpu_s: float):
+    """Returns work per CPU-second, or None when the CPU time is too short to tell."""
+    return work / cpu_s if cpu_s > 0 else None
+
+
+# ============================================================================================
+# JAX workers
+
+def _setup_jax(spec):
+    """Imports jax with the spec's dtype and device; returns (jax, jnp, device)."""
+    import jax
+    jax.config.update("jax_enable_x64", spec["dtype"] == "float64")
+    # Compile times are part of the record: never read them from a persistent cache (the test
+    # suite's conftest points JAX_COMPILATION_CACHE_DIR at one and subprocesses inherit it).
+    jax.config.update("jax_enable_compilation_cache", False)
+    import jax.numpy as jnp
+    platform_ = spec.get("device", "cpu")
+    try:
+        devices = jax.devices(platform_)
+    except RuntimeError as e:
+        raise DeviceMissing(f"--device {platform_}: JAX sees no {platform_} device ({e})") from e
+    jax.config.update("jax_default_device", devices[0])
+    return jax, jnp, devices
+
+
+class DeviceMissing(RuntimeError):
+    pass
+
+
+def _task(spec, **changes):
+    import jaxforce
+    return jaxforce.Task(dt=DT, duration=spec["steps"] * DT, k_env=spec["k_env"], **changes)
+
+
+def _cost(compiled) -> dict:
+    try:
+        ca = compiled.cost_analysis()
+    except Exception as e:  # cost analysis is best effort (not every backend provides it)
+        return {"error": repr(e)}
+    if isinstance(ca, (list, tuple)):
+        ca = ca[0] if ca else {}
+    return {k: float(ca[k]) for k in ("flops", "transcendentals", "bytes accessed") if k in ca}
+
+
+def _device_peak_bytes(device):
+    try:
+        stats = device.memory_stats()
+    except Exception:
+        return None
+    return None if not stats else stats.get("peak_bytes_in_use")
+
+
+def _jax_env(devices) -> dict:
+    import jax
+    import jaxlib
+    d = devices[0]
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "platform": d.platform,
+            "device": str(d), "device_kind": getattr(d, "device_kind", None),
+            "device_count": len(devices)}
+
+
+def worker_info(spec):
+    _, _, devices = _setup_jax(spec)
+    return _jax_env(devices)
+
+
+def worker_vmap(spec):
+    """One swarm size: compile, first call, steady state, memory and XLA cost of ``swarm_ise``."""
+    jax, jnp, devices = _setup_jax(spec)
+    from jaxforce.tune import swarm_ise
+    n, steps = spec["size"], spec["steps"]
+    task = _task(spec)
+    dtype = jnp.dtype(spec["dtype"])
+    positions = jnp.asarray(particles(n), dtype)
+    record = {"dtype": spec["dtype"], "size": n, "steps": steps, "sharded": bool(spec.get("shard"))}
+    if spec.get("shard"):
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+        if len(devices) < 2 or n % len(devices):
+            return dict(record, skipped=f"needs >= 2 devices dividing the swarm (have {len(devices)})")
+        mesh = Mesh(np.asarray(devices), ("swarm",))
+        positions = jax.device_put(positions, NamedSharding(mesh, PartitionSpec("swarm", None)))
+        record["devices"] = len(devices)
+    rss_before = rss_mib()
+    t0 = time.perf_counter()
+    compiled = jax.jit(swarm_ise).lower(positions, task).compile()
+    compile_s = time.perf_counter() - t0
+    peak_after_compile = peak_rss_mib()
+    rss_after_compile = rss_mib()
+    can_reset = reset_peak_rss()
+    t0 = time.perf_counter()
+    out = compiled(positions, task).block_until_ready()
+    first_s = time.perf_counter() - t0
+    if out.dtype != dtype or out.shape != (n,):
+        raise AssertionError(f"swarm_ise returned {out.dtype}{out.shape}, expected {dtype}({n},)")
+    cpu0 = _cpu_s()
+    median_s, times = _median_time(lambda: compiled(positions, task).block_until_ready(),
+                                   spec["repeats"])
+    cpu_s = _cpu_s() - cpu0
+    run_peak = peak_rss_mib()
+    ise = np.asarray(out)
+    record.update(
+        compile_s=compile_s, first_call_s=first_s, median_s=median_s, times_s=times,
+        repeats=len(times), particle_steps_per_s=n * steps / median_s, particles_per_s=n / median_s,
+        cores_busy=cpu_s / sum(times), particle_steps_per_cpu_s=_per_cpu_s(n * steps * len(times), cpu_s),
+        out_dtype=str(out.dtype), n_failed=int(np.sum(~np.isfinite(ise))),
+        ise_particle0=float(ise[0]),
+        rss_before_compile_mib=rss_before, rss_after_compile_mib=rss_after_compile,
+        peak_rss_after_compile_mib=peak_after_compile,
+        run_peak_rss_mib=run_peak if can_reset else None,
+        peak_rss_mib=max(peak_after_compile, run_peak),
+        device_peak_bytes=_device_peak_bytes(devices[0]), loadavg=loadavg(),
+        cost=_cost(compiled) if spec.get("cost", True) else None, env=_jax_env(devices))
+    return record
+
+
+def worker_loop(spec):
+    """Python loop of the jitted single-particle ``jaxforce.ise``, sizes ascending under a time cap."""
+    _, jnp, devices = _setup_jax(spec)
+    import jaxforce
+    task, steps = _task(spec), spec["steps"]
+    dtype = np.dtype(spec["dtype"])
+    rows = [np.asarray(p, dtype) for p in particles(max(spec["sizes"]))]
+    t0 = time.perf_counter()
+    first = jaxforce.ise(rows[0], task).block_until_ready()
+    compile_s = time.perf_counter() - t0
+    if first.dtype != dtype:
+        raise AssertionError(f"ise returned {first.dtype}, expected {dtype}")
+    # A rate to size the repeats with (not reported as a figure).
+    t0 = time.perf_counter()
+    for p in rows[:3]:
+        jaxforce.ise(p, task).block_until_ready()
+    rate = 3 * steps / (time.perf_counter() - t0)
+    results = []
+    for n in sorted(spec["sizes"]):
+        record = {"dtype": spec["dtype"], "size": n, "steps": steps}
+        est = n * steps / rate
+        if est > spec["cap_s"]:
+            results.append(dict(record, skipped=f"~{est:.0f} s per repeat > --cap {spec['cap_s']:g} s"))
+            continue
+        repeats = max(1, min(spec["repeats"], int(spec["cap_s"] // est)))
+
+        def run():
+            for p in rows[:n]:
+                jaxforce.ise(p, task).block_until_ready()
+
+        cpu0 = _cpu_s()
+        median_s, times = _median_time(run, repeats)
+        cpu_s = _cpu_s() - cpu0
+        rate = n * steps / median_s
+        results.append(dict(record, first_call_s=compile_s, median_s=median_s, times_s=times,
+                            repeats=repeats, particle_steps_per_s=rate, particles_per_s=n / median_s,
+                            cores_busy=cpu_s / sum(times),
+                            particle_steps_per_cpu_s=_per_cpu_s(n * steps * repeats, cpu_s),
+                            loadavg=loadavg()))
+    return {"records": results, "first_call_s": compile_s, "peak_rss_mib": peak_rss_mib(),
+            "env": _jax_env(devices)}
+
+
+def _tune_record(fn, repeats):
+    t0 = time.perf_counter()
+    out = fn()
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = fn()
+    second_s = time.perf_counter() - t0
+    median_s, times = _median_time(fn, repeats)
+    return out, {"first_call_s": first_s, "second_call_s": second_s, "median_s": median_s,
+                 "times_s": times, "repeats": repeats}
+
+
+def worker_tune(spec):
+    """One ``tune`` (10 x 15 paper PSO) and the 6-stiffness ``tune_sweep``, first call and steady."""
+    jax, jnp, devices = _setup_jax(spec)
+    import jaxforce
+    task, steps = _task(spec), spec["steps"]
+    n, iters, variant = spec["n_particles"], spec["iters"], spec["variant"]
+    key = jax.random.key(0)
+    evals = n * (iters + 1)  # minimize evaluates the initial swarm and then every iteration
+
+    def tune():
+        r = jaxforce.tune(task, key, n, iters, variant=variant)
+        return jax.block_until_ready(r)
+
+    r, tune_rec = _tune_record(tune, spec["repeats"])
+    tune_rec.update(n_particles=n, iters=iters, variant=variant, steps=steps, k_env=spec["k_env"],
+                    particle_evaluations=evals,
+                    particle_steps_per_s=evals * steps / tune_rec["median_s"],
+                    best_fitness=float(r.fitness), best_params=np.asarray(r.params).tolist(),
+                    fitness_dtype=str(r.fitness.dtype))
+
+    k_envs = jnp.asarray(spec["k_envs"], jnp.result_type(float))
+
+    def sweep():
+        return jax.block_until_ready(jaxforce.tune_sweep(task, k_envs, key, n, iters, variant=variant))
+
+    # tune_sweep as the reproduce command calls it: first and second call (a second call that
+    # costs as much as the first has recompiled).
+    t0 = time.perf_counter()
+    s = sweep()
+    sweep_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sweep()
+    sweep_second = time.perf_counter() - t0
+    # Steady state of the same computation behind one stable outer jit.
+    stable = jax.jit(lambda k, key_: jaxforce.tune_sweep(task, k, key_, n, iters, variant=variant))
+    _, steady = _tune_record(lambda: jax.block_until_ready(stable(k_envs, key)), spec["repeats"])
+    sweep_rec = {"k_envs": list(spec["k_envs"]), "n_particles": n, "iters": iters, "variant": variant,
+                 "steps": steps, "first_call_s": sweep_first, "second_call_s": sweep_second,
+                 "outer_jit_first_call_s": steady["first_call_s"],
+                 "outer_jit_median_s": steady["median_s"], "outer_jit_times_s": steady["times_s"],
+                 "repeats": steady["repeats"],
+                 "particle_steps_per_s": len(spec["k_envs"]) * evals * steps / steady["median_s"],
+                 "best_fitness": np.asarray(s.fitness).tolist(),
+                 "best_params": np.asarray(s.params).tolist()}
+    return {"tune": tune_rec, "sweep": sweep_rec, "peak_rss_mib": peak_rss_mib(), "loadavg": loadavg(),
+            "env": _jax_env(devices)}
+
+
+# ============================================================================================
+# NumPy and Pinocchio workers (float64, no JAX)
+
+def _numpy_reference():
+    sys.path.insert(0, str(HERE))
+    import numpy_reference
+    return numpy_reference
+
+
+def _sizes_under_cap(spec, make_run) -> list[dict]:
+    """Times ``make_run(particles)()`` for each size, ascending, skipping sizes over the time cap.
+
+    Nothing here needs warming up, so the first run counts as a repeat; repeats are cut to what
+    fits in ``cap_s``. A size is skipped when the rate measured so far says it would take longer.
+    """
+    steps, cap = spec["steps"], spec["cap_s"]
+    results, rate = [], None
+    for n in sorted(spec["sizes"]):
+        record = {"dtype": "float64", "size": n, "steps": steps}
+        if rate is not None and n * steps / rate > cap:
+            results.append(dict(record, skipped=f"~{n * steps / rate:.0f} s per repeat > --cap {cap:g} s"))
+            continue
+        run = make_run(particles(n))
+        cpu0 = _cpu_s()
+        t0 = time.perf_counter()
+        ise = np.asarray(run(), dtype=float)
+        times = [time.perf_counter() - t0]
+        repeats = max(1, min(spec["repeats"], int(cap // times[0])))
+        if repeats > 1:
+            times += _median_time(run, repeats - 1)[1]
+        cpu_s = _cpu_s() - cpu0
+        median_s = statistics.median(times)
+        rate = n * steps / median_s
+        results.append(dict(record, median_s=median_s, times_s=times, repeats=len(times),
+                            particle_steps_per_s=rate, particles_per_s=n / median_s,
+                            cores_busy=cpu_s / sum(times),
+                            particle_steps_per_cpu_s=_per_cpu_s(n * steps * len(times), cpu_s),
+                            n_failed=int(np.sum(~np.isfinite(ise))), ise_particle0=float(ise[0]),
+                            loadavg=loadavg()))
+    return results
+
+
+def worker_numpy(spec):
+    """NumPy reference, per particle or batched over particles, sizes ascending under a time cap."""
+    ref = _numpy_reference()
+    task = ref.Task(dt=DT, duration=spec["steps"] * DT, k_env=spec["k_env"])
+    if spec["mode"] == "batched":
+        make_run = lambda p: lambda: ref.simulate_ise_batched(p, task)  # noqa: E731
+    elif spec["mode"] == "soa":
+        make_run = lambda p: lambda: ref.simulate_ise_soa(p, task)  # noqa: E731
+    else:
+        make_run = lambda p: lambda: [ref.simulate_ise(row, task, stop_on_failure=False)  # noqa: E731
+                                      for row in p]
+    return {"records": _sizes_under_cap(spec, make_run), "numpy": np.__version__,
+            "peak_rss_mib": peak_rss_mib()}
+
+
+def _pinocchio_model(pin, ref):
+    """The PUMA 560 of numpy_reference as a Pinocchio model: joint i turns about z_{i-1}."""
+    model = pin.Model()
+    parent, placement = 0, pin.SE3.Identity()
+    for i in range(6):
+        jid = model.addJoint(parent, pin.JointModelRZ(), placement, f"j{i + 1}")
+        # DH link transform Tz(d) Tx(a) Rx(alpha) from the joint frame to DH frame i.
+        ca, sa = math.cos(ref.DH_ALPHA[i]), math.sin(ref.DH_ALPHA[i])
+        rot = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+        link = pin.SE3(rot, np.array([ref.DH_A[i], 0.0, ref.DH_D[i]]))
+        com = link.act(ref.COM[i])
+        inertia = rot @ np.diag(ref.INERTIA_DIAG[i]) @ rot.T
+        model.appendBodyToJoint(jid, pin.Inertia(ref.MASS[i], com, inertia), pin.SE3.Identity())
+        parent, placement = jid, link
+    model.armature = ref.ARMATURE.copy()
+    model.gravity = pin.Motion(np.array([0.0, 0.0, -9.81]), np.zeros(3))
+    return model
+
+
+def _pinocchio_ise(pin, ref, model, data, params, task):
+    """ISE of one particle with Pinocchio's FK, Jacobian, RNEA and CRBA in the same loop."""
+    m, b, kk = (float(v) for v in params)
+    dt, n_steps = task.dt, task.n_steps
+    Phi, Gam = ref.impedance_zoh(m, b, kk, dt)
+    beta = 1.0 - math.exp(-dt / task.ref_time_constant)
+    K1, K2 = np.asarray(task.K1), np.asarray(task.K2)
+    sx, sy, sz = task.start
+    R0, _, q0 = ref.initial_pose(task)
+    lam2 = task.ik_damping ** 2 * np.eye(6)
+    world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    q, qd = q0.copy(), np.zeros(6)
+    q_d_prev, qd_d_prev = q0.copy(), np.zeros(6)
+    s = np.zeros(2)
+    f_r = ise = 0.0
+    on = failed = False
+    zeros6 = np.zeros(6)
+    fext = [pin.Force.Zero() for _ in range(model.njoints)]
+    target = np.array([0.0, sy, sz])
+    for k in range(n_steps):
+        t = k * dt
+        pin.computeJointJacobians(model, data, q)
+        oM6 = data.oMi[6]
+        x, y, z = oM6.translation
+        J = pin.getJointJacobian(model, data, 6, world)
+        xdot = J[0] @ qd
+        f = max(0.0, task.k_env * (x - task.x_wall) + task.b_env * xdot) if x > task.x_wall else 0.0
+        x_ref = min(sx + task.ramp_slope * t, task.x_goal)
+        on = on or (x > task.x_wall) or (x_ref >= task.x_goal)
+        f_r = f_r + beta * (task.f_desired * on - f_r)
+        err = f_r - f
+        ise += err * err * dt
+        s = Phi @ s + Gam * err
+        target[0] = x_ref + s[0]
+        q_d = q_d_prev.copy()
+        for _ in range(task.ik_iters):
+            pin.computeJointJacobians(model, data, q_d)
+            Mi = data.oMi[6]
+            R = Mi.rotation
+            e = np.concatenate([target - Mi.translation,
+                                0.5 * (np.cross(R[:, 0], R0[:, 0]) + np.cross(R[:, 1], R0[:, 1])
+                                       + np.cross(R[:, 2], R0[:, 2]))])
+            Ji = pin.getJointJacobian(model, data, 6, world)
+            q_d = q_d + task.ik_gain * (Ji.T @ np.linalg.solve(Ji @ Ji.T + lam2, e))
+        qd_d = (q_d - q_d_prev) / dt
+        qdd_r = K1 * (q_d - q) + K2 * (qd_d - qd)
+        # The wall pushes the tool with -f along x; Pinocchio's fext is the force ON the joint,
+        # in its local frame, about its origin (the tool point here).
+        fext[6] = pin.Force(oM6.rotation.T @ np.array([-f, 0.0, 0.0]), np.zeros(3))
+        tau = pin.rnea(model, data, q, qd, qdd_r, fext).copy()
+        bias = pin.rnea(model, data, q, qd, zeros6, fext).copy()
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        qdd = np.linalg.solve(M, tau - bias)
+        qd = qd + dt * qdd
+        q = q + dt * qd
+        failed = failed or (not np.all(np.isfinite(qd))) or abs(x - task.x_wall) > 0.3 \
+            or math.hypot(y - sy, z - sz) > 0.3
+        q_d_prev, qd_d_prev = q_d, qd_d
+    return math.inf if (failed or not math.isfinite(ise)) else ise
+
+
+def worker_pinocchio(spec):
+    try:
+        import pinocchio as pin
+    except Exception as e:  # ImportError, or a broken binary install
+        return {"skipped": f"pinocchio not importable ({type(e).__name__}: {e})"}
+    ref = _numpy_reference()
+    steps = spec["steps"]
+    task = ref.Task(dt=DT, duration=steps * DT, k_env=spec["k_env"])
+    if task.feedforward != "velocity":
+        raise NotImplementedError("the Pinocchio baseline implements feedforward='velocity' only")
+    model = _pinocchio_model(pin, ref)
+    data = model.createData()
+    make_run = lambda p: lambda: [_pinocchio_ise(pin, ref, model, data, row, task) for row in p]  # noqa: E731
+    records = _sizes_under_cap(spec, make_run)
+    # Same model and loop as the NumPy reference: particle 0 must agree to rounding.
+    check = ref.simulate_ise(PAPER_PARAMS, task, stop_on_failure=False)
+    measured = next((r["ise_particle0"] for r in records if "ise_particle0" in r), None)
+    rel = None if measured is None or check == 0 else abs(measured - check) / abs(check)
+    return {"records": records, "pinocchio": pin.__version__, "numpy_reference_ise_particle0": check,
+            "rel_diff_particle0_vs_numpy_reference": rel}
+
+
+WORKERS = {"info": worker_info, "vmap": worker_vmap, "loop": worker_loop, "tune": worker_tune,
+           "numpy": worker_numpy, "pinocchio": worker_pinocchio}
+
+
+def _worker_main(spec_json: str) -> int:
+    spec = json.loads(spec_json)
+    try:
+        out = WORKERS[spec["kind"]](spec)
+    except DeviceMissing as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    print("\n" + json.dumps(out))
+    return 0
+
+
+# ============================================================================================
+# driver
+
+def _xla_flags(args) -> str:
+    """Returns the XLA_FLAGS the workers run with: the caller's, plus the CLI's emitter choice."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if args.xla_emitters == "classic" and "xla_cpu_use_fusion_emitters" not in flags:
+        flags = f"{flags} {CLASSIC_EMITTERS}".strip()
+    return flags
+
+
+def _spawn(spec, args, env_extra=None, python=None):
+    """Runs one worker in a fresh process; returns its JSON result (or {"error": ...})."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = _xla_flags(args)
+    for k, v in (env_extra or {}).items():
+        env[k] = f"{env[k]} {v}" if env.get(k) else v
+    cmd = [python or sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
+    label = " ".join(f"{k}={v}" for k, v in spec.items() if k in ("kind", "mode", "dtype", "size",
+                                                                    "steps", "shard"))
+    print(f"[bench] {label} ...", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.worker_timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"worker timed out after {args.worker_timeout} s", "spec": spec}
+    if proc.returncode == 2:
+        return {"device_missing": proc.stderr.strip()}
+    if proc.returncode != 0:
+        return {"error": f"worker exited {proc.returncode}: {proc.stderr.strip()[-2000:]}", "spec": spec}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(f"[bench]   done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    return out
+
+
+def _rate(records, **match):
+    for r in records or []:
+        if all(r.get(k) == v for k, v in match.items()) and "particle_steps_per_s" in r:
+            return r["particle_steps_per_s"]
+    return None
+
+
+def _floors(res, steps):
+    vm = res.get("vmap", [])
+    f32_1000 = _rate(vm, dtype="float32", size=1000)
+    f64_1000 = _rate(vm, dtype="float64", size=1000)
+    loop32 = _rate(res.get("loop", []), dtype="float32", size=1000)
+    np_single = [r for r in res.get("numpy", []) if "particle_steps_per_s" in r]
+    np_single_rate = np_single[-1]["particle_steps_per_s"] if np_single else None
+    np_b = _rate(res.get("numpy_soa", []), size=1000)
+    np_plain = _rate(res.get("numpy_batched", []), size=1000)
+    ratio = lambda a, b: None if a is None or b is None else a / b  # noqa: E731
+    big = [r for r in vm if r.get("dtype") == "float32" and r.get("size") == 10000 and "peak_rss_mib" in r]
+    floors = [
+        ("vmap float32 @1000, particle-steps/s", 500_000.0, f32_1000),
+        ("vmap / Python loop of jitted ise @1000 (float32)", 15.0, ratio(f32_1000, loop32)),
+        ("vmap float32 @1000 / NumPy reference per particle (float64)", 300.0, ratio(f32_1000, np_single_rate)),
+        ("vmap float64 @1000 / NumPy reference per particle (float64)", 300.0, ratio(f64_1000, np_single_rate)),
+        ("vmap float32 @1000 / batched NumPy (structure of arrays) @1000 (float64)", 3.0, ratio(f32_1000, np_b)),
+        ("vmap float64 @1000 / batched NumPy (structure of arrays) @1000 (float64)", 3.0, ratio(f64_1000, np_b)),
+        ("vmap float32 @1000 / plain batched NumPy @1000 (float64)", 3.0, ratio(f32_1000, np_plain)),
+    ]
+    out = [{"name": n, "floor": f, "measured": m, "met": None if m is None else bool(m >= f),
+            "steps": steps} for n, f, m in floors]
+    mib = big[0]["peak_rss_mib"] if big else None
+    out.append({"name": "peak RSS, vmap float32, 10000 particles (MiB)", "floor": 4096.0,
+                "measured": mib, "met": None if mib is None else bool(mib < 4096.0),
+                "steps": steps, "kind": "ceiling"})
+    return out
+
+
+def _fmt_rate(v):
+    return "-" if v is None else f"{v:,.0f}"
+
+
+def _markdown(result) -> str:
+    """Returns the record as the Markdown tables of benchmarks/RESULTS.md."""
+    res, m, cfg = result["results"], result["machine"], result["config"]
+    steps = cfg["steps"]
+    rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
+    out = [f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms, "
+           f"{m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), jax {m['jax']}, "
+           f"XLA_FLAGS `{m.get('xla_flags') or ''}`, load average {m['loadavg_start']} at the start "
+           f"and {m['loadavg_end']} at the end.", "",
+           "Particle-steps per second (wall clock; median of the repeats):", "",
+           "| dtype | particles | compile s | steady s | vmap | particles/s | cores busy | vmap per CPU-s "
+           "| peak RSS MiB | run RSS MiB | loop of jitted ise | vmap, 2 devices | NumPy | NumPy batched "
+           "| NumPy SoA | Pinocchio |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in res.get("vmap", []):
+        if "particle_steps_per_s" not in r:
+            continue
+        d, n = r["dtype"], r["size"]
+        f64 = lambda key: rate(key, size=n)  # noqa: E731
+        cells = [d, f"{n:,}", f"{r['compile_s']:.1f}", f"{r['median_s']:.3f}",
+                 _fmt_rate(r["particle_steps_per_s"]), f"{r['particles_per_s']:,.1f}", f"{r['cores_busy']:.2f}",
+                 _fmt_rate(r.get("particle_steps_per_cpu_s")), f"{r['peak_rss_mib']:.0f}",
+                 "-" if r.get("run_peak_rss_mib") is None else f"{r['run_peak_rss_mib']:.0f}",
+                 _fmt_rate(rate("loop", dtype=d, size=n)), _fmt_rate(rate("shard", dtype=d, size=n)),
+                 *(_fmt_rate(f64(k)) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio"))]
+        out.append("| " + " | ".join(cells) + " |")
+    out += ["", "NumPy and Pinocchio columns are float64 whatever the row's dtype (they have no float32 "
+            "path); `-` = not run or skipped (see the JSON for why)."]
+    hz = [r for r in res.get("horizon", []) if "particle_steps_per_s" in r]
+    if hz:
+        out += ["", "| horizon (steps) | dtype | particles | steady s | particle-steps/s | cores busy "
+                "| per CPU-s |", "|---:|---|---:|---:|---:|---:|---:|"]
+        main = [r for r in res.get("vmap", []) if r.get("dtype") == hz[0]["dtype"]
+                and r.get("size") == hz[0]["size"] and "median_s" in r]
+        for r in sorted(hz + main, key=lambda r: r["steps"]):
+            out.append(f"| {r['steps']} | {r['dtype']} | {r['size']:,} | {r['median_s']:.3f} | "
+                       f"{_fmt_rate(r['particle_steps_per_s'])} | {r['cores_busy']:.2f} | "
+                       f"{_fmt_rate(r.get('particle_steps_per_cpu_s'))} |")
+    tune = res.get("tune") or {}
+    if tune:
+        out += ["", "| dtype | what | first call s | second call s | steady s (median) | particle-steps/s |",
+                "|---|---|---:|---:|---:|---:|"]
+        for d, t in tune.items():
+            if "tune" not in t:
+                out.append(f"| {d} | tune | {t.get('error', t)} | | | |")
+                continue
+            a, s = t["tune"], t["sweep"]
+            out.append(f"| {d} | `tune`, {a['n_particles']} x {a['iters']} {a['variant']} | "
+                       f"{a['first_call_s']:.2f} | {a['second_call_s']:.2f} | {a['median_s']:.3f} | "
+                       f"{_fmt_rate(a['particle_steps_per_s'])} |")
+            out.append(f"| {d} | `tune_sweep`, {len(s['k_envs'])} stiffnesses | {s['first_call_s']:.2f} | "
+                       f"{s['second_call_s']:.2f} | {s['outer_jit_median_s']:.3f} | "
+                       f"{_fmt_rate(s['particle_steps_per_s'])} |")
+    out += ["", "| floor | measured | floor | verdict |", "|---|---:|---:|---|"]
+    for f in result["floors"]:
+        v = f["measured"]
+        verdict = "not measured" if v is None else ("met" if f["met"] else "**missed**")
+        cmp = "<" if f.get("kind") == "ceiling" else ">="
+        out.append(f"| {f['name']} | {'-' if v is None else f'{v:,.1f}'} | {cmp} {f['floor']:,.0f} | {verdict} |")
+    return "\n".join(out) + "\n"
+
+
+def _print_table(result):
+    res = result["results"]
+    print()
+    print(f"jaxforce closed loop, {result['config']['steps']} steps of {DT * 1e3:g} ms, "
+          f"{result['machine']['device']} ({result['machine']['cpu_count']} CPUs), "
+          f"jax {result['machine']['jax']}; particle-steps/s")
+    head = (f"{'dtype':8} {'size':>6} | {'compile s':>9} {'steady s':>9} {'vmap':>11} {'particles/s':>11} "
+            f"{'cores':>5} {'RSS MiB':>8} | {'loop':>9} {'shard':>11} | {'numpy':>7} {'np batch':>9} "
+            f"{'np SoA':>9} {'pinocchio':>9}")
+    print(head)
+    print("-" * len(head))
+    others = {k: res.get(k) or [] for k in ("loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio",
+                                             "shard")}
+    for r in res.get("vmap", []):
+        if "particle_steps_per_s" not in r:
+            continue
+        d, n = r["dtype"], r["size"]
+        np_rates = [_rate(others[k], size=n) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio")]
+        print(f"{d:8} {n:>6} | {r['compile_s']:>9.2f} {r['median_s']:>9.3f} "
+              f"{_fmt_rate(r['particle_steps_per_s']):>11} {r['particles_per_s']:>11,.1f} "
+              f"{r['cores_busy']:>5.2f} {r['peak_rss_mib']:>8.0f} | {_fmt_rate(_rate(others['loop'], dtype=d, size=n)):>9} "
+              f"{_fmt_rate(_rate(others['shard'], dtype=d, size=n)):>11} | "
+              + " ".join(f"{_fmt_rate(v):>{w}}" for v, w in zip(np_rates, (7, 9, 9, 9))))
+    for r in res.get("horizon", []):
+        if "particle_steps_per_s" in r:
+            print(f"horizon {r['steps']} steps, {r['dtype']} x {r['size']}: {r['median_s']:.3f} s, "
+                  f"{_fmt_rate(r['particle_steps_per_s'])} particle-steps/s")
+    for dtype, t in (res.get("tune") or {}).items():
+        if "tune" in t:
+            a, s = t["tune"], t["sweep"]
+            print(f"tune {dtype} ({a['n_particles']} x {a['iters']} {a['variant']}): first call "
+                  f"{a['first_call_s']:.2f} s, steady {a['median_s']:.3f} s | sweep x{len(s['k_envs'])}: "
+                  f"first {s['first_call_s']:.2f} s, second {s['second_call_s']:.2f} s, "
+                  f"steady (outer jit) {s['outer_jit_median_s']:.3f} s")
+        else:
+            print(f"tune {dtype}: {t}")
+    for key in ("vmap", "loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "shard", "horizon"):
+        for r in res.get(key) or []:
+            if isinstance(r, dict) and "skipped" in r:
+                where = f" {r['dtype']} x {r['size']}" if "size" in r else ""
+                print(f"{key}{where}: skipped, {r['skipped']}")
+    print()
+    for f in result["floors"]:
+        m = f["measured"]
+        verdict = "not measured" if m is None else ("met" if f["met"] else "MISSED")
+        cmp = "<" if f.get("kind") == "ceiling" else ">="
+        print(f"  {f['name']}: {'-' if m is None else f'{m:,.1f}'} ({cmp} {f['floor']:,.0f}): {verdict}")
+    for e in _errors(res):
+        print("  ERROR:", e["error"][-600:])
+
+
+def _parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 100, 1000, 10000],
+                    help="swarm sizes (default 1 10 100 1000 10000; 100000 fits in memory too)")
+    ap.add_argument("--steps", type=int, default=2000, help="horizon in 1 ms steps (default 2000)")
+    ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
+    ap.add_argument("--repeats", type=int, default=5, help="timed calls after warm-up (median; default 5)")
+    ap.add_argument("--large-size", type=int, default=10000,
+                    help="sizes >= this use --large-repeats (default 10000)")
+    ap.add_argument("--large-repeats", type=int, default=None,
+                    help="repeats for sizes >= --large-size (default: --repeats)")
+    ap.add_argument("--k-env", type=float, default=500.0, help="wall stiffness, N/m (paper case: 500)")
+    ap.add_argument("--device", default="cpu", choices=["cpu", "gpu"])
+    ap.add_argument("--cap", type=float, default=150.0,
+                    help="seconds per size for the slow baselines (loop, NumPy, Pinocchio; default 150)")
+    ap.add_argument("--loop-max", type=int, default=1000, help="largest size for the Python loop")
+    ap.add_argument("--numpy-max", type=int, default=10, help="largest size for NumPy per particle")
+    ap.add_argument("--numpy-batched-max", type=int, default=1000,
+                    help="largest size for the plain batched NumPy (default 1000)")
+    ap.add_argument("--numpy-soa-max", type=int, default=10000,
+                    help="largest size for the structure-of-arrays batched NumPy (default 10000)")
+    ap.add_argument("--no-loop", action="store_true", help="skip the Python loop of jitted ise")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baselines")
+    ap.add_argument("--no-pinocchio", action="store_true", help="skip the Pinocchio baseline")
+    ap.add_argument("--pinocchio-python", default=None,
+                    help="interpreter with pinocchio (and numpy) for that baseline (default: this one)")
+    ap.add_argument("--no-tune", action="store_true", help="skip timing tune and tune_sweep")
+    ap.add_argument("--tune-variant", default="paper", choices=["paper", "standard"])
+    ap.add_argument("--tune-repeats", type=int, default=3,
+                    help="timed calls of tune and of the sweep after warm-up (default 3)")
+    ap.add_argument("--shard", action="store_true",
+                    help=f"also run vmap with the swarm sharded over 2 host devices ({SHARD_FLAG})")
+    ap.add_argument("--shard-sizes", type=int, nargs="+", default=[100, 1000, 10000])
+    ap.add_argument("--shard-dtypes", nargs="+", default=["float32"], choices=["float32", "float64"])
+    ap.add_argument("--extra-horizons", type=int, nargs="*", default=[500],
+                    help="also time vmap float32 at --horizon-size with these horizons (default 500)")
+    ap.add_argument("--horizon-size", type=int, default=1000)
+    ap.add_argument("--xla-emitters", default="classic", choices=["classic", "default"],
+                    help="XLA CPU emitters: 'classic' adds " + CLASSIC_EMITTERS + " as the jaxforce CLI "
+                         "does (unless XLA_FLAGS already chooses); 'default' leaves XLA's own choice")
+    ap.add_argument("--no-cost", action="store_true", help="skip XLA cost analysis")
+    ap.add_argument("--worker-timeout", type=float, default=3600.0)
+    ap.add_argument("--out", default=str(HERE / "results"), help="directory of the JSON record")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--worker"]:
+        return _worker_main(argv[1])
+    if argv[:1] == ["--markdown"]:  # the tables of RESULTS.md from a record
+        print(_markdown(json.loads(Path(argv[1]).read_text())), end="")
+        return 0
+    args = _parse(argv)
+    started = datetime.datetime.now()
+    common = {"steps": args.steps, "k_env": args.k_env, "device": args.device}
+    if args.device != "cpu":  # fail fast, before minutes of measurements
+        info = _spawn(dict(common, kind="info", dtype="float32"), args)
+        if "device_missing" in info:
+            print(f"error: {info['device_missing']}", file=sys.stderr)
+            return 2
+        if "error" in info:
+            print(f"error: {info['error']}", file=sys.stderr)
+            return 1
+    load_start = loadavg()
+    res: dict = {"vmap": []}
+
+    def repeats_for(n):
+        return args.large_repeats if (args.large_repeats and n >= args.large_size) else args.repeats
+
+    loop_sizes = [] if args.no_loop else [n for n in args.sizes if n <= args.loop_max]
+    if loop_sizes:
+        res["loop"] = []
+    for dtype in args.dtypes:  # each dtype's loop right after its vmap runs: similar machine load
+        for n in args.sizes:
+            res["vmap"].append(_spawn(dict(common, kind="vmap", dtype=dtype, size=n,
+                                           repeats=repeats_for(n), cost=not args.no_cost), args))
+        if loop_sizes:
+            out = _spawn(dict(common, kind="loop", dtype=dtype, sizes=loop_sizes, repeats=args.repeats,
+                              cap_s=args.cap), args)
+            res["loop"] += out.get("records", [out])
+    if not args.no_numpy:
+        for mode, key, cap in (("single", "numpy", args.numpy_max),
+                               ("batched", "numpy_batched", args.numpy_batched_max),
+                               ("soa", "numpy_soa", args.numpy_soa_max)):
+            sizes = [n for n in args.sizes if n <= cap]
+            if sizes:
+                out = _spawn(dict(common, kind="numpy", mode=mode, sizes=sizes, repeats=args.repeats,
+                                  cap_s=args.cap), args)
+                res[key] = out.get("records", [out])
+    if not args.no_pinocchio:
+        sizes = [n for n in args.sizes if n <= args.numpy_max]
+        out = _spawn(dict(common, kind="pinocchio", sizes=sizes, repeats=args.repeats, cap_s=args.cap), args,
+                     python=args.pinocchio_python)
+        res["pinocchio"] = out.get("records", [out])
+        res["pinocchio_info"] = {k: v for k, v in out.items() if k != "records"}
+    if args.extra_horizons:
+        res["horizon"] = [_spawn(dict(common, kind="vmap", dtype="float32", size=args.horizon_size,
+                                      steps=s, repeats=repeats_for(args.horizon_size), cost=False), args)
+                          for s in args.extra_horizons]
+    if args.shard and args.device == "cpu":
+        res["shard"] = [_spawn(dict(common, kind="vmap", dtype=d, size=n, repeats=repeats_for(n),
+                                    shard=True, cost=False), args, {"XLA_FLAGS": SHARD_FLAG})
+                        for d in args.shard_dtypes for n in args.shard_sizes]
+    if not args.no_tune:
+        res["tune"] = {d: _spawn(dict(common, kind="tune", dtype=d, n_particles=10, iters=15,
+                                      variant=args.tune_variant, k_envs=list(SWEEP_K_ENVS),
+                                      repeats=args.tune_repeats), args)
+                       for d in args.dtypes}
+
+    info = _first_env(res) or _spawn(dict(common, kind="info", dtype="float32"), args)
+    host = socket.gethostname()
+    result = {
+        "schema": SCHEMA,
+        "host": host,
+        "date": started.isoformat(timespec="seconds"),
+        "wall_s": (datetime.datetime.now() - started).total_seconds(),
+        "command": " ".join(["python", "benchmarks/particles_per_second.py"] + list(argv)),
+        "machine": {
+            "cpu_count": os.cpu_count(), "cpu_model": _cpu_model(), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "mem_total_mib": _mem_total_mib(), "loadavg_start": load_start, "loadavg_end": loadavg(),
+            "xla_flags": _xla_flags(args),
+            **info,
+        },
+        "config": {"sizes": args.sizes, "steps": args.steps, "dtypes": args.dtypes, "dt": DT,
+                   "k_env": args.k_env, "repeats": args.repeats, "large_size": args.large_size,
+                   "large_repeats": args.large_repeats, "cap_s": args.cap, "device": args.device,
+                   "xla_emitters": args.xla_emitters, "tune_variant": args.tune_variant,
+                   "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)"},
+        "results": res,
+    }
+    result["floors"] = _floors(res, args.steps)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    suffix = "-gpu" if args.device == "gpu" else ""
+    path = out_dir / f"{host}-{started.date().isoformat()}{suffix}.json"
+    path.write_text(json.dumps(result, indent=1, default=_json_default) + "\n")
+    _print_table(result)
+    print(f"\nwrote {path}")
+    return 1 if _errors(res) else 0
+
+
+def _first_env(tree):
+    """Returns the first JAX environment record (jax version, device) a worker reported."""
+    if isinstance(tree, dict):
+        if isinstance(tree.get("env"), dict):
+            return tree["env"]
+        tree = list(tree.values())
+    if isinstance(tree, list):
+        for v in tree:
+            env = _first_env(v)
+            if env:
+                return env
+    return None
+
+
+def _errors(tree) -> list:
+    """Returns every worker error record found in the results tree."""
+    if isinstance(tree, dict):
+        return [tree] if "error" in tree else [e for v in tree.values() for e in _errors(v)]
+    if isinstance(tree, list):
+        return [e for v in tree for e in _errors(v)]
+    return []
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _cpu_model():
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def _mem_total_mib():
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())
