@@ -4,16 +4,16 @@ Reproduces "PSO based Adaptive Force Controller for 6 DOF Robot Manipulators" (T
 Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX configuration.
 """
 
-from jaxforce import pso, refine
+from jaxforce import integrators, loop, pso, refine
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
 from jaxforce.robot import Robot, puma560, with_payload
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
-from jaxforce.task import Task
+from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
 from jaxforce.tune import TuneResult, tune, tune_sweep
 
 __all__ = [
-    "Robot", "Task", "Trajectory", "TuneResult", "metrics", "tune", "tune_sweep", "coriolis_torque", "fk", "fk_links", "forward_dynamics",
+    "Adapter", "Robot", "Sensor", "Switch", "Task", "Wall", "integrators", "loop", "Trajectory", "TuneResult", "metrics", "tune", "tune_sweep", "coriolis_torque", "fk", "fk_links", "forward_dynamics",
     "gravity_torque", "ik", "ise", "jacobian", "mass_matrix", "pose_error", "pso", "puma560",
     "refine", "rnea", "simulate", "with_payload",
 ]

@@ -3,7 +3,8 @@
 Force reference through ``Gr(s) = 1/(c s + 1)`` (eq. 17, 24), linear spring wall (eq. 18),
 impedance filter ``m Δẍ + b Δẋ + k Δx = f_r − f`` (eq. 16) discretised by exact zero-order hold,
 and the computed-torque joint acceleration of eq. (13)–(15). All functions are for one particle
-and one time step; the closed loop in ``simulate`` composes them.
+and one time step; the closed loop in ``loop`` composes them. x is the tool's coordinate along
+the wall normal (``task``).
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ def contact_force(x: jax.Array, xd: jax.Array, k_env: jax.Array, b_env: jax.Arra
     """Returns the wall's normal force on the tool (N, ≥ 0), eq. (18) made unilateral.
 
     ``f = max(0, k_env (x − x_wall) + b_env ẋ)`` while x > x_wall, else 0: the wall pushes, never
-    pulls. It acts along −x on the tool; the tool exerts +f on the wall.
+    pulls. x is the coordinate along the wall normal n; the force acts along −n on the tool and
+    the tool exerts +f n on the wall.
     """
     return jnp.where(x > x_wall, jnp.maximum(0.0, k_env * (x - x_wall) + b_env * xd), 0.0)
 
@@ -62,7 +64,7 @@ def joint_acceleration_ref(q: Sequence, qd: Sequence, q_des: Sequence, qd_des: S
     "velocity": K2 (q̇_d − q̇) + K1 (q_d − q); "full": adds q̈_d; "none": K1 (q_d − q) − K2 q̇.
     """
     out = []
-    for i in range(6):
+    for i in range(len(q)):
         e = q_des[i] - q[i]
         if feedforward == "none":
             out.append(K1[i] * e - K2[i] * qd[i])

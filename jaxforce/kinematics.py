@@ -35,7 +35,12 @@ def link_frames(robot: Robot, q: jax.Array) -> list[Frame]:
     return frames
 
 
-def jacobian_from_frames(frames: list[Frame]) -> list[list[A.Scalar]]:
+def tool_frame(robot: Robot, frames: list[Frame]) -> Frame:
+    """Returns the tool frame (frame 6; the PUMA's tool transform is the identity)."""
+    return frames[6]
+
+
+def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
     """Returns the 6x6 geometric Jacobian [v; ω] of the frame-6 origin as nested rows."""
     p_tool = frames[6][1]
     cols = []
@@ -65,13 +70,13 @@ def dls_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> l
 
 
 def ik_rp(robot: Robot, R_t: A.Mat3, p_t: A.Vec3, q_init, iters: int,
-          damping: A.Scalar, gain: A.Scalar) -> list[A.Scalar]:
+          damping: A.Scalar, gain: A.Scalar, q_posture=None, posture_gain=0.0) -> list[A.Scalar]:
     """Returns q (6 scalars) after ``iters`` damped least-squares steps towards (R_t, p_t) (eq. 5–8)."""
 
     def body(q):
         frames = link_frames(robot, q)
         R, p = frames[6]
-        dq = dls_step(jacobian_from_frames(frames), pose_error_rp(R, p, R_t, p_t), damping)
+        dq = dls_step(jacobian_from_frames(robot, frames), pose_error_rp(R, p, R_t, p_t), damping)
         return [qi + gain * dqi for qi, dqi in zip(q, dq)]
 
     if iters <= 4:
@@ -114,7 +119,7 @@ def jacobian(robot: Robot, q: jax.Array) -> jax.Array:
     Same convention as Robotics Toolbox's ``jacob0``: column i is [z_{i−1} × (p_6 − p_{i−1}); z_{i−1}].
     """
     q = check_array(q, "q", (6,))
-    J = jacobian_from_frames(link_frames(robot, q))
+    J = jacobian_from_frames(robot, link_frames(robot, q))
     return jnp.stack([jnp.stack([jnp.asarray(v, q.dtype) for v in row]) for row in J])
 
 

@@ -41,6 +41,33 @@ class Robot(NamedTuple):
     base_height: np.ndarray  # () height of the shoulder frame above the world origin, m
     gravity: np.ndarray  # (3,) gravitational acceleration in the base frame, m/s^2
 
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.a)
+
+    @property
+    def name(self) -> str:
+        """The preset's name."""
+        return "puma560"
+
+    @property
+    def base(self) -> np.ndarray:
+        """(4, 4) base transform: the shoulder frame lifted by ``base_height``."""
+        T = np.eye(4)
+        T[2, 3] = float(self.base_height)
+        return T
+
+    @property
+    def tool(self) -> np.ndarray:
+        """(4, 4) tool transform (identity: the tool point is the wrist centre)."""
+        return np.eye(4)
+
+    @property
+    def q_nominal(self) -> np.ndarray:
+        """(6,) the toolbox's nominal pose qn."""
+        return np.array([0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0])
+
 
 def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = False) -> Robot:
     """Returns the PUMA 560 model of DESIGN.md §1 (Corke's parameters, base at the shoulder).

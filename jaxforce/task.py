@@ -1,9 +1,23 @@
-"""The force-control task: an immutable, validated configuration with the paper's numbers.
+"""The force-control task: an immutable, validated configuration and its optional sub-configs.
 
-``Task`` is a pytree: numeric fields are leaves (changing k_env, x_wall, f_desired ... does not
-recompile, and they can be vmapped), while fields that set shapes or code paths (dt, duration,
-feedforward, integrator, ik_iters) are static. Defaults are the paper's case (section III) read
-as in DESIGN.md §2.
+``Task`` and its sub-configs (``Wall``, ``Sensor``, ``Switch``, ``Adapter``) are pytrees. Numeric
+fields are leaves (changing k_env, the wall, f_desired ... does not recompile, and they can be
+vmapped); fields that set shapes or code paths are marked ``static`` on the field itself
+(``dataclasses.field(metadata={"static": True})``). An optional feature is a sub-config that is
+``None`` when off, so a disabled feature costs nothing in the loop.
+
+The wall is a plane with unit normal n (pointing into the wall) at offset ``x_wall``: the points p
+with n·p = x_wall. Throughout, "x" is the coordinate along n (x = n·p): the approach ramp
+x_r(t), the commanded x_c, the goal ``x_goal`` and the wall offset are all measured along n, and
+the tool's tangential position (its start point's) and orientation are held. For the paper's
+wall, n = +x and x is the base-frame x.
+
+The flat names of the paper's parameters work on construction, on reading and in ``replace``:
+``Task(k_env=1000.0)``, ``task.x_wall``, ``task.replace(k_env=k, switch_time=1.0)``.
+
+Defaults: the paper's case (section III; ``docs/model.md``) for the PUMA 560, and for the other
+presets a reachable start point, a wall in front of it and joint gains listed in
+``ROBOT_DEFAULTS``.
 """
 
 from __future__ import annotations
@@ -18,74 +32,230 @@ import numpy as np
 from jaxforce._checks import is_concrete
 from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
+from jaxforce.integrators import INTEGRATORS
 from jaxforce.robot import Robot, puma560
 
-INTEGRATORS = ("euler", "rk4")
-STATIC_FIELDS = ("dt", "duration", "feedforward", "integrator", "ik_iters", "sensor_delay")
+
+def static(default: Any) -> Any:
+    """Returns a dataclass field marked static: part of the compiled structure, not a leaf."""
+    return dataclasses.field(default=default, metadata={"static": True})
 
 
+def _pytree(cls):
+    """Registers a frozen dataclass as a pytree with its ``static`` fields as auxiliary data.
+
+    Unflattening skips ``__init__`` (and so validation): leaves may be tracers or placeholders.
+    """
+    fields = dataclasses.fields(cls)
+    data = tuple(f.name for f in fields if not f.metadata.get("static"))
+    meta = tuple(f.name for f in fields if f.metadata.get("static"))
+
+    def flatten(x):
+        return [getattr(x, n) for n in data], tuple(getattr(x, n) for n in meta)
+
+    def unflatten(aux, children):
+        x = object.__new__(cls)
+        for n, v in zip(data + meta, tuple(children) + tuple(aux)):
+            object.__setattr__(x, n, v)
+        return x
+
+    jax.tree_util.register_pytree_node(cls, flatten, unflatten)
+    return cls
+
+
+def _fail(name: str, allowed: str, value: Any) -> None:
+    raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
+
+
+def _check_number(name: str, v: Any, low: Optional[float], strict: bool, allowed: str) -> None:
+    """Checks a concrete scalar: finite and above ``low`` (``strict``: > low, else >=)."""
+    if v is None or not is_concrete(v):
+        return
+    if np.shape(v) != ():
+        _fail(name, allowed, v)
+    x = float(v)
+    if not math.isfinite(x) or (low is not None and (x <= low if strict else x < low)):
+        _fail(name, allowed, v)
+
+
+def _as_floats(v: Any) -> Any:
+    return np.asarray(v, dtype=float) if is_concrete(v) and v is not None else v
+
+
+@_pytree
 @dataclasses.dataclass(frozen=True, eq=False)
+class Wall:
+    """The compliant wall, eq. (18): a plane n·p = offset; force k_env·depth (+ b_env·speed) along −n."""
+
+    normal: Any = (1.0, 0.0, 0.0)  # (3,) unit normal pointing into the wall (the approach direction)
+    offset: Any = 0.6  # () n·p of the plane's points, m ("x_wall")
+    k_env: Any = 500.0  # () stiffness, N/m
+    b_env: Any = 0.0  # () damping while in contact, N s/m
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "normal", _as_floats(self.normal))
+        n = self.normal
+        if is_concrete(n):
+            if np.shape(n) != (3,) or not np.all(np.isfinite(n)) or abs(np.linalg.norm(n) - 1.0) > 1e-6:
+                _fail("wall_normal", "3 finite numbers of unit length", n)
+        _check_number("x_wall", self.offset, None, False, "a finite number (m)")
+        _check_number("k_env", self.k_env, 0.0, False, "a finite number >= 0 (N/m)")
+        _check_number("b_env", self.b_env, 0.0, False, "a finite number >= 0 (N s/m)")
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class Sensor:
+    """The force sensor the controller reads: Gaussian noise and a delay (the plant sees the truth)."""
+
+    noise_std: Any = 0.0  # () noise standard deviation, N
+    noise_key: Any = None  # a jax.random.key (required when noise_std > 0); one draw for every particle
+    delay: int = static(0)  # delay in control steps, [0, 100]
+
+    def __post_init__(self) -> None:
+        _check_number("force_noise_std", self.noise_std, 0.0, False, "a finite number >= 0 (N)")
+        if is_concrete(self.noise_std) and self.noise_key is None and float(self.noise_std) > 0:
+            _fail("noise_key", "a jax.random.key when force_noise_std > 0", None)
+        d = self.delay
+        if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d <= 100:
+            _fail("sensor_delay", "an integer number of steps in [0, 100]", d)
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class Switch:
+    """A mid-task change of material: from ``time`` on the wall has k_env_after / x_wall_after."""
+
+    time: Any = float("inf")  # () switch time, s (inf: never)
+    k_env_after: Any = None  # () stiffness after, N/m (None: unchanged)
+    x_wall_after: Any = None  # () wall offset after, m (None: unchanged)
+
+    def __post_init__(self) -> None:
+        st = self.time
+        if is_concrete(st) and (np.shape(st) != () or np.isnan(st) or st < 0):
+            _fail("switch_time", "a number >= 0 (s) or inf (no switch)", st)
+        _check_number("k_env_after", self.k_env_after, 0.0, False, "None or a finite number >= 0 (N/m)")
+        _check_number("x_wall_after", self.x_wall_after, None, False, "None or a finite number (m)")
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class Adapter:
+    """Online re-tuning: an RLS estimate of k_env picks gains from a schedule when it drifts."""
+
+    schedule: Any = None  # an adapt.GainSchedule
+    forgetting: Any = 0.95  # () RLS forgetting factor; memory ~20 steps (0.995 took > 0.9 s to follow 500 -> 2000 N/m)
+    retune_ratio: Any = 1.1  # () re-tune when k̂ drifts by more than this factor
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.schedule, GainSchedule):
+            _fail("schedule", "None or an adapt.GainSchedule", type(self.schedule).__name__)
+        lam = self.forgetting
+        if is_concrete(lam) and (np.shape(lam) != () or not 0 < float(lam) <= 1):
+            _fail("rls_forgetting", "a number in (0, 1]", lam)
+        _check_number("retune_ratio", self.retune_ratio, 1.0, False, "a finite number >= 1")
+
+
+# Flat names of sub-config fields: flat name -> (sub-config field, its field).
+FLAT = {
+    "k_env": ("wall", "k_env"), "b_env": ("wall", "b_env"), "x_wall": ("wall", "offset"),
+    "wall_normal": ("wall", "normal"),
+    "force_noise_std": ("sensor", "noise_std"), "noise_key": ("sensor", "noise_key"),
+    "sensor_delay": ("sensor", "delay"),
+    "switch_time": ("switch", "time"), "k_env_after": ("switch", "k_env_after"),
+    "x_wall_after": ("switch", "x_wall_after"),
+    "schedule": ("adapter", "schedule"), "rls_forgetting": ("adapter", "forgetting"),
+    "retune_ratio": ("adapter", "retune_ratio"),
+}
+_SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adapter}
+
+# Per-robot defaults (by ``Robot.name``): start point (m, base frame), wall (unit normal, offset
+# n·p in m), ramp goal (m along n) and the joint gains K1 (1/s²), K2 (1/s) of eq. (13)–(15).
+# The PUMA's are the paper's. For UR5 and Panda the start point lies 0.1 m in front of a wall
+# at a comfortable reach with the arm at its nominal configuration's orientation, and every
+# joint gets the same critically damped gains (ω = 20 rad/s): with the paper's lightly damped
+# wrist gains a tool point off the wrist centre swings by millimetres.
+ROBOT_DEFAULTS = {
+    "puma560": dict(start=(0.5, -0.1501, 0.0), wall_normal=(1.0, 0.0, 0.0), x_wall=0.6, x_goal=0.6,
+                    K1=(1000.0, 100.0, 100.0, 10.0, 10.0, 10.0), K2=(50.0, 20.0, 20.0, 1.0, 1.0, 1.0)),
+}
+
+
+def robot_defaults(robot: Robot) -> dict:
+    """Returns the default start, wall, goal and joint gains of ``Task(robot=robot)`` (see ``ROBOT_DEFAULTS``)."""
+    try:
+        return ROBOT_DEFAULTS[robot.name]
+    except KeyError:
+        raise ValueError(f"Task.robot: no default start point, wall and gains for robot {robot.name!r}; "
+                         f"give start, x_wall, wall_normal, x_goal, K1 and K2 "
+                         f"(known robots: {sorted(ROBOT_DEFAULTS)})") from None
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False, init=False)
 class Task:
-    """Every number of the paper's experiment (SI units); see DESIGN.md §2.
+    """Every number of the experiment (SI units); see ``docs/model.md``.
 
     Attributes:
-      dt: control and integration step (s). duration: horizon T (s).
-      k_env, b_env: wall stiffness (N/m) and damping (N s/m, only in contact). x_wall: wall plane x (m).
-      start: tool start point (m, base frame); the orientation is that of fk(qn).
-      ramp_slope: approach speed of the x reference (m/s). x_goal: where the ramp saturates (m).
+      dt: control and integration step (s, static). duration: horizon T (s, static).
+      wall: the ``Wall`` (normal n, offset x_wall, k_env, b_env).
+      start: tool start point (m, base frame); the orientation is that of fk(robot.q_nominal).
+      ramp_slope: approach speed of the reference along n (m/s). x_goal: where the ramp stops (m along n).
       f_desired: desired contact force f_d (N). ref_time_constant: c of Gr(s) = 1/(c s + 1) (s).
-      K1, K2: joint position / velocity gains of eq. (13)–(15).
-      feedforward: "velocity" (default), "full" or "none" (see ``control.joint_acceleration_ref``).
-      ik_iters, ik_damping, ik_gain: damped least-squares IK per control step (eq. 5–8).
-      integrator: "euler" (semi-implicit, default) or "rk4".
+      K1, K2: joint position / velocity gains of eq. (13)–(15), one per joint.
+      feedforward: "velocity" (default), "full" or "none" (static; ``control.joint_acceleration_ref``).
+      ik_iters (static), ik_damping, ik_gain: damped least-squares IK per control step (eq. 5–8).
+      posture_gain: null-space pull towards the start configuration of a redundant arm (1/step).
+      integrator: "euler" (semi-implicit, default) or "rk4" (static).
       robot: the controller's model. plant: the simulated arm (None = same as ``robot``).
-
-    Beyond the paper (all off by default):
-      switch_time, k_env_after, x_wall_after: at t >= switch_time the wall becomes
-        (k_env_after, x_wall_after) (None = unchanged) — a soft-to-hard material change.
-      force_noise_std, noise_key: Gaussian force-sensor noise (N) drawn from ``noise_key``
-        (a ``jax.random.key``, required when the noise is on); the same draw for every particle.
-      sensor_delay: force-sensor delay in control steps (static).
-      schedule: an ``adapt.GainSchedule``; when set, an RLS estimate of k_env (forgetting
-        ``rls_forgetting``) switches the impedance gains to the schedule's nearest entry whenever
-        it drifts by more than the factor ``retune_ratio`` from the stiffness of the current gains.
+      sensor, switch, adapter: optional ``Sensor``, ``Switch``, ``Adapter`` (None = off).
     The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
     """
 
-    dt: float = 1e-3
-    duration: float = 2.0
-    k_env: Any = 500.0
-    b_env: Any = 0.0
-    x_wall: Any = 0.6
-    start: Any = (0.5, -0.1501, 0.0)
+    dt: float = static(1e-3)
+    duration: float = static(2.0)
+    wall: Wall = Wall()
+    start: Any = None
     ramp_slope: Any = 0.8
-    x_goal: Any = 0.6
+    x_goal: Any = None
     f_desired: Any = 30.0
     ref_time_constant: Any = 0.2
-    K1: Any = (1000.0, 100.0, 100.0, 10.0, 10.0, 10.0)
-    K2: Any = (50.0, 20.0, 20.0, 1.0, 1.0, 1.0)
-    feedforward: str = "velocity"
-    ik_iters: int = 1
+    K1: Any = None
+    K2: Any = None
+    feedforward: str = static("velocity")
+    ik_iters: int = static(1)
     ik_damping: Any = 1e-3
     ik_gain: Any = 1.0
-    integrator: str = "euler"
-    robot: Robot = dataclasses.field(default_factory=puma560)
+    posture_gain: Any = 0.1
+    integrator: str = static("euler")
+    robot: Robot = None  # type: ignore[assignment]
     plant: Optional[Robot] = None
-    switch_time: Any = float("inf")
-    k_env_after: Any = None
-    x_wall_after: Any = None
-    force_noise_std: Any = 0.0
-    noise_key: Any = None
-    sensor_delay: int = 0
-    schedule: Any = None
-    rls_forgetting: Any = 0.95  # memory ~20 steps: 0.995 took > 0.9 s to follow 500 -> 2000 N/m
-    retune_ratio: Any = 1.1
+    sensor: Optional[Sensor] = None
+    switch: Optional[Switch] = None
+    adapter: Optional[Adapter] = None
 
-    def __post_init__(self) -> None:
+    def __init__(self, **kwargs: Any) -> None:
+        names = {f.name for f in dataclasses.fields(Task)}
+        unknown = set(kwargs) - names - set(FLAT)
+        if unknown:
+            raise TypeError(f"Task got unknown fields {sorted(unknown)}")
+        robot = kwargs.get("robot")
+        robot = puma560() if robot is None else robot
+        if not isinstance(robot, Robot):
+            _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
+        defaults = robot_defaults(robot)
+        values = {f.name: f.default for f in dataclasses.fields(Task)}
+        values.update(robot=robot, start=defaults["start"], x_goal=defaults["x_goal"],
+                      K1=defaults["K1"], K2=defaults["K2"],
+                      wall=Wall(normal=defaults["wall_normal"], offset=defaults["x_wall"]))
+        _set_all(values, kwargs)
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+        self._post()
+
+    def _post(self) -> None:
         for name in ("start", "K1", "K2"):
-            value = getattr(self, name)
-            if is_concrete(value):
-                object.__setattr__(self, name, np.asarray(value, dtype=float))
+            object.__setattr__(self, name, _as_floats(getattr(self, name)))
         _validate(self)
 
     @property
@@ -93,13 +263,65 @@ class Task:
         """Number of control steps, round(duration / dt)."""
         return int(round(self.duration / self.dt))
 
+    # Flat read access to the sub-configs (their "off" values when a sub-config is None).
+    k_env = property(lambda self: self.wall.k_env, doc="Wall stiffness, N/m.")
+    b_env = property(lambda self: self.wall.b_env, doc="Wall damping in contact, N s/m.")
+    x_wall = property(lambda self: self.wall.offset, doc="Wall offset n·p along its normal, m.")
+    wall_normal = property(lambda self: self.wall.normal, doc="Wall unit normal (3,).")
+    force_noise_std = property(lambda self: self.sensor.noise_std if self.sensor else 0.0)
+    noise_key = property(lambda self: self.sensor.noise_key if self.sensor else None)
+    sensor_delay = property(lambda self: self.sensor.delay if self.sensor else 0)
+    switch_time = property(lambda self: self.switch.time if self.switch else float("inf"))
+    k_env_after = property(lambda self: self.switch.k_env_after if self.switch else None)
+    x_wall_after = property(lambda self: self.switch.x_wall_after if self.switch else None)
+    schedule = property(lambda self: self.adapter.schedule if self.adapter else None)
+    rls_forgetting = property(lambda self: self.adapter.forgetting if self.adapter else Adapter.forgetting)
+    retune_ratio = property(lambda self: self.adapter.retune_ratio if self.adapter else Adapter.retune_ratio)
+
     def replace(self, **changes: Any) -> "Task":
-        """Returns a copy with ``changes`` applied (validated; traced values are allowed)."""
-        return dataclasses.replace(self, **changes)
+        """Returns a copy with ``changes`` (fields or flat names) applied; validated, tracers allowed."""
+        names = {f.name for f in dataclasses.fields(Task)}
+        unknown = set(changes) - names - set(FLAT)
+        if unknown:
+            raise TypeError(f"Task.replace got unknown fields {sorted(unknown)}")
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(Task)}
+        _set_all(values, changes)
+        new = object.__new__(Task)
+        for name, value in values.items():
+            object.__setattr__(new, name, value)
+        new._post()
+        return new
 
 
-def _fail(name: str, allowed: str, value: Any) -> None:
-    raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
+def _set_all(values: dict, changes: dict) -> None:
+    """Applies field and flat-name changes to ``values`` (a dict of Task fields), building sub-configs.
+
+    A flat name creates its sub-config when that is off, unless the values given leave the
+    feature off: a switch with nothing to change, a sensor without noise or delay. The adapter
+    needs a schedule; ``schedule=None`` turns it off.
+    """
+    flat: dict[str, dict] = {}
+    for name, value in changes.items():
+        if name in FLAT:
+            sub, field = FLAT[name]
+            flat.setdefault(sub, {})[field] = value
+        else:
+            values[name] = value
+    for sub, fields in flat.items():
+        current, cls = values[sub], _SUBCONFIGS[sub]
+        if sub == "adapter" and fields.get("schedule", 0) is None:
+            values[sub] = None
+            continue
+        if current is not None:
+            values[sub] = dataclasses.replace(current, **fields)
+            continue
+        candidate = cls(**fields) if sub != "adapter" or "schedule" in fields else None
+        if sub == "adapter" and candidate is None:
+            _fail("rls_forgetting" if "forgetting" in fields else "retune_ratio",
+                  "given together with a schedule (the adapter is off without one)", None)
+        off = (sub == "switch" and candidate.k_env_after is None and candidate.x_wall_after is None) or \
+              (sub == "sensor" and candidate.noise_key is None and candidate.delay == 0)
+        values[sub] = None if off else candidate
 
 
 def _validate(task: Task) -> None:
@@ -112,92 +334,69 @@ def _validate(task: Task) -> None:
     if task.feedforward not in FEEDFORWARDS:
         _fail("feedforward", f"one of {FEEDFORWARDS}", task.feedforward)
     if task.integrator not in INTEGRATORS:
-        _fail("integrator", f"one of {INTEGRATORS}", task.integrator)
+        _fail("integrator", f"one of {tuple(INTEGRATORS)}", task.integrator)
     if not isinstance(task.ik_iters, int) or isinstance(task.ik_iters, bool) or task.ik_iters < 1:
         _fail("ik_iters", "an integer >= 1", task.ik_iters)
     if not isinstance(task.robot, Robot):
         _fail("robot", "a Robot (e.g. puma560())", type(task.robot).__name__)
-    if task.plant is not None and not isinstance(task.plant, Robot):
-        _fail("plant", "None or a Robot", type(task.plant).__name__)
-    if not isinstance(task.sensor_delay, int) or isinstance(task.sensor_delay, bool) or not 0 <= task.sensor_delay <= 100:
-        _fail("sensor_delay", "an integer number of steps in [0, 100]", task.sensor_delay)
-    ranges = {
-        "k_env": (0.0, False, "a finite number >= 0 (N/m)"),
-        "b_env": (0.0, False, "a finite number >= 0 (N s/m)"),
-        "x_wall": (None, None, "a finite number (m)"),
+    if task.plant is not None and (not isinstance(task.plant, Robot) or task.plant.n != task.robot.n):
+        _fail("plant", f"None or a Robot with {task.robot.n} joints like Task.robot", type(task.plant).__name__)
+    for name, cls in _SUBCONFIGS.items():
+        sub = getattr(task, name)
+        if (name == "wall" and not isinstance(sub, Wall)) or (sub is not None and not isinstance(sub, cls)):
+            _fail(name, f"{'a' if name == 'wall' else 'None or a'} {cls.__name__}", type(sub).__name__)
+    numbers = {
         "ramp_slope": (0.0, True, "a finite number > 0 (m/s)"),
-        "x_goal": (None, None, "a finite number (m)"),
+        "x_goal": (None, False, "a finite number (m along the wall normal)"),
         "f_desired": (0.0, False, "a finite number >= 0 (N)"),
         "ref_time_constant": (0.0, True, "a finite number > 0 (s)"),
         "ik_damping": (0.0, False, "a finite number >= 0"),
         "ik_gain": (0.0, True, "a finite number > 0"),
-        "force_noise_std": (0.0, False, "a finite number >= 0 (N)"),
-        "k_env_after": (0.0, False, "None or a finite number >= 0 (N/m)"),
-        "x_wall_after": (None, None, "None or a finite number (m)"),
-        "retune_ratio": (1.0, False, "a finite number >= 1"),
+        "posture_gain": (0.0, False, "a finite number >= 0"),
     }
-    for name, (low, strict, allowed) in ranges.items():
-        v = getattr(task, name)
-        if v is None and name.endswith("_after"):
-            continue
-        if not is_concrete(v):
-            continue
-        arr = np.asarray(v, dtype=float)
-        if arr.shape != () or not np.isfinite(arr):
-            _fail(name, allowed, v)
-        if low is not None and (arr <= low if strict else arr < low):
-            _fail(name, allowed, v)
-    st = task.switch_time
-    if is_concrete(st) and (np.shape(st) != () or np.isnan(st) or st < 0):
-        _fail("switch_time", "a number >= 0 (s) or inf (no switch)", st)
-    lam = task.rls_forgetting
-    if is_concrete(lam) and (np.shape(lam) != () or not 0 < float(lam) <= 1):
-        _fail("rls_forgetting", "a number in (0, 1]", lam)
-    if is_concrete(task.force_noise_std) and task.noise_key is None and float(task.force_noise_std) > 0:
-        _fail("noise_key", "a jax.random.key when force_noise_std > 0", None)
-    if task.schedule is not None:
-        if not isinstance(task.schedule, GainSchedule):
-            _fail("schedule", "None or an adapt.GainSchedule", type(task.schedule).__name__)
+    for name, (low, strict, allowed) in numbers.items():
+        _check_number(name, getattr(task, name), low, strict, allowed)
+    n = task.robot.n
     for name in ("K1", "K2"):
         v = getattr(task, name)
-        if is_concrete(v) and (np.shape(v) != (6,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0)):
-            _fail(name, "6 finite numbers > 0", v)
+        if is_concrete(v) and (np.shape(v) != (n,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0)):
+            _fail(name, f"{n} finite numbers > 0 (one per joint)", v)
     if is_concrete(task.start):
         if np.shape(task.start) != (3,) or not np.all(np.isfinite(task.start)):
             _fail("start", "3 finite numbers (m)", task.start)
         if not _reachable(task.robot, np.asarray(task.start)):
-            _fail("start", "a point inside the arm's reach (PUMA 560: about 0.15–0.86 m from the shoulder)",
-                  tuple(task.start))
-    if all(is_concrete(getattr(task, n)) for n in ("x_goal", "start")) and float(task.x_goal) < float(task.start[0]):
-        _fail("x_goal", f">= start x = {float(task.start[0])} (the ramp moves towards +x)", task.x_goal)
+            _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
+    if all(is_concrete(v) for v in (task.x_goal, task.start, task.wall.normal)):
+        x_start = float(np.dot(task.wall.normal, task.start))
+        if float(task.x_goal) < x_start:
+            _fail("x_goal", f">= the start point's x along the wall normal = {x_start:g} "
+                  "(the ramp moves towards the wall)", task.x_goal)
+
+
+def _reach_text(robot: Robot) -> str:
+    if robot.name == "puma560":
+        return "PUMA 560: about 0.15–0.86 m from the shoulder"
+    return f"{robot.name}: within {_reach_radius(robot):.2f} m of the base"
+
+
+def _reach_radius(robot: Robot) -> float:
+    """Returns an upper bound of the distance of the tool from the first joint's origin (m)."""
+    tool = np.asarray(robot.tool, dtype=float)
+    return float(np.sum(np.abs(robot.a)) + np.sum(np.abs(robot.d[1:])) + np.linalg.norm(tool[:3, 3]))
 
 
 def _reachable(robot: Robot, p: np.ndarray) -> bool:
-    """Returns whether the wrist centre can reach p (PUMA geometry: shoulder offset d3, arm a2, forearm)."""
-    a2, a3, d3, d4 = (float(np.asarray(robot.a)[1]), float(np.asarray(robot.a)[2]),
-                      float(np.asarray(robot.d)[2]), float(np.asarray(robot.d)[3]))
-    x, y, z = p[0], p[1], p[2] - float(robot.base_height)
-    r2 = x * x + y * y - d3 * d3
-    if r2 < 0:
-        return False
-    rho = math.sqrt(r2 + z * z)
-    forearm = math.hypot(a3, d4)
-    return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
-
-
-def _flatten(task: Task):
-    names = [f.name for f in dataclasses.fields(Task) if f.name not in STATIC_FIELDS]
-    return [getattr(task, n) for n in names], (tuple(names), tuple(getattr(task, n) for n in STATIC_FIELDS))
-
-
-def _unflatten(aux, children) -> Task:
-    names, static = aux
-    task = object.__new__(Task)  # no validation: leaves may be tracers or placeholders
-    for n, v in zip(names, children):
-        object.__setattr__(task, n, v)
-    for n, v in zip(STATIC_FIELDS, static):
-        object.__setattr__(task, n, v)
-    return task
-
-
-jax.tree_util.register_pytree_node(Task, _flatten, _unflatten)
+    """Returns whether the tool can reach p: the PUMA's exact wrist-centre annulus, else a reach sphere."""
+    base = np.asarray(robot.base, dtype=float)
+    local = base[:3, :3].T @ (p - base[:3, 3])
+    if robot.name == "puma560":
+        a2, a3, d3, d4 = (float(robot.a[1]), float(robot.a[2]), float(robot.d[2]), float(robot.d[3]))
+        x, y, z = local
+        r2 = x * x + y * y - d3 * d3
+        if r2 < 0:
+            return False
+        rho = math.sqrt(r2 + z * z)
+        forearm = math.hypot(a3, d4)
+        return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
+    local = local - np.array([0.0, 0.0, float(robot.d[0])])
+    return bool(np.linalg.norm(local) < _reach_radius(robot))

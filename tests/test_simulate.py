@@ -136,9 +136,10 @@ def test_metrics_of_a_hand_made_trajectory():
     f_ref = np.where(t >= 0.1, 30.0, 0.0)
     f = np.where(t >= 0.2, 30.0, 0.0)
     f[300] = 36.0  # one 20 % spike, after which it stays put
-    traj = jf.Trajectory(t=jnp.asarray(t), q=None, qd=None, tool=jnp.zeros((n, 3)) + 0.61, x_ref=None,
-                         x_cmd=None, f=jnp.asarray(f), f_ref=jnp.asarray(f_ref), tau=None, f_measured=None, k_hat=None,
-                         f_desired=jnp.asarray(30.0), x_wall=jnp.asarray(0.6), failed=jnp.asarray(False))
+    traj = jf.Trajectory(t=jnp.asarray(t), q=None, qd=None, tool=jnp.zeros((n, 3)) + 0.61, x=jnp.zeros(n) + 0.61,
+                         x_ref=None, x_cmd=None, f=jnp.asarray(f), f_ref=jnp.asarray(f_ref), tau=None, f_measured=None,
+                         k_hat=None, f_desired=jnp.asarray(30.0), x_wall=jnp.asarray(0.6),
+                         wall_normal=jnp.array([1.0, 0.0, 0.0]), failed=jnp.asarray(False))
     m = jf.metrics(traj)
     np.testing.assert_allclose(float(m["ise"]), 900.0 * 0.1 + 36.0 * dt, rtol=1e-5)
     np.testing.assert_allclose(float(m["overshoot_pct"]), 20.0, rtol=1e-5)

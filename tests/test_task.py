@@ -41,3 +41,40 @@ def test_task_is_a_pytree_with_static_structure():
     assert rebuilt.k_env == t.k_env and rebuilt.n_steps == t.n_steps
     assert jax.tree.structure(t.replace(k_env=1000.0)) == treedef
     assert jax.tree.structure(t.replace(integrator="rk4")) != treedef
+
+
+def test_flat_names_build_and_read_the_sub_configs():
+    key = jax.random.key(0)
+    t = jf.Task(k_env=1000.0, x_wall=0.61, switch_time=1.0, k_env_after=2000.0, sensor_delay=2,
+                force_noise_std=0.5, noise_key=key)
+    assert isinstance(t.wall, jf.task.Wall) and (t.k_env, t.x_wall) == (1000.0, 0.61)
+    assert (t.switch.time, t.switch.k_env_after, t.switch_time) == (1.0, 2000.0, 1.0)
+    assert (t.sensor.delay, t.sensor_delay, t.force_noise_std) == (2, 2, 0.5)
+    plain = jf.Task()
+    assert plain.sensor is None and plain.switch is None and plain.adapter is None
+    assert (plain.sensor_delay, plain.switch_time, plain.schedule) == (0, float("inf"), None)
+    # a switch that changes nothing and a sensor without noise or delay stay off
+    assert jf.Task(switch_time=1.0).switch is None and jf.Task(force_noise_std=0.0).sensor is None
+    assert t.replace(k_env=300.0).wall.normal.tolist() == [1.0, 0.0, 0.0]
+    assert t.replace(sensor_delay=0, noise_key=None, force_noise_std=0.0).sensor.delay == 0
+
+
+def test_static_fields_are_marked_on_the_fields_and_each_sub_config_validates_itself():
+    import dataclasses
+    static = {f.name for f in dataclasses.fields(jf.Task) if f.metadata.get("static")}
+    assert static == {"dt", "duration", "feedforward", "ik_iters", "integrator"}
+    assert [f.name for f in dataclasses.fields(jf.task.Sensor) if f.metadata.get("static")] == ["delay"]
+    with pytest.raises(ValueError, match=r"Task\.wall_normal must be"):
+        jf.task.Wall(normal=(1.0, 1.0, 0.0))
+    with pytest.raises(ValueError, match=r"Task\.rls_forgetting must be"):
+        jf.Task(rls_forgetting=0.9)  # no schedule: the adapter is off
+    with pytest.raises(ValueError, match=r"Task\.sensor_delay must be"):
+        jf.Task(sensor_delay=101)
+
+
+def test_x_goal_is_checked_along_a_tilted_wall_normal():
+    n = (0.0, 1.0, 0.0)  # press along +y: the start's coordinate is y = -0.1501
+    t = jf.Task(wall_normal=n, x_wall=-0.05, x_goal=-0.05)
+    assert float(t.x_goal) == -0.05
+    with pytest.raises(ValueError, match=r"Task\.x_goal must be"):
+        jf.Task(wall_normal=n, x_wall=-0.05, x_goal=-0.2)

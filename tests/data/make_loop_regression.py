@@ -1,7 +1,7 @@
 """Writes loop_regression.json: ISE of the closed loop (float64) pinned before the loop was split
 into stages. Regression values (the implementation's own output), not an independent truth: the
 stage refactor must reproduce them to 1e-12. Run from the repo root:
-``python tests/data/make_loop_regression.py``."""
+``python tests/data/make_loop_regression.py`` (``--check`` compares instead of writing)."""
 
 import json
 from pathlib import Path
@@ -36,13 +36,22 @@ def variants():
 
 
 def main() -> None:
+    import sys
+    path = Path(__file__).with_name("loop_regression.json")
+    if "--check" in sys.argv:  # compare the current loop with the pinned values
+        pinned = json.loads(path.read_text())["ise"]
+        for name, options in variants().items():
+            task = jf.Task(**options)
+            ise = jax.vmap(lambda p: jf.ise(p, task))(jnp.array(PARAMS))
+            rel = max(abs(a - b) / abs(b) for a, b in zip(map(float, ise), pinned[name]))
+            print(f"{name}: max relative difference {rel:.2e}", flush=True)
+        return
     out = {}
     for name, options in variants().items():
         task = jf.Task(**options)
         ise = jax.vmap(lambda p: jf.ise(p, task))(jnp.array(PARAMS))
         out[name] = [float(v) for v in ise]
         print(name, out[name])
-    path = Path(__file__).with_name("loop_regression.json")
     path.write_text(json.dumps({"params": PARAMS, "ise": out}, indent=1) + "\n")
 
 

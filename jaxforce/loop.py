@@ -1,0 +1,278 @@
+"""The closed force-control loop of the paper's Fig. 1 as a pure ``step`` made of named stages.
+
+Brax/MJX style: ``consts = prepare(params, task)`` (start pose, filter discretisations: computed
+once per rollout), ``state = init(params, task, consts)``, then ``step(task, consts, state, k) ->
+(state, record)`` scanned over k = 0 … n_steps − 1 (``simulate``). One particle, one step;
+``vmap`` adds the swarm axis outside. A step at t = k·dt runs, in this order (``docs/model.md``;
+the order moves numbers at the 1e-3 level):
+
+``sense``  — tool position p at the current q (plant kinematics), its coordinate x = n·p along the
+             wall normal and speed ẋ, the true contact force f (eq. 18, unilateral) and what the
+             force sensor reports (delay, noise; ``Task.sensor``);
+``outer``  — latch the force switch (x > x_wall or the ramp reached x_goal); force reference
+             f_r ← f_r + β (f_d·on − f_r) (eq. 17, exact); ISE += (f_r − f)² dt (eq. 23, true
+             force); the optional adapter (RLS k̂, gain schedule; ``Task.adapter``); impedance
+             filter [Δx, Δẋ] ← Φ [Δx, Δẋ] + Γ (f_r − f_measured) (eq. 16, exact ZOH); commanded
+             x_c = x_r(t) + Δx along n, the tangential position and orientation held;
+``inner``  — damped least-squares IK (eq. 5–8) warm-started from the previous q_d;
+             q̇_d, q̈_d by differences; computed torque τ = RNEA(q, q̇, q̈_r) + Jᵀ F_measured
+             (eq. 11) with q̈_r of eq. (13)–(15);
+``plant``  — q̈ = forward_dynamics(plant, q, q̇, τ, F_true) (eq. 10), integrated by
+             ``integrators.INTEGRATORS[task.integrator]``.
+
+A run fails (ISE = +inf, decided in ``simulate``) when any state is non-finite, or the tool gets
+more than ``WORKSPACE_RADIUS`` from the wall plane or sideways from its start line. The start
+pose q0 is damped least-squares IK from ``robot.q_nominal`` (50 iterations) to the start point
+with fk(q_nominal)'s orientation; the arm starts at rest. Forward kinematics is computed once per
+state and shared by sensing, control and plant when the plant is the controller's model.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+from jaxforce import _algebra as A
+from jaxforce.adapt import nearest_index, rls_update
+from jaxforce.control import (contact_force, impedance_zoh, joint_acceleration_ref, ramp,
+                              reference_gain)
+from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
+from jaxforce.integrators import INTEGRATORS
+from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
+from jaxforce.task import Task
+
+WORKSPACE_RADIUS = 0.3  # m: the failure box around the wall plane and the start line
+START_IK_ITERS = 50
+
+
+class Consts(NamedTuple):
+    """Per-rollout constants (``prepare``). Vectors are tuples of scalars (see ``_algebra``)."""
+
+    q0: tuple  # n × () start configuration, rad
+    R0: A.Mat3  # held tool orientation, fk(q_nominal)
+    normal: A.Vec3  # wall unit normal n
+    p_tangent: A.Vec3  # start − (n·start) n: the held tangential part of the tool position, m
+    x_start: jax.Array  # () n·start, m
+    beta: jax.Array  # () force-reference gain 1 − e^(−dt/c)
+    zoh: tuple  # (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1) impedance filter discretisation of params
+    zoh_table: Optional[tuple]  # the schedule's discretisations, 6 × (G,) (adapter only)
+
+
+class AdapterState(NamedTuple):
+    """Online adapter sub-state (``Task.adapter``)."""
+
+    k_hat: jax.Array  # () RLS stiffness estimate, N/m
+    rls_p: jax.Array  # () RLS covariance
+    k_gains: jax.Array  # () stiffness the current impedance gains were chosen for, N/m
+    zoh: tuple  # current impedance filter discretisation (6 scalars)
+
+
+class LoopState(NamedTuple):
+    """Carry of the closed-loop scan (one particle)."""
+
+    q: tuple  # n × () joint angles, rad
+    qd: tuple  # n × () joint speeds, rad/s
+    q_des: tuple  # n × () previous IK solution q_d
+    qd_des: tuple  # n × () previous desired joint speed q̇_d
+    dx: tuple  # 2 × () impedance filter state Δx (m), Δẋ (m/s)
+    f_ref: jax.Array  # () filtered force reference f_r, N
+    on: jax.Array  # () bool, force reference switched on (latched)
+    ise: jax.Array  # () accumulated ∫(f_r − f)² dt, N² s
+    failed: jax.Array  # () bool, the run blew up or left the workspace
+    f_past: Optional[tuple]  # sensor delay × () true forces of the last steps (oldest first), N
+    adapter: Optional[AdapterState]
+
+
+class Sensed(NamedTuple):
+    """Output of ``sense``."""
+
+    p: A.Vec3  # tool position, m
+    x: jax.Array  # () n·p, m
+    f: jax.Array  # () true contact force, N
+    f_meas: jax.Array  # () force the controller sees, N
+    f_past: Optional[tuple]  # updated delay line
+
+
+class Outer(NamedTuple):
+    """Output of ``outer``."""
+
+    x_ref: jax.Array  # () approach ramp x_r, m along n
+    x_cmd: jax.Array  # () commanded x_c = x_r + Δx, m along n
+    dx: tuple
+    f_ref: jax.Array
+    on: jax.Array
+    ise: jax.Array
+    adapter: Optional[AdapterState]
+
+
+class Record(NamedTuple):
+    """What ``step`` reports per step (stacked by the scan into a ``simulate.Trajectory``)."""
+
+    t: jax.Array
+    q: tuple
+    qd: tuple
+    tool: A.Vec3
+    x: jax.Array
+    x_ref: jax.Array
+    x_cmd: jax.Array
+    f: jax.Array
+    f_ref: jax.Array
+    tau: tuple
+    f_measured: jax.Array
+    k_hat: jax.Array
+
+
+def start_pose(task: Task) -> tuple[list, A.Mat3]:
+    """Returns (q0 as n scalars, R0): the IK start configuration and the held orientation fk(q_nominal)."""
+    robot = task.robot
+    qn = jnp.asarray(robot.q_nominal)
+    R0, _ = tool_frame(robot, link_frames(robot, qn))
+    p0 = tuple(task.start[i] for i in range(3))
+    q0 = ik_rp(robot, R0, p0, qn, START_IK_ITERS, task.ik_damping, 1.0, qn, task.posture_gain)
+    return q0, R0
+
+
+def _zoh_tuple(phi: jax.Array, gamma: jax.Array) -> tuple:
+    return (phi[..., 0, 0], phi[..., 0, 1], phi[..., 1, 0], phi[..., 1, 1], gamma[..., 0], gamma[..., 1])
+
+
+def prepare(params: jax.Array, task: Task) -> Consts:
+    """Returns the per-rollout constants for impedance params (m, b, k) in the dtype of ``params``."""
+    q0, R0 = start_pose(task)
+    normal = tuple(task.wall.normal[i] for i in range(3))
+    start = tuple(task.start[i] for i in range(3))
+    x_start = A.dot(normal, start)
+    p_tangent = A.vsub(start, A.vscale(x_start, normal))
+    zoh_table = None
+    if task.adapter is not None:
+        table = jnp.asarray(task.adapter.schedule.params, params.dtype)
+        zoh_table = _zoh_tuple(*jax.vmap(impedance_zoh, (0, None))(table, task.dt))
+    return Consts(tuple(q0), R0, normal, p_tangent, x_start, reference_gain(task.dt, task.ref_time_constant),
+                  _zoh_tuple(*impedance_zoh(params, task.dt)), zoh_table)
+
+
+def init(params: jax.Array, task: Task, consts: Optional[Consts] = None) -> LoopState:
+    """Returns the state at t = 0: at rest in the start pose, filters empty, nothing failed."""
+    consts = prepare(params, task) if consts is None else consts
+    zero = jnp.zeros((), params.dtype)
+    rest = (zero,) * task.robot.n
+    adapter = None
+    if task.adapter is not None:
+        k_nominal = jnp.asarray(task.k_env, params.dtype)
+        adapter = AdapterState(k_nominal, jnp.asarray(1e6, params.dtype), k_nominal, consts.zoh)
+    f_past = (zero,) * task.sensor_delay if task.sensor is not None and task.sensor_delay else None
+    return LoopState(consts.q0, rest, consts.q0, rest, (zero, zero), zero, jnp.array(False), zero,
+                     jnp.array(False), f_past, adapter)
+
+
+def environment(task: Task, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Returns (k_env, x_wall) in force at time t (``Task.switch``: a mid-task change)."""
+    sw = task.switch
+    if sw is None:
+        return task.k_env, task.x_wall
+    after = t >= sw.time
+    k_after = task.k_env if sw.k_env_after is None else sw.k_env_after
+    x_after = task.x_wall if sw.x_wall_after is None else sw.x_wall_after
+    return jnp.where(after, k_after, task.k_env), jnp.where(after, x_after, task.x_wall)
+
+
+def wall_contact(task: Task, consts: Consts, robot, frames: list[Frame], qd: tuple, t):
+    """Returns (f, tool position p, x = n·p): the wall's force on the tool at a plant state (eq. 18)."""
+    _, p = tool_frame(robot, frames)
+    J = jacobian_from_frames(robot, frames)
+    x = A.dot(consts.normal, p)
+    xd = A.dot(consts.normal, tuple(A.dot(J[r], qd) for r in range(3)))
+    k_env, x_wall = environment(task, t)
+    return contact_force(x, xd, k_env, task.b_env, x_wall), p, x
+
+
+def _wrench(consts: Consts, f: jax.Array) -> tuple:
+    """Returns the wrench [f n; 0] the tool exerts on the wall, base frame, about the tool point."""
+    return A.vscale(f, consts.normal) + (0.0, 0.0, 0.0)
+
+
+def sense(task: Task, consts: Consts, s: LoopState, plant_frames: list[Frame], k: jax.Array,
+          t: jax.Array) -> Sensed:
+    """Returns the true contact force and tool position, and the force the sensor reports."""
+    plant = task.plant if task.plant is not None else task.robot
+    f, p, x = wall_contact(task, consts, plant, plant_frames, s.qd, t)
+    f_meas, f_past = f, s.f_past
+    if f_past is not None:
+        f_meas, f_past = f_past[0], f_past[1:] + (f,)
+    if task.sensor is not None and task.noise_key is not None:
+        noise = jax.random.normal(jax.random.fold_in(task.noise_key, k.astype(jnp.int32)), (), f.dtype)
+        f_meas = f_meas + task.force_noise_std * noise
+    return Sensed(p, x, f, f_meas, f_past)
+
+
+def outer(task: Task, consts: Consts, s: LoopState, sensed: Sensed, t: jax.Array) -> Outer:
+    """Returns the outer loop's update: force reference, ISE, adapter, impedance filter, x_c."""
+    x_ref = ramp(t, consts.x_start, task.ramp_slope, task.x_goal)
+    on = s.on | (sensed.x > task.x_wall) | (x_ref >= task.x_goal)
+    f_ref = s.f_ref + consts.beta * (task.f_desired * on - s.f_ref)
+    ise = s.ise + (f_ref - sensed.f) ** 2 * task.dt  # the true force error (eq. 23)
+    err = f_ref - sensed.f_meas
+    zoh, adapter = consts.zoh, s.adapter
+    if adapter is not None:
+        depth = sensed.x - task.x_wall
+        k_hat, rls_p = rls_update(adapter.k_hat, adapter.rls_p, depth, sensed.f_meas, task.rls_forgetting,
+                                  (sensed.f_meas > 0) & (depth > 1e-4))
+        drift = jnp.abs(jnp.log(k_hat / adapter.k_gains)) > jnp.log(task.retune_ratio)
+        idx = nearest_index(task.schedule, k_hat)
+        zoh = tuple(jnp.where(drift, table[idx], cur) for table, cur in zip(consts.zoh_table, adapter.zoh))
+        adapter = AdapterState(k_hat, rls_p, jnp.where(drift, k_hat, adapter.k_gains), zoh)
+    dx = (zoh[0] * s.dx[0] + zoh[1] * s.dx[1] + zoh[4] * err,
+          zoh[2] * s.dx[0] + zoh[3] * s.dx[1] + zoh[5] * err)
+    return Outer(x_ref, x_ref + dx[0], dx, f_ref, on, ise, adapter)
+
+
+def inner(task: Task, consts: Consts, s: LoopState, frames: list[Frame], x_cmd: jax.Array,
+          f_meas: jax.Array) -> tuple[tuple, tuple, tuple]:
+    """Returns (q_d, q̇_d, τ): IK of the commanded pose and the computed torque (eq. 11–15)."""
+    robot = task.robot
+    p_cmd = A.vadd(consts.p_tangent, A.vscale(x_cmd, consts.normal))
+    q_des = tuple(ik_rp(robot, consts.R0, p_cmd, s.q_des, task.ik_iters, task.ik_damping, task.ik_gain,
+                        consts.q0, task.posture_gain))
+    qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
+    qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
+    qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
+    tau = tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas)))
+    return q_des, qd_des, tau
+
+
+def plant(task: Task, consts: Consts, s: LoopState, tau: tuple, t: jax.Array,
+          plant_frames: list[Frame]) -> tuple[tuple, tuple]:
+    """Returns (q, q̇) of the simulated arm after one step under torque τ and the true wall force."""
+    arm = task.plant if task.plant is not None else task.robot
+
+    def accel(q, qd, t, frames=None):
+        frames = link_frames(arm, q) if frames is None else frames
+        f, _, _ = wall_contact(task, consts, arm, frames, qd, t)
+        return tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f)))
+
+    qdd0 = accel(s.q, s.qd, t, plant_frames)
+    return INTEGRATORS[task.integrator](accel, s.q, s.qd, t, task.dt, qdd0)
+
+
+def step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
+    """Returns (next state, this step's record) of the closed loop at t = k·dt."""
+    t = k * task.dt
+    frames = link_frames(task.robot, s.q)
+    plant_frames = frames if task.plant is None else link_frames(task.plant, s.q)
+    sensed = sense(task, consts, s, plant_frames, k, t)
+    out = outer(task, consts, s, sensed, t)
+    q_des, qd_des, tau = inner(task, consts, s, frames, out.x_cmd, sensed.f_meas)
+    q, qd = plant(task, consts, s, tau, t, plant_frames)
+    tangent = A.vsub(A.vsub(sensed.p, A.vscale(sensed.x, consts.normal)), consts.p_tangent)
+    away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | \
+        (jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS)
+    finite = jnp.isfinite(out.ise)
+    for v in q + qd:
+        finite = finite & jnp.isfinite(v)
+    new = LoopState(q, qd, q_des, qd_des, out.dx, out.f_ref, out.on, out.ise, s.failed | away | ~finite,
+                    sensed.f_past, out.adapter)
+    k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
+    return new, Record(t, s.q, s.qd, sensed.p, sensed.x, out.x_ref, out.x_cmd, sensed.f, out.f_ref, tau,
+                       sensed.f_meas, k_hat)

@@ -1,0 +1,124 @@
+"""Each stage of ``loop.step`` against a hand-derived value or an identity, one step at a time."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxforce as jf
+from jaxforce import integrators, loop
+from jaxforce.simulate import _cast
+
+PARAMS = jnp.array([0.5, 30.0, 50.0])
+
+
+def _setup(task, params=PARAMS):
+    params = jnp.asarray(params, jnp.float64)
+    task = _cast(task, jnp.float64)
+    consts = loop.prepare(params, task)
+    return params, task, consts, loop.init(params, task, consts)
+
+
+def _pressed(task, consts, state, depth):
+    """Returns ``state`` with the arm moved so the tool is ``depth`` past the wall (one IK solve)."""
+    R0 = consts.R0
+    p = np.asarray(consts.p_tangent) + (float(task.x_wall) + depth) * np.asarray(consts.normal)
+    T = jnp.asarray(jf.fk(task.robot, jnp.stack(state.q))).at[:3, :3].set(jnp.asarray(R0)).at[:3, 3].set(p)
+    q, residual = jf.ik(task.robot, T, jnp.stack(state.q), iters=30)
+    assert float(residual) < 1e-10
+    return state._replace(q=tuple(q))
+
+
+def test_semi_implicit_euler_and_rk4_on_a_harmonic_oscillator():
+    w, dt = 3.0, 0.01
+    accel = lambda q, qd, t: (-w * w * q[0],)
+    q, qd = (1.0,), (0.0,)
+    q1, qd1 = integrators.semi_implicit_euler(accel, q, qd, 0.0, dt, accel(q, qd, 0.0))
+    assert qd1[0] == pytest.approx(-w * w * dt) and q1[0] == pytest.approx(1.0 - w * w * dt * dt)
+    # RK4: local error O(dt^5) against the exact solution cos(wt)
+    q4, qd4 = integrators.rk4(accel, q, qd, 0.0, dt, accel(q, qd, 0.0))
+    assert abs(q4[0] - np.cos(w * dt)) < (w * dt) ** 5 / 100
+    assert abs(qd4[0] + w * np.sin(w * dt)) < w * (w * dt) ** 5 / 100
+
+
+def test_sense_gives_k_env_times_depth_along_a_tilted_normal_and_delays_the_measurement(x64):
+    n = np.array([np.cos(0.3), np.sin(0.3), 0.0])
+    task = jf.Task(wall_normal=tuple(n), x_wall=float(n @ np.array([0.6, -0.1501, 0.0])), k_env=800.0,
+                   sensor_delay=2)
+    params, task, consts, state = _setup(task)
+    pressed = _pressed(task, consts, state, 2e-3)
+    frames = jf.kinematics.link_frames(task.robot, jnp.stack(pressed.q))
+    s = loop.sense(task, consts, pressed, frames, jnp.asarray(0.0), jnp.asarray(0.0))
+    assert float(s.x) == pytest.approx(float(task.x_wall) + 2e-3, abs=1e-12)
+    assert float(s.f) == pytest.approx(800.0 * 2e-3, rel=1e-9)
+    # the sensor reports the force of two steps ago (zero: at rest before), then shifts the line
+    assert float(s.f_meas) == 0.0 and [float(v) for v in s.f_past] == [0.0, pytest.approx(1.6)]
+
+
+def test_sense_adds_the_keyed_noise_of_the_step(x64):
+    key = jax.random.key(7)
+    params, task, consts, state = _setup(jf.Task(force_noise_std=0.5, noise_key=key))
+    frames = jf.kinematics.link_frames(task.robot, jnp.stack(state.q))
+    k = jnp.asarray(3.0)
+    s = loop.sense(task, consts, state, frames, k, k * task.dt)
+    expected = 0.5 * float(jax.random.normal(jax.random.fold_in(key, 3), (), jnp.float64))
+    assert float(s.f) == 0.0 and float(s.f_meas) == pytest.approx(expected, rel=1e-12)
+
+
+def test_outer_filters_the_reference_and_steps_the_impedance_filter_by_its_exact_zoh(x64):
+    params, task, consts, state = _setup(jf.Task())
+    m, b, k = map(float, PARAMS)
+    state = state._replace(on=jnp.array(True), dx=(jnp.asarray(1e-3), jnp.asarray(-0.01)))
+    sensed = loop.Sensed((0.6, -0.1501, 0.0), jnp.asarray(0.601), jnp.asarray(4.0), jnp.asarray(5.0), None)
+    out = loop.outer(task, consts, state, sensed, jnp.asarray(0.05))
+    beta = 1.0 - np.exp(-1e-3 / 0.2)
+    assert float(out.f_ref) == pytest.approx(beta * 30.0, rel=1e-12)
+    assert float(out.ise) == pytest.approx((beta * 30.0 - 4.0) ** 2 * 1e-3, rel=1e-12)
+    assert float(out.x_ref) == pytest.approx(0.5 + 0.8 * 0.05, rel=1e-12)
+    # exact ZOH of m Δẍ + b Δẋ + k Δx = e by the eigen-decomposition of the 2x2 system
+    Ac = np.array([[0.0, 1.0], [-k / m, -b / m]])
+    lam, V = np.linalg.eig(Ac)
+    Phi = (V @ np.diag(np.exp(lam * 1e-3)) @ np.linalg.inv(V)).real
+    Gamma = (V @ np.diag((np.exp(lam * 1e-3) - 1.0) / lam) @ np.linalg.inv(V) @ np.array([0.0, 1.0 / m])).real
+    err = beta * 30.0 - 5.0  # the measured force drives the filter
+    expected = Phi @ np.array([1e-3, -0.01]) + Gamma * err
+    np.testing.assert_allclose([float(v) for v in out.dx], expected, rtol=1e-9)
+    assert float(out.x_cmd) == pytest.approx(float(out.x_ref) + expected[0], rel=1e-12)
+
+
+def test_inner_at_rest_on_target_commands_gravity_plus_the_wall_wrench(x64):
+    params, task, consts, state = _setup(jf.Task())
+    q0 = jnp.stack(state.q)
+    frames = jf.kinematics.link_frames(task.robot, q0)
+    q_des, qd_des, tau = loop.inner(task, consts, state, frames, consts.x_start, jnp.asarray(12.0))
+    np.testing.assert_allclose(np.stack(q_des), q0, atol=1e-9)  # the start pose is an IK fixed point
+    wrench = jnp.array([12.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    expected = jf.gravity_torque(task.robot, q0) + jf.jacobian(task.robot, q0).T @ wrench
+    # q_d − q ~ 1e-12 rad times K1 = 1000: a residual torque of order 1e-9 N m at most
+    np.testing.assert_allclose(np.stack(tau), expected, atol=1e-6)
+
+
+def test_plant_of_the_controllers_own_model_realises_the_computed_acceleration(x64):
+    # With the plant equal to the model and exact force sensing, computed torque cancels the
+    # dynamics: the plant's q̈ equals q̈_r of eq. (13)–(15) to rounding.
+    params, task, consts, state = _setup(jf.Task(k_env=900.0))
+    pressed = _pressed(task, consts, state, 1e-3)
+    rng = np.random.default_rng(1)
+    pressed = pressed._replace(qd=tuple(jnp.asarray(rng.normal(0, 0.1, 6))))
+    frames = jf.kinematics.link_frames(task.robot, jnp.stack(pressed.q))
+    sensed = loop.sense(task, consts, pressed, frames, jnp.asarray(0.0), jnp.asarray(0.0))
+    x_cmd = sensed.x + 1e-3
+    q_des, qd_des, tau = loop.inner(task, consts, pressed, frames, x_cmd, sensed.f)
+    q, qd = loop.plant(task, consts, pressed, tau, jnp.asarray(0.0), frames)
+    qdd = (np.stack(qd) - np.stack(pressed.qd)) / task.dt
+    qdd_des = (np.stack(qd_des) - np.stack(pressed.qd_des)) / task.dt
+    qdd_ref = jf.control.joint_acceleration_ref(pressed.q, pressed.qd, q_des, qd_des, tuple(qdd_des),
+                                                 task.K1, task.K2, task.feedforward)
+    np.testing.assert_allclose(qdd, np.stack(qdd_ref), rtol=1e-9, atol=1e-9)
+
+
+def test_step_flags_a_tool_that_leaves_the_workspace(x64):
+    params, task, consts, state = _setup(jf.Task())
+    far = _pressed(task, consts, state, -0.31)  # 0.31 m in front of the wall
+    new, _ = loop.step(task, consts, far, jnp.asarray(0.0))
+    assert bool(new.failed) and not bool(state.failed)
