@@ -7,13 +7,13 @@ Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX confi
 from jaxforce import pso, refine
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
-from jaxforce.robot import Robot, puma560, with_payload
+from jaxforce.robot import Robot, from_dh, from_roboticstoolbox, panda, puma560, ur5, with_payload
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
 from jaxforce.task import Task
 from jaxforce.tune import TuneResult, tune, tune_sweep
 
 __all__ = [
     "Robot", "Task", "Trajectory", "TuneResult", "metrics", "tune", "tune_sweep", "coriolis_torque", "fk", "fk_links", "forward_dynamics",
-    "gravity_torque", "ik", "ise", "jacobian", "mass_matrix", "pose_error", "pso", "puma560",
-    "refine", "rnea", "simulate", "with_payload",
+    "from_dh", "from_roboticstoolbox", "gravity_torque", "ik", "ise", "jacobian", "mass_matrix", "panda",
+    "pose_error", "pso", "puma560", "refine", "rnea", "simulate", "ur5", "with_payload",
 ]

@@ -15,11 +15,28 @@ from __future__ import annotations
 from functools import reduce
 from typing import Any, Sequence
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 Scalar = Any  # a jax/numpy scalar or a Python number (a constant)
 Vec3 = tuple[Scalar, Scalar, Scalar]
 Mat3 = tuple[Vec3, Vec3, Vec3]  # rows
+
+
+def entry(table: Any, *index: int) -> Scalar:
+    """Returns ``table[index]``, as a Python number when it is a concrete 0 or 1 (so that it folds).
+
+    A robot table that holds values at trace time (NumPy, or a jax array closed over rather
+    than traced) thus folds its zero entries: an identity base and tool, zero products of
+    inertia, massless links. Traced tables are indexed as they are.
+    """
+    if isinstance(table, jax.core.Tracer):
+        return table[index]
+    x = np.asarray(table)[index]
+    if x == 0 or x == 1:
+        return float(x)
+    return x
 
 
 def _is(x: Scalar, c: float) -> bool:

@@ -1,4 +1,4 @@
-"""Kinematics of a DH arm: forward kinematics, geometric Jacobian, pose error, damped IK.
+"""Kinematics of a serial DH arm: forward kinematics, geometric Jacobian, pose error, damped IK.
 
 Paper eq. (1)–(4) (forward kinematics as a product of joint and link transforms) and eq. (5)–(8)
 (the Jacobian inverse technique, here as damped least squares). The work is done on rotation +
@@ -8,6 +8,8 @@ configuration — batch them with ``jax.vmap``.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 
@@ -15,35 +17,72 @@ from jaxforce import _algebra as A
 from jaxforce._checks import check_array
 from jaxforce.robot import Robot
 
-Frame = tuple[A.Mat3, A.Vec3]  # (rotation rows, origin) of one link frame in the base frame
+Frame = tuple[A.Mat3, A.Vec3]  # (rotation rows, origin) of one frame in the world frame
+
+
+def _transform(T: jax.Array) -> Frame:
+    """Returns the (R, p) tuples of a (4, 4) robot table (base or tool), NumPy 0/1 folded."""
+    return (tuple(tuple(A.entry(T, r, c) for c in range(3)) for r in range(3)),
+            tuple(A.entry(T, r, 3) for r in range(3)))
+
+
+def _link_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
+    """Returns A_i, the pose of frame i in frame i−1, for joint angle q_i (0-based i)."""
+    theta = A.add(q_i, A.entry(robot.offset, i))
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    ca, sa = jnp.cos(robot.alpha[i]), jnp.sin(robot.alpha[i])
+    a, d = A.entry(robot.a, i), A.entry(robot.d, i)
+    if robot.convention == "modified":
+        # Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)
+        R = ((ct, -st, 0.0), (ca * st, ca * ct, -sa), (sa * st, sa * ct, ca))
+        return R, (a, A.mul(-sa, d), A.mul(ca, d))
+    # Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)
+    R = ((ct, -st * ca, st * sa), (st, ct * ca, -ct * sa), (0.0, sa, ca))
+    return R, (A.mul(a, ct), A.mul(a, st), d)
 
 
 def link_frames(robot: Robot, q: jax.Array) -> list[Frame]:
-    """Returns the 7 frames 0..6 (base, then links 1..6) as (R, p) tuples in the base frame.
+    """Returns the n + 1 frames (base, then links 1..n) as (R, p) tuples in the world frame.
 
-    Frame i is ``T_i = A_1 ... A_i`` with ``A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)`` (eq. 4).
+    Frame i is ``T_i = base · A_1 ⋯ A_i`` (eq. 4), ``A_i`` in the robot's DH convention (see
+    ``jaxforce.robot``); frame 0 is ``base``.
     """
-    identity = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-    frames: list[Frame] = [(identity, (0.0, 0.0, robot.base_height))]
-    for i in range(6):
-        ct, st = jnp.cos(q[i]), jnp.sin(q[i])
-        ca, sa = jnp.cos(robot.alpha[i]), jnp.sin(robot.alpha[i])
-        Ri = ((ct, -st * ca, st * sa), (st, ct * ca, -ct * sa), (0.0, sa, ca))
-        pi = (robot.a[i] * ct, robot.a[i] * st, robot.d[i])
+    frames: list[Frame] = [_transform(robot.base)]
+    for i in range(robot.n):
+        Ri, pi = _link_transform(robot, i, q[i])
         R, p = frames[-1]
         frames.append((A.matmul(R, Ri), A.vadd(p, A.matvec(R, pi))))
     return frames
 
 
-def jacobian_from_frames(frames: list[Frame]) -> list[list[A.Scalar]]:
-    """Returns the 6x6 geometric Jacobian [v; ω] of the frame-6 origin as nested rows."""
-    p_tool = frames[6][1]
-    cols = []
-    for i in range(6):
-        R, p = frames[i]
-        z = A.column(R, 2)
-        cols.append(A.cross(z, A.vsub(p_tool, p)) + z)
-    return [[cols[j][r] for j in range(6)] for r in range(6)]
+def tool_frame(robot: Robot, frames: list[Frame]) -> Frame:
+    """Returns the tool frame (R, p) in the world frame: frame n composed with ``robot.tool``."""
+    R, p = frames[robot.n]
+    R_t, p_t = _transform(robot.tool)
+    return A.matmul(R, R_t), A.vadd(p, A.matvec(R, p_t))
+
+
+def tool_point(robot: Robot, frames: list[Frame]) -> A.Vec3:
+    """Returns the origin of the tool frame in the world frame."""
+    R, p = frames[robot.n]
+    return A.vadd(p, A.matvec(R, _transform(robot.tool)[1]))
+
+
+def joint_axes(robot: Robot, frames: list[Frame]) -> list[tuple[A.Vec3, A.Vec3]]:
+    """Returns (unit axis, point on the axis) of each joint in the world frame.
+
+    Standard DH: joint i turns about z of frame i−1 through its origin; modified DH: about z of
+    frame i through its origin.
+    """
+    first = 1 if robot.convention == "modified" else 0
+    return [(A.column(R, 2), p) for R, p in frames[first:first + robot.n]]
+
+
+def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
+    """Returns the 6 x n geometric Jacobian [v; ω] of the tool point (world frame) as nested rows."""
+    p_tool = tool_point(robot, frames)
+    cols = [A.cross(z, A.vsub(p_tool, o)) + z for z, o in joint_axes(robot, frames)]
+    return [[col[r] for col in cols] for r in range(6)]
 
 
 def pose_error_rp(R: A.Mat3, p: A.Vec3, R_t: A.Mat3, p_t: A.Vec3) -> list[A.Scalar]:
@@ -54,34 +93,64 @@ def pose_error_rp(R: A.Mat3, p: A.Vec3, R_t: A.Mat3, p_t: A.Vec3) -> list[A.Scal
     return list(A.vsub(p_t, p)) + [A.mul(0.5, e) for e in e_o]
 
 
-def dls_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> list[A.Scalar]:
-    """Returns dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ e, the damped pseudo-inverse step of eq. (7)."""
+def _damped_solve(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> list[A.Scalar]:
+    """Returns Jᵀ (J Jᵀ + λ² I)⁻¹ e, the damped pseudo-inverse J⁺ applied to a task-space e."""
     lam2 = damping * damping
-    JJt = [[A.dot(J[r], J[c]) for c in range(6)] for r in range(6)]
-    for r in range(6):
+    m = len(J)
+    JJt = [[A.dot(J[r], J[c]) for c in range(m)] for r in range(m)]
+    for r in range(m):
         JJt[r][r] = JJt[r][r] + lam2
     y = A.cholesky_solve(JJt, e)
-    return [A.dot([J[r][j] for r in range(6)], y) for j in range(6)]
+    return [A.dot([J[r][j] for r in range(m)], y) for j in range(len(J[0]))]
+
+
+def dls_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> list[A.Scalar]:
+    """Returns dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ e, the damped pseudo-inverse step of eq. (7)."""
+    return _damped_solve(J, e, damping)
+
+
+def dls_posture_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar,
+                     v: list[A.Scalar]) -> list[A.Scalar]:
+    """Returns dθ = J⁺ e + (I − J⁺ J) v, the damped step plus a joint velocity v in the null space.
+
+    Written as ``v + J⁺ (e − J v)``: one factorisation of J Jᵀ + λ² I serves both terms.
+    """
+    e_rest = [A.sub(ei, A.dot(row, v)) for ei, row in zip(e, J)]
+    return [A.add(vi, di) for vi, di in zip(v, _damped_solve(J, e_rest, damping))]
 
 
 def ik_rp(robot: Robot, R_t: A.Mat3, p_t: A.Vec3, q_init, iters: int,
-          damping: A.Scalar, gain: A.Scalar) -> list[A.Scalar]:
-    """Returns q (6 scalars) after ``iters`` damped least-squares steps towards (R_t, p_t) (eq. 5–8)."""
+          damping: A.Scalar, gain: A.Scalar, q_posture=None, posture_gain: A.Scalar = 0.0) -> list[A.Scalar]:
+    """Returns q (n scalars) after ``iters`` damped least-squares steps towards (R_t, p_t) (eq. 5–8).
+
+    Each step is ``q += gain · dθ`` with ``dθ = Jᵀ(J Jᵀ + λ² I)⁻¹ e`` (λ = ``damping``, e the pose
+    error of the tool frame). For a redundant arm (n > 6) with ``q_posture`` given, ``dθ`` gets the
+    null-space term ``(I − J⁺J) · posture_gain · (q_posture − q)``: the self-motion that pulls the
+    joints towards the posture without moving the tool (to first order), so the elbow does not
+    drift along the redundancy while the tool tracks its target. For n <= 6 the term is left out.
+    """
+    n = robot.n
+    posture = n > 6 and q_posture is not None and not (isinstance(posture_gain, (int, float)) and posture_gain == 0)
+    q_post = [q_posture[i] for i in range(n)] if posture else None
 
     def body(q):
         frames = link_frames(robot, q)
-        R, p = frames[6]
-        dq = dls_step(jacobian_from_frames(frames), pose_error_rp(R, p, R_t, p_t), damping)
+        R, p = tool_frame(robot, frames)
+        J, e = jacobian_from_frames(robot, frames), pose_error_rp(R, p, R_t, p_t)
+        if posture:
+            dq = dls_posture_step(J, e, damping, [posture_gain * (qp - qi) for qp, qi in zip(q_post, q)])
+        else:
+            dq = dls_step(J, e, damping)
         return [qi + gain * dqi for qi, dqi in zip(q, dq)]
 
     if iters <= 4:
         # Unrolled: inside the closed-loop scan it fuses with the rest of the step. Scalars stay
         # separate (no stacking) so that XLA does not recompute shared terms per output element.
-        q = [q_init[i] for i in range(6)]
+        q = [q_init[i] for i in range(n)]
         for _ in range(iters):
             q = body(q)
         return q
-    q, _ = jax.lax.scan(lambda q, _: (tuple(body(q)), None), tuple(q_init[i] for i in range(6)),
+    q, _ = jax.lax.scan(lambda q, _: (tuple(body(q)), None), tuple(q_init[i] for i in range(n)),
                         None, length=iters)
     return list(q)
 
@@ -96,26 +165,27 @@ def _split(T: jax.Array) -> tuple[A.Mat3, A.Vec3]:
 
 
 def fk(robot: Robot, q: jax.Array) -> jax.Array:
-    """Returns the (4, 4) pose of the tool point (frame 6) in the base frame (eq. 1)."""
-    q = check_array(q, "q", (6,))
-    R, p = link_frames(robot, q)[6]
+    """Returns the (4, 4) pose of the tool frame (frame n composed with ``robot.tool``), world frame (eq. 1)."""
+    q = check_array(q, "q", (robot.n,))
+    R, p = tool_frame(robot, link_frames(robot, q))
     return _to_matrix(R, p, q)
 
 
 def fk_links(robot: Robot, q: jax.Array) -> jax.Array:
-    """Returns the (6, 4, 4) poses of link frames 1..6 in the base frame (eq. 4 products)."""
-    q = check_array(q, "q", (6,))
+    """Returns the (n, 4, 4) poses of link frames 1..n in the world frame (eq. 4 products, no tool)."""
+    q = check_array(q, "q", (robot.n,))
     return jnp.stack([_to_matrix(R, p, q) for R, p in link_frames(robot, q)[1:]])
 
 
 def jacobian(robot: Robot, q: jax.Array) -> jax.Array:
-    """Returns the (6, 6) geometric Jacobian of the tool point, rows [v; ω], base frame (eq. 5).
+    """Returns the (6, n) geometric Jacobian of the tool point, rows [v; ω], world frame (eq. 5).
 
-    Same convention as Robotics Toolbox's ``jacob0``: column i is [z_{i−1} × (p_6 − p_{i−1}); z_{i−1}].
+    Same convention as Robotics Toolbox's ``jacob0``: column i is [z_i × (p_tool − o_i); z_i] for
+    joint i's axis z_i through o_i (see ``joint_axes``).
     """
-    q = check_array(q, "q", (6,))
-    J = jacobian_from_frames(link_frames(robot, q))
-    return jnp.stack([jnp.stack([jnp.asarray(v, q.dtype) for v in row]) for row in J])
+    q = check_array(q, "q", (robot.n,))
+    J = jacobian_from_frames(robot, link_frames(robot, q))
+    return jnp.stack([jnp.stack([jnp.broadcast_to(jnp.asarray(v, q.dtype), ()) for v in row]) for row in J])
 
 
 def pose_error(T: jax.Array, T_target: jax.Array) -> jax.Array:
@@ -132,18 +202,23 @@ def pose_error(T: jax.Array, T_target: jax.Array) -> jax.Array:
 
 
 def ik(robot: Robot, T_target: jax.Array, q_init: jax.Array, iters: int = 20,
-       damping: float = 1e-3, gain: float = 1.0) -> tuple[jax.Array, jax.Array]:
+       damping: float = 1e-3, gain: float = 1.0, q_posture: Optional[jax.Array] = None,
+       posture_gain: float = 0.0) -> tuple[jax.Array, jax.Array]:
     """Returns (q, residual_norm): damped least-squares IK from ``q_init`` towards ``T_target``.
 
     Eq. (5)–(8) with the pseudo-inverse damped: ``dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ de``, ``θ += k dθ``,
     a fixed number of ``iters`` (a scan, so it is jit/vmap/grad friendly); ``damping`` is λ (in
-    the units of the pose error), ``gain`` is k. ``residual_norm`` is ‖pose_error(fk(q), T_target)‖.
+    the units of the pose error), ``gain`` is k. For n > 6, ``q_posture`` and ``posture_gain``
+    add the null-space posture term of ``ik_rp``. ``residual_norm`` is
+    ‖pose_error(fk(q), T_target)‖.
     """
     if not isinstance(iters, int) or iters < 1:
         raise ValueError(f"iters must be an integer >= 1, got {iters!r}")
     T_target = check_array(T_target, "T_target", (4, 4))
-    q_init = check_array(q_init, "q_init", (6,))
+    q_init = check_array(q_init, "q_init", (robot.n,))
+    if q_posture is not None:
+        q_posture = check_array(q_posture, "q_posture", (robot.n,))
     R_t, p_t = _split(T_target)
-    q = jnp.stack(ik_rp(robot, R_t, p_t, q_init, iters, damping, gain))
-    R, p = link_frames(robot, q)[6]
+    q = jnp.stack(ik_rp(robot, R_t, p_t, q_init, iters, damping, gain, q_posture, posture_gain))
+    R, p = tool_frame(robot, link_frames(robot, q))
     return q, jnp.linalg.norm(jnp.stack(pose_error_rp(R, p, R_t, p_t)))

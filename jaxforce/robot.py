@@ -1,20 +1,34 @@
-"""The robot description: a frozen pytree with the PUMA 560's DH table and inertial parameters.
+"""The robot description: a frozen pytree with the DH table and inertial parameters of a serial arm.
 
-Standard (distal) Denavit–Hartenberg convention, paper eq. (1)–(4) and DESIGN.md §1:
-``A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)``. Numbers are Corke's classic PUMA 560 model (the one
-in Robotics Toolbox for Python, ``rtb.models.DH.Puma560``), with the base frame at the shoulder
-(d1 = 0) as in the classic MATLAB toolbox the paper uses. Like Pinocchio's ``Model``, a ``Robot``
-is built once and passed to free functions (``fk``, ``rnea`` ...); it holds no per-call results.
+A ``Robot`` is an arm of n revolute joints in standard (distal) or modified (proximal)
+Denavit–Hartenberg form, as Robotics Toolbox for Python defines them:
+
+- standard: ``A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)``; joint i turns about z of frame i−1;
+- modified: ``A_i = Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)``; joint i turns about z of frame i.
+  Row i of the table holds (a_{i−1}, α_{i−1}, d_i), as in the toolbox's ``RevoluteMDH``.
+
+with ``θ_i = q_i + offset_i`` and the tool pose ``base · A_1 ⋯ A_n · tool`` (paper eq. 1–4).
+Like Pinocchio's ``Model``, a ``Robot`` is built once and passed to free functions (``fk``,
+``rnea`` ...); it holds no per-call results. Its array fields are pytree leaves, so robots of one
+structure stack and vmap (``jax.tree.map(jnp.stack, *robots)``); ``convention`` and ``name`` are
+static (changing them recompiles).
+
+Presets: ``puma560()`` (Corke's classic model, DESIGN.md §1), ``ur5()`` and ``panda()`` (the
+toolbox's ``models.DH.UR5`` and ``models.DH.Panda``, release 1.5).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
+from typing import Any, Optional
 
+import jax
 import numpy as np
 
-# Motor inertia (kg m^2) and gear ratios, referred to the joint side as Jm G^2 (the toolbox's
-# armature model) and used for the optional plant friction.
+CONVENTIONS = ("standard", "modified")
+
+# PUMA 560 motor inertia (kg m^2) and gear ratios, referred to the joint side as Jm G^2 (the
+# toolbox's armature model) and used for the optional plant friction.
 _JM = np.array([200e-6, 200e-6, 200e-6, 33e-6, 33e-6, 33e-6])
 _GEAR = np.array([-62.6111, 107.815, -53.7063, 76.0364, 71.923, 76.686])
 # Motor-side viscous (N m s/rad) and Coulomb (N m, [positive, negative] direction) friction of the
@@ -24,31 +38,75 @@ _TC_MOTOR = np.array(
     [[0.395, -0.435], [0.126, -0.071], [0.132, -0.105],
      [11.2e-3, -16.9e-3], [9.26e-3, -14.5e-3], [3.96e-3, -10.5e-3]]
 )
+_DEG = np.pi / 180
+
+# Reflected rotor inertia Jm G^2 (kg m^2) for the UR5 and the Panda. Neither maker publishes rotor
+# inertias and the toolbox models have none, which leaves the UR5's M(q) singular (point-mass
+# links: the wrist joints see no inertia at all). Estimate: strain-wave gears of ratio G ≈ 100
+# (101:1 is the figure usually quoted for both arms) behind rotors of about 1e-5 kg m² give
+# Jm G² ≈ 0.1 kg m²; MuJoCo Menagerie's UR5e and Panda models use the same armature="0.1" on every
+# joint. One value for all joints keeps the wrist's joint-space inertia away from zero.
+_ARMATURE_UR5 = 0.1
+_ARMATURE_PANDA = 0.1
 
 
-class Robot(NamedTuple):
-    """A serial arm with revolute joints in standard DH form (SI units, link frames)."""
+def _static(default: Any) -> Any:
+    return dataclasses.field(default=default, metadata=dict(static=True))
 
-    a: np.ndarray  # (6,) link lengths a_i, m
-    d: np.ndarray  # (6,) link offsets d_i, m
-    alpha: np.ndarray  # (6,) link twists α_i, rad
-    mass: np.ndarray  # (6,) link masses, kg
-    com: np.ndarray  # (6, 3) centre of mass of link i in frame i, m
-    inertia: np.ndarray  # (6, 3) principal inertia [Ixx, Iyy, Izz] about the COM, frame i axes, kg m^2
-    armature: np.ndarray  # (6,) reflected motor inertia Jm G^2 added to M's diagonal, kg m^2
-    viscous: np.ndarray  # (6,) joint-side viscous friction G^2 B, N m s/rad
-    coulomb: np.ndarray  # (6, 2) joint-side Coulomb friction |G| Tc for q̇ > 0 and q̇ < 0, N m
-    base_height: np.ndarray  # () height of the shoulder frame above the world origin, m
-    gravity: np.ndarray  # (3,) gravitational acceleration in the base frame, m/s^2
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Robot:
+    """A serial arm of n revolute joints in DH form (SI units; per-link quantities in link frames).
+
+    ``inertia`` rows are ``[Ixx, Iyy, Izz, Ixy, Iyz, Ixz]``, the elements of the inertia tensor
+    about the link's centre of mass in link-frame axes, ``I = [[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz],
+    [Ixz, Iyz, Izz]]`` (so ``Ixy = −∫ x y dm``), the toolbox's ordering and sign.
+    Frames, ``base`` and ``gravity`` are in the world frame that ``fk`` reports poses in.
+    """
+
+    a: np.ndarray  # (n,) link lengths a_i (modified: a_{i−1}), m
+    d: np.ndarray  # (n,) link offsets d_i, m
+    alpha: np.ndarray  # (n,) link twists α_i (modified: α_{i−1}), rad
+    offset: np.ndarray  # (n,) joint offsets θ₀: θ_i = q_i + offset_i, rad
+    mass: np.ndarray  # (n,) link masses, kg
+    com: np.ndarray  # (n, 3) centre of mass of link i in frame i, m
+    inertia: np.ndarray  # (n, 6) [Ixx, Iyy, Izz, Ixy, Iyz, Ixz] about the COM, frame-i axes, kg m^2
+    armature: np.ndarray  # (n,) reflected motor inertia Jm G^2 added to M's diagonal, kg m^2
+    viscous: np.ndarray  # (n,) joint-side viscous friction G^2 B, N m s/rad
+    coulomb: np.ndarray  # (n, 2) joint-side Coulomb friction |G| Tc for q̇ > 0 and q̇ < 0, N m
+    base: np.ndarray  # (4, 4) pose of frame 0 in the world frame
+    tool: np.ndarray  # (4, 4) pose of the tool point in frame n
+    qlim: np.ndarray  # (n, 2) joint limits [low, high], rad (descriptive; the physics ignores them)
+    q_nominal: np.ndarray  # (n,) nominal ("ready") configuration of the preset, rad
+    gravity: np.ndarray  # (3,) gravitational acceleration in the world frame, m/s^2
+    convention: str = _static("standard")  # "standard" | "modified" DH
+    name: str = _static("robot")
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return int(np.shape(self.a)[-1])
+
+    def _replace(self, **changes) -> Robot:
+        """Returns a copy with ``changes`` applied (NamedTuple-style)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _translation_z(h: float) -> np.ndarray:
+    T = np.eye(4)
+    T[2, 3] = h
+    return T
 
 
 def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = False) -> Robot:
     """Returns the PUMA 560 model of DESIGN.md §1 (Corke's parameters, base at the shoulder).
 
     ``armature`` adds the reflected motor inertia Jm·G² to the joint-space inertia (the toolbox
-    default). ``base_height`` lifts the base frame (Robotics Toolbox for Python uses 0.6718 m).
-    ``friction`` turns on the toolbox's viscous + Coulomb joint friction (off by default; meant for
-    a mismatched plant).
+    default). ``base_height`` lifts the base frame (``base = Tz(base_height)``; Robotics Toolbox
+    for Python puts the shoulder at 0.6718 m). ``friction`` turns on the toolbox's viscous +
+    Coulomb joint friction (off by default; meant for a mismatched plant). ``q_nominal`` is the
+    toolbox's nominal pose qn = (0, π/4, π, 0, π/4, 0) (the toolbox writes q3 = −π, the same pose).
     """
     if not np.isfinite(base_height):
         raise ValueError(f"base_height must be a finite number of metres, got {base_height!r}")
@@ -57,44 +115,285 @@ def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = Fa
         a=np.array([0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0]),
         d=np.array([0.0, 0.0, 0.15005, 0.4318, 0.0, 0.0]),
         alpha=np.array([np.pi / 2, 0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, 0.0]),
+        offset=zeros,
         mass=np.array([0.0, 17.4, 4.8, 0.82, 0.34, 0.09]),
         com=np.array(
             [[0.0, 0.0, 0.0], [-0.3638, 0.006, 0.2275], [-0.0203, -0.0141, 0.070],
              [0.0, 0.019, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.032]]
         ),
-        inertia=np.array(
+        inertia=np.concatenate([np.array(
             [[0.0, 0.35, 0.0], [0.13, 0.524, 0.539], [0.066, 0.086, 0.0125],
              [1.8e-3, 1.3e-3, 1.8e-3], [0.3e-3, 0.4e-3, 0.3e-3], [0.15e-3, 0.15e-3, 0.04e-3]]
-        ),
+        ), np.zeros((6, 3))], axis=1),
         armature=_JM * _GEAR**2 if armature else zeros,
         viscous=_B_MOTOR * _GEAR**2 if friction else zeros,
         coulomb=_TC_MOTOR * np.abs(_GEAR)[:, None] if friction else np.zeros((6, 2)),
-        base_height=np.asarray(float(base_height)),
+        base=_translation_z(float(base_height)),
+        tool=np.eye(4),
+        qlim=np.array([[-160, 160], [-45, 225], [-225, 45], [-110, 170], [-100, 100], [-266, 266]]) * _DEG,
+        q_nominal=np.array([0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0]),
         gravity=np.array([0.0, 0.0, -9.81]),
+        name="Puma560",
+    )
+
+
+def ur5(armature: bool = True) -> Robot:
+    """Returns the Universal Robots UR5 of Robotics Toolbox for Python (``models.DH.UR5``).
+
+    Standard DH, UR's published kinematic and mass parameters with point-mass links (zero inertia
+    about each COM), no friction, base and tool identity. ``armature=False`` is the toolbox model
+    exactly; its M(q) is singular (the last joint carries no inertia). ``armature=True`` adds an
+    estimated reflected rotor inertia of 0.1 kg m² per joint (see ``_ARMATURE_UR5``), which the
+    forward dynamics needs.
+
+    ``q_nominal`` = (π, −π/2, π/2, −π/2, −π/2, 0): UR's usual home pose (upper arm up, forearm
+    level, tool pointing down), turned by π about the base so the tool is in front of the base,
+    at (0.487, 0.109, 0.432) m. The elbow is bent by 90° and the smallest singular value of the
+    Jacobian is 0.22 (the toolbox's own qr has the arm stretched out: an elbow singularity).
+    """
+    n = 6
+    return Robot(
+        a=np.array([0.0, -0.42500, -0.39225, 0.0, 0.0, 0.0]),
+        d=np.array([0.089459, 0.0, 0.0, 0.10915, 0.09465, 0.0823]),
+        alpha=np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0]),
+        offset=np.zeros(n),
+        mass=np.array([3.7000, 8.3930, 2.33, 1.2190, 1.2190, 0.1897]),
+        com=np.array(
+            [[0.0, -0.02561, 0.00193], [0.2125, 0.0, 0.11336], [0.15, 0.0, 0.0265],
+             [0.0, -0.0018, 0.01634], [0.0, -0.0018, 0.01634], [0.0, 0.0, -0.001159]]
+        ),
+        inertia=np.zeros((n, 6)),
+        armature=np.full(n, _ARMATURE_UR5) if armature else np.zeros(n),
+        viscous=np.zeros(n),
+        coulomb=np.zeros((n, 2)),
+        base=np.eye(4),
+        tool=np.eye(4),
+        qlim=np.tile([-np.pi, np.pi], (n, 1)),
+        q_nominal=np.array([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0]),
+        gravity=np.array([0.0, 0.0, -9.81]),
+        name="UR5",
+    )
+
+
+def panda(armature: bool = True) -> Robot:
+    """Returns the Franka Emika Panda of Robotics Toolbox for Python (``models.DH.Panda``).
+
+    Modified DH, 7 joints, full link inertia tensors, the toolbox's tool transform (the flange
+    plus 0.103 m along z and −π/4 about z: ``tool = Tz(0.103) Rz(−π/4)``), no friction.
+    ``armature=False`` is the toolbox model exactly; ``armature=True`` adds an estimated
+    reflected rotor inertia of 0.1 kg m² per joint (see ``_ARMATURE_PANDA``).
+
+    ``q_nominal`` is the toolbox's ready pose qr = (0, −0.3, 0, −2.2, 0, 2.0, π/4): tool in front
+    of the base at (0.484, 0, 0.413) m pointing down, elbow (joint 4) bent by 2.2 rad, inside the
+    joint limits, smallest Jacobian singular value 0.21.
+    """
+    n = 7
+    tool = np.eye(4)
+    c, s = np.cos(-np.pi / 4), np.sin(-np.pi / 4)
+    tool[:2, :2] = [[c, -s], [s, c]]
+    tool[2, 3] = 0.103
+    return Robot(
+        a=np.array([0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088]),
+        d=np.array([0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.107]),
+        alpha=np.array([0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2]),
+        offset=np.zeros(n),
+        mass=np.array([4.970684, 0.646926, 3.228604, 3.587895, 1.225946, 1.666555, 7.35522e-01]),
+        com=np.array(
+            [[3.875e-03, 2.081e-03, 0.0], [-3.141e-03, -2.872e-02, 3.495e-03],
+             [2.7518e-02, 3.9252e-02, -6.6502e-02], [-5.317e-02, 1.04419e-01, 2.7454e-02],
+             [-1.1953e-02, 4.1065e-02, -3.8437e-02], [6.0149e-02, -1.4117e-02, -1.0517e-02],
+             [1.0517e-02, -4.252e-03, -4.5403e-02]]
+        ),
+        inertia=np.array(
+            [[7.03370e-01, 7.06610e-01, 9.11700e-03, -1.39000e-04, 1.91690e-02, 6.77200e-03],
+             [7.96200e-03, 2.81100e-02, 2.59950e-02, -3.92500e-03, 7.04000e-04, 1.02540e-02],
+             [3.72420e-02, 3.61550e-02, 1.08300e-02, -4.76100e-03, -1.28050e-02, -1.13960e-02],
+             [2.58530e-02, 1.95520e-02, 2.83230e-02, 7.79600e-03, 8.64100e-03, -1.33200e-03],
+             [3.55490e-02, 2.94740e-02, 8.62700e-03, -2.11700e-03, 2.29000e-04, -4.03700e-03],
+             [1.96400e-03, 4.35400e-03, 5.43300e-03, 1.09000e-04, 3.41000e-04, -1.15800e-03],
+             [1.25160e-02, 1.00270e-02, 4.81500e-03, -4.28000e-04, -7.41000e-04, -1.19600e-03]]
+        ),
+        armature=np.full(n, _ARMATURE_PANDA) if armature else np.zeros(n),
+        viscous=np.zeros(n),
+        coulomb=np.zeros((n, 2)),
+        base=np.eye(4),
+        tool=tool,
+        qlim=np.array([[-2.8973, 2.8973], [-1.7628, 1.7628], [-2.8973, 2.8973], [-3.0718, -0.0698],
+                       [-2.8973, 2.8973], [-0.0175, 3.7525], [-2.8973, 2.8973]]),
+        q_nominal=np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, np.pi / 4]),
+        gravity=np.array([0.0, 0.0, -9.81]),
+        convention="modified",
+        name="Panda",
+    )
+
+
+def _fail(name: str, allowed: str, value: Any) -> None:
+    raise ValueError(f"{name} must be {allowed}, got {value!r}")
+
+
+def _table(x: Any, name: str, shape: tuple[int, ...], allowed: str) -> np.ndarray:
+    try:
+        arr = np.array(x, dtype=float)
+    except (TypeError, ValueError):
+        _fail(name, allowed, x)
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        _fail(name, allowed, x)
+    return arr
+
+
+def _rigid(x: Any, name: str) -> np.ndarray:
+    allowed = "a (4, 4) rigid transform (orthonormal rotation with det +1, last row 0 0 0 1)"
+    T = _table(np.eye(4) if x is None else x, name, (4, 4), allowed)
+    R = T[:3, :3]
+    if (not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0
+            or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])):
+        _fail(name, allowed, x)
+    return T
+
+
+def _inertia6(x: Any, n: int) -> np.ndarray:
+    allowed = (f"({n}, 6) [Ixx, Iyy, Izz, Ixy, Iyz, Ixz], ({n}, 3) principal moments or ({n}, 3, 3) "
+               "symmetric positive semidefinite tensors, finite (kg m^2)")
+    arr = np.array(x, dtype=float) if np.ndim(x) else None
+    if arr is not None and arr.shape == (n, 3):
+        arr = np.concatenate([arr, np.zeros((n, 3))], axis=1)
+    elif arr is not None and arr.shape == (n, 3, 3):
+        if not np.allclose(arr, np.swapaxes(arr, 1, 2), atol=1e-12):
+            _fail("inertia", allowed, x)
+        arr = np.stack([arr[:, 0, 0], arr[:, 1, 1], arr[:, 2, 2], arr[:, 0, 1], arr[:, 1, 2], arr[:, 0, 2]], 1)
+    arr = _table(arr if arr is not None else x, "inertia", (n, 6), allowed)
+    for I in inertia_tensors(arr):
+        if np.linalg.eigvalsh(I).min() < -1e-12 * max(1.0, np.abs(I).max()):
+            _fail("inertia", allowed, x)
+    return arr
+
+
+def inertia_tensors(inertia: np.ndarray) -> np.ndarray:
+    """Returns the (n, 3, 3) inertia tensors of ``inertia`` rows [Ixx, Iyy, Izz, Ixy, Iyz, Ixz]."""
+    xx, yy, zz, xy, yz, xz = (np.asarray(inertia)[..., k] for k in range(6))
+    return np.stack([np.stack([xx, xy, xz], -1), np.stack([xy, yy, yz], -1), np.stack([xz, yz, zz], -1)], -2)
+
+
+def from_dh(a, d, alpha, mass, com, inertia, *, convention: str = "standard", offset=None,
+            base=None, tool=None, qlim=None, armature=None, viscous=None, coulomb=None,
+            q_nominal=None, gravity=(0.0, 0.0, -9.81), name: str = "robot") -> Robot:
+    """Returns a validated ``Robot`` built from a DH table and inertial parameters (SI units).
+
+    ``a, d, alpha`` (n,) are the DH rows in ``convention`` ("standard" or "modified", see the
+    module docstring); ``mass`` (n,) kg; ``com`` (n, 3) m in link frames; ``inertia`` about each
+    COM as (n, 6) ``[Ixx, Iyy, Izz, Ixy, Iyz, Ixz]``, (n, 3) principal moments or (n, 3, 3).
+    Omitted: ``offset``, ``armature``, ``viscous``, ``coulomb`` zero; ``base``, ``tool`` identity;
+    ``qlim`` ±π; ``q_nominal`` zero. Raises ValueError naming the field and its allowed range.
+    """
+    if convention not in CONVENTIONS:
+        _fail("convention", f"one of {CONVENTIONS}", convention)
+    if not isinstance(name, str):
+        _fail("name", "a string", name)
+    a_arr = np.array(a, dtype=float) if np.ndim(a) == 1 else None
+    if a_arr is None or a_arr.size < 1:
+        _fail("a", "a 1-D sequence of n >= 1 link lengths (m)", a)
+    n = a_arr.size
+    vec = lambda x, field, allowed, default=0.0: _table(np.full(n, default) if x is None else x, field, (n,),
+                                                       f"{n} {allowed}")
+    a_arr = vec(a, "a", "finite numbers (m)")
+    d_arr = vec(d, "d", "finite numbers (m)")
+    alpha_arr = vec(alpha, "alpha", "finite numbers (rad)")
+    offset_arr = vec(offset, "offset", "finite numbers (rad)")
+    mass_arr = vec(mass, "mass", "finite numbers >= 0 (kg)")
+    if np.any(mass_arr < 0):
+        _fail("mass", f"{n} finite numbers >= 0 (kg)", mass)
+    com_arr = _table(com, "com", (n, 3), f"({n}, 3) finite numbers (m, link frames)")
+    inertia_arr = _inertia6(inertia, n)
+    armature_arr = vec(armature, "armature", "finite numbers >= 0 (kg m^2)")
+    viscous_arr = vec(viscous, "viscous", "finite numbers >= 0 (N m s/rad)")
+    for field, arr, raw in (("armature", armature_arr, armature), ("viscous", viscous_arr, viscous)):
+        if np.any(arr < 0):
+            _fail(field, f"{n} finite numbers >= 0", raw)
+    allowed_c = f"({n}, 2) finite [q̇ > 0 value >= 0, q̇ < 0 value <= 0] (N m)"
+    coulomb_arr = _table(np.zeros((n, 2)) if coulomb is None else coulomb, "coulomb", (n, 2), allowed_c)
+    if np.any(coulomb_arr[:, 0] < 0) or np.any(coulomb_arr[:, 1] > 0):
+        _fail("coulomb", allowed_c, coulomb)
+    allowed_q = f"({n}, 2) finite [low, high] with low <= high (rad)"
+    qlim_arr = _table(np.tile([-np.pi, np.pi], (n, 1)) if qlim is None else qlim, "qlim", (n, 2), allowed_q)
+    if np.any(qlim_arr[:, 0] > qlim_arr[:, 1]):
+        _fail("qlim", allowed_q, qlim)
+    return Robot(
+        a=a_arr, d=d_arr, alpha=alpha_arr, offset=offset_arr, mass=mass_arr, com=com_arr,
+        inertia=inertia_arr, armature=armature_arr, viscous=viscous_arr, coulomb=coulomb_arr,
+        base=_rigid(base, "base"), tool=_rigid(tool, "tool"), qlim=qlim_arr,
+        q_nominal=vec(q_nominal, "q_nominal", "finite numbers (rad)"),
+        gravity=_table(gravity, "gravity", (3,), "3 finite numbers (m/s^2, world frame)"),
+        convention=convention, name=name,
+    )
+
+
+def from_roboticstoolbox(dh_robot: Any, q_nominal: Optional[Any] = None) -> Robot:
+    """Returns the ``Robot`` of a Robotics Toolbox for Python ``DHRobot`` (revolute joints only).
+
+    Copies the DH table (standard or modified), masses, COMs, full inertia tensors, base, tool,
+    joint limits and gravity, and refers the motor parameters to the joint side the way the
+    toolbox's ``rne`` does: armature Jm G², viscous B G², Coulomb |G| Tc. ``q_nominal`` defaults to
+    the robot's ``qn`` configuration, else ``qr``, else zeros.
+    """
+    try:
+        import roboticstoolbox  # noqa: F401  (only to give a clear message when it is missing)
+    except ImportError as err:
+        raise ImportError("from_roboticstoolbox needs Robotics Toolbox for Python: "
+                          "pip install roboticstoolbox-python") from err
+    links = list(dh_robot.links)
+    if any(not L.isrevolute for L in links):
+        raise ValueError("dh_robot must have revolute joints only, got a prismatic joint")
+    if len({bool(L.mdh) for L in links}) != 1:
+        raise ValueError("dh_robot must use one DH convention for all links")
+    G = np.array([float(L.G) for L in links])
+    if q_nominal is None:
+        configs = getattr(dh_robot, "configs", {}) or {}
+        q_nominal = configs.get("qn", configs.get("qr"))
+    qlim = getattr(dh_robot, "qlim", None)
+    if qlim is not None:
+        qlim = np.asarray(qlim, dtype=float).T
+    return from_dh(
+        [L.a for L in links], [L.d for L in links], [L.alpha for L in links],
+        [L.m for L in links], [np.asarray(L.r, dtype=float).ravel() for L in links],
+        [np.asarray(L.I, dtype=float) for L in links],
+        convention="modified" if links[0].mdh else "standard",
+        offset=[L.offset for L in links],
+        base=np.asarray(dh_robot.base.A, dtype=float), tool=np.asarray(dh_robot.tool.A, dtype=float),
+        qlim=qlim, armature=[L.Jm * g**2 for L, g in zip(links, G)],
+        viscous=[L.B * g**2 for L, g in zip(links, G)],
+        coulomb=[np.asarray(L.Tc, dtype=float).ravel() * abs(g) for L, g in zip(links, G)],
+        q_nominal=q_nominal, gravity=np.asarray(dh_robot.gravity, dtype=float),
+        name=str(getattr(dh_robot, "name", "robot")),
     )
 
 
 def with_payload(robot: Robot, mass: float, com: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Robot:
-    """Returns ``robot`` with a point mass (kg) rigidly attached to link 6 at ``com`` (frame 6, m).
+    """Returns ``robot`` with a point mass (kg) rigidly attached to the last link at ``com`` (frame n, m).
 
-    The combined link keeps a diagonal inertia about its new centre of mass (parallel-axis terms
-    of the point mass; the off-diagonal products, zero for a payload on the z6 axis, are dropped).
+    The combined link's mass, centre of mass and full inertia tensor about the new centre of mass
+    (parallel-axis terms of both parts, products of inertia included) replace the last link's.
     """
     if not (np.isfinite(mass) and mass >= 0):
         raise ValueError(f"payload mass must be a finite number >= 0 kg, got {mass!r}")
     com = np.asarray(com, dtype=float)
     if com.shape != (3,) or not np.all(np.isfinite(com)):
-        raise ValueError(f"payload com must be 3 finite numbers (m, frame 6), got {com!r}")
-    m6, c6, i6 = robot.mass[5], np.asarray(robot.com[5]), np.asarray(robot.inertia[5])
-    m_new = m6 + mass
-    c_new = (m6 * c6 + mass * com) / m_new if m_new > 0 else c6
-    shift = lambda m, r: m * (np.sum(r**2) - r**2)  # diagonal of m(|r|^2 E - r r^T)
-    i_new = i6 + shift(m6, c6 - c_new) + shift(mass, com - c_new)
+        raise ValueError(f"payload com must be 3 finite numbers (m, frame n), got {com!r}")
+    k = robot.n - 1
+    m_k, c_k, i_k = float(robot.mass[k]), np.asarray(robot.com[k], float), np.asarray(robot.inertia[k], float)
+    m_new = m_k + mass
+    c_new = (m_k * c_k + mass * com) / m_new if m_new > 0 else c_k
+    i_new = i_k + _shift(m_k, c_k - c_new) + _shift(mass, com - c_new)
     return robot._replace(
-        mass=_set(robot.mass, 5, m_new),
-        com=_set(robot.com, 5, c_new),
-        inertia=_set(robot.inertia, 5, i_new),
+        mass=_set(robot.mass, k, m_new),
+        com=_set(robot.com, k, c_new),
+        inertia=_set(robot.inertia, k, i_new),
     )
+
+
+def _shift(m: float, r: np.ndarray) -> np.ndarray:
+    """Returns m(|r|² E − r rᵀ) as [xx, yy, zz, xy, yz, xz] (parallel-axis term of a point mass)."""
+    x, y, z = r
+    return m * np.array([y * y + z * z, x * x + z * z, x * x + y * y, -x * y, -y * z, -x * z])
 
 
 def _set(x: np.ndarray, i: int, value) -> np.ndarray:

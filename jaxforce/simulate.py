@@ -35,7 +35,7 @@ from jaxforce.adapt import nearest_index, rls_update
 from jaxforce.control import (contact_force, impedance_zoh, joint_acceleration_ref, ramp,
                               reference_gain)
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
-from jaxforce.kinematics import ik_rp, jacobian_from_frames, link_frames
+from jaxforce.kinematics import ik_rp, jacobian_from_frames, link_frames, tool_frame, tool_point
 from jaxforce.task import Task
 
 QN = np.array([0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0])  # the toolbox's nominal pose qn
@@ -84,7 +84,7 @@ class Trajectory(NamedTuple):
 def start_pose(task: Task, dtype=None) -> tuple[list, A.Mat3]:
     """Returns (q0 as 6 scalars, R0): the IK start configuration and the held orientation fk(qn)."""
     qn = jnp.asarray(QN, dtype=dtype or jnp.result_type(float))
-    R0, _ = link_frames(task.robot, qn)[6]
+    R0, _ = tool_frame(task.robot, link_frames(task.robot, qn))
     p0 = tuple(task.start[i] for i in range(3))
     q0 = ik_rp(task.robot, R0, p0, qn, _START_IK_ITERS, task.ik_damping, 1.0)
     return q0, R0
@@ -133,8 +133,8 @@ def _rollout(params: jax.Array, task: Task, record: bool):
 
     def wall(frames, qd, t):
         """Returns (f, tool position, base-frame wrench of the tool on the wall) at a plant state."""
-        p = frames[6][1]
-        xd = A.dot(jacobian_from_frames(frames)[0], qd)
+        p = tool_point(plant, frames)
+        xd = A.dot(jacobian_from_frames(plant, frames)[0], qd)
         k_env, x_wall = environment(t)
         f = contact_force(p[0], xd, k_env, task.b_env, x_wall)
         return f, p, (f, 0.0, 0.0, 0.0, 0.0, 0.0)

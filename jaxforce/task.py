@@ -176,7 +176,7 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
     """Returns whether the wrist centre can reach p (PUMA geometry: shoulder offset d3, arm a2, forearm)."""
     a2, a3, d3, d4 = (float(np.asarray(robot.a)[1]), float(np.asarray(robot.a)[2]),
                       float(np.asarray(robot.d)[2]), float(np.asarray(robot.d)[3]))
-    x, y, z = p[0], p[1], p[2] - float(robot.base_height)
+    x, y, z = p[0], p[1], p[2] - float(np.asarray(robot.base)[2, 3])
     r2 = x * x + y * y - d3 * d3
     if r2 < 0:
         return False
