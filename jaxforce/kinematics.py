@@ -12,6 +12,7 @@ from typing import Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxforce import _algebra as A
 from jaxforce._checks import check_array
@@ -125,20 +126,22 @@ def ik_rp(robot: Robot, R_t: A.Mat3, p_t: A.Vec3, q_init, iters: int,
 
     Each step is ``q += gain · dθ`` with ``dθ = Jᵀ(J Jᵀ + λ² I)⁻¹ e`` (λ = ``damping``, e the pose
     error of the tool frame). For a redundant arm (n > 6) with ``q_posture`` given, ``dθ`` gets the
-    null-space term ``(I − J⁺J) · posture_gain · (q_posture − q)``: the self-motion that pulls the
-    joints towards the posture without moving the tool (to first order), so the elbow does not
-    drift along the redundancy while the tool tracks its target. For n <= 6 the term is left out.
+    null-space term ``(I − J⁺J) · K · (q_posture − q)``, ``K = posture_gain`` (a number, or n
+    per-joint gains to pull some joints harder): the self-motion that pulls the joints towards
+    the posture without moving the tool (to first order), so the elbow does not drift along the
+    redundancy while the tool tracks its target. For n <= 6 the term is left out.
     """
     n = robot.n
     posture = n > 6 and q_posture is not None and not (isinstance(posture_gain, (int, float)) and posture_gain == 0)
     q_post = [q_posture[i] for i in range(n)] if posture else None
+    k_post = [posture_gain[i] for i in range(n)] if posture and np.ndim(posture_gain) else [posture_gain] * n
 
     def body(q):
         frames = link_frames(robot, q)
         R, p = tool_frame(robot, frames)
         J, e = jacobian_from_frames(robot, frames), pose_error_rp(R, p, R_t, p_t)
         if posture:
-            dq = dls_posture_step(J, e, damping, [posture_gain * (qp - qi) for qp, qi in zip(q_post, q)])
+            dq = dls_posture_step(J, e, damping, [k * (qp - qi) for k, qp, qi in zip(k_post, q_post, q)])
         else:
             dq = dls_step(J, e, damping)
         return [qi + gain * dqi for qi, dqi in zip(q, dq)]

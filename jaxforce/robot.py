@@ -191,7 +191,7 @@ def panda(armature: bool = True) -> Robot:
     tool = np.eye(4)
     c, s = np.cos(-np.pi / 4), np.sin(-np.pi / 4)
     tool[:2, :2] = [[c, -s], [s, c]]
-    tool[2, 3] = 0.103
+    tool[2, 3] = 103 * 1e-3  # the toolbox's mm arithmetic, to the last bit
     return Robot(
         a=np.array([0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088]),
         d=np.array([0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.107]),

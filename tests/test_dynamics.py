@@ -1,24 +1,49 @@
 """Dynamics against the toolbox oracle and against independent formulations (Lagrange, energy)."""
 
+import json
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxforce as jf
+from jaxforce.robot import inertia_tensors
+
+ROBOTS = {"puma560": jf.puma560, "ur5": jf.ur5, "panda": jf.panda}
+ARMS = json.loads((Path(__file__).parent / "data" / "ur5_panda_rtb_reference.json").read_text())["robots"]
 
 
 def test_dynamics_match_robotics_toolbox(x64, rtb_reference):
     robot, bare = jf.puma560(), jf.puma560(armature=False)
-    for s in rtb_reference["states"]:
-        q, qd, qdd, w = s["q"], s["qd"], s["qdd"], s["w_base"]
-        np.testing.assert_allclose(jf.mass_matrix(robot, q), s["inertia"], atol=1e-9)
-        np.testing.assert_allclose(jf.mass_matrix(bare, q), s["inertia_noarm"], atol=1e-9)
-        np.testing.assert_allclose(jf.rnea(robot, q, qd, qdd), s["rne"], atol=1e-9)
-        np.testing.assert_allclose(jf.rnea(bare, q, qd, qdd), s["rne_noarm"], atol=1e-9)
-        np.testing.assert_allclose(jf.gravity_torque(robot, q), s["gravload"], atol=1e-9)
-        np.testing.assert_allclose(jf.coriolis_torque(robot, q, qd), s["coriolis_qd"], atol=1e-9)
-        np.testing.assert_allclose(jf.rnea(robot, q, qd, qdd, w), s["rne_wrench"], atol=1e-9)
+    s = {k: np.stack([st[k] for st in rtb_reference["states"]]) for k in rtb_reference["states"][0]}
+    q, qd, qdd, w = s["q"], s["qd"], s["qdd"], s["w_base"]
+    # eager vmap: one dispatch per operation for all states, no compile
+    check = lambda f, want, *args: np.testing.assert_allclose(jax.vmap(f)(*args), want, atol=1e-9)
+    check(lambda q: jf.mass_matrix(robot, q), s["inertia"], q)
+    check(lambda q: jf.mass_matrix(bare, q), s["inertia_noarm"], q)
+    check(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd), s["rne"], q, qd, qdd)
+    check(lambda q, qd, qdd: jf.rnea(bare, q, qd, qdd), s["rne_noarm"], q, qd, qdd)
+    check(lambda q: jf.gravity_torque(robot, q), s["gravload"], q)
+    check(lambda q, qd: jf.coriolis_torque(robot, q, qd), s["coriolis_qd"], q, qd)
+    check(lambda q, qd, qdd, w: jf.rnea(robot, q, qd, qdd, w), s["rne_wrench"], q, qd, qdd, w)
+
+
+@pytest.mark.parametrize("name", ["UR5", "Panda"])
+def test_dynamics_of_other_arms_match_robotics_toolbox(x64, name):
+    """The toolbox's own models: no armature, no friction (the UR5's M is singular: compared, not inverted)."""
+    robot = {"UR5": jf.ur5, "Panda": jf.panda}[name](armature=False)
+    states = ARMS[name]["states"]
+    s = {k: np.asarray([st[k] for st in states]) for k in states[0]}
+    # eager vmap: one dispatch per operation for all states, no compile
+    check = lambda f, want, *args: np.testing.assert_allclose(jax.vmap(f)(*args), want, atol=1e-9)
+    check(lambda q: jf.mass_matrix(robot, q), s["inertia"], s["q"])
+    check(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd), s["rne"], s["q"], s["qd"], s["qdd"])
+    check(lambda q: jf.gravity_torque(robot, q), s["gravload"], s["q"])
+    check(lambda q, qd: jf.coriolis_torque(robot, q, qd), s["coriolis_qd"], s["q"], s["qd"])
+    # the toolbox's fext (frame n, moment about its origin) converted to f_tip by the generator
+    check(lambda q, qd, qdd, w: jf.rnea(robot, q, qd, qdd, w), s["rne_wrench"], s["q"], s["qd"], s["qdd"], s["f_tip"])
 
 
 def _com_positions(robot, q):
@@ -32,30 +57,37 @@ def _lagrangian(robot, q, qd):
     # body angular velocity: skew(w_body) = R^T Rdot
     W = jnp.einsum("kji,kjl->kil", R, Rdot)
     w_body = jnp.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=-1)
-    kinetic = 0.5 * jnp.sum(robot.mass * jnp.sum(vc**2, -1)) + 0.5 * jnp.sum(robot.inertia * w_body**2) \
+    I = jnp.asarray(inertia_tensors(robot.inertia))
+    kinetic = 0.5 * jnp.sum(robot.mass * jnp.sum(vc**2, -1)) + 0.5 * jnp.einsum("ki,kij,kj->", w_body, I, w_body) \
         + 0.5 * jnp.sum(robot.armature * qd**2)
     potential = -jnp.sum(robot.mass * (coms @ jnp.asarray(robot.gravity)))
     return kinetic - potential
 
 
-def test_rnea_equals_euler_lagrange(x64):
-    robot = jf.puma560()
+@pytest.mark.parametrize("name", ROBOTS)
+def test_rnea_equals_euler_lagrange(x64, name):
+    robot = ROBOTS[name]()
     rng = np.random.default_rng(1)
-    for _ in range(3):
-        q, qd, qdd = (jnp.asarray(rng.uniform(-2, 2, 6)) for _ in range(3))
+    Q, QD, QDD = (jnp.asarray(rng.uniform(-2, 2, (2, robot.n))) for _ in range(3))
+
+    def lagrange(q, qd, qdd):
         dL_dqd = lambda q, qd: jax.grad(_lagrangian, 2)(robot, q, qd)
         H = jax.jacfwd(dL_dqd, 1)(q, qd)
         mixed = jax.jacfwd(dL_dqd, 0)(q, qd)
-        tau = H @ qdd + mixed @ qd - jax.grad(_lagrangian, 1)(robot, q, qd)
-        np.testing.assert_allclose(jf.rnea(robot, q, qd, qdd), tau, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(jf.mass_matrix(robot, q), H, atol=1e-9)
+        return H @ qdd + mixed @ qd - jax.grad(_lagrangian, 1)(robot, q, qd), H
+
+    tau, H = jax.vmap(lagrange)(Q, QD, QDD)  # eager vmap: both states in one pass
+    np.testing.assert_allclose(jax.vmap(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd))(Q, QD, QDD), tau,
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(jax.vmap(lambda q: jf.mass_matrix(robot, q))(Q), H, atol=1e-9)
 
 
-def test_mass_matrix_spd_and_skew_identity(x64):
-    robot = jf.puma560()
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mass_matrix_spd_and_skew_identity(x64, name):
+    robot = ROBOTS[name]()
     rng = np.random.default_rng(2)
-    for _ in range(5):
-        q, qd = jnp.asarray(rng.uniform(-3, 3, 6)), jnp.asarray(rng.uniform(-2, 2, 6))
+    for _ in range(3):
+        q, qd = jnp.asarray(rng.uniform(-3, 3, robot.n)), jnp.asarray(rng.uniform(-2, 2, robot.n))
         M = jf.mass_matrix(robot, q)
         np.testing.assert_allclose(M, M.T, atol=1e-14)
         assert float(jnp.linalg.eigvalsh(M).min()) > 0
@@ -64,10 +96,12 @@ def test_mass_matrix_spd_and_skew_identity(x64):
         assert abs(float(qd @ Mdot @ qd - 2 * qd @ jf.coriolis_torque(robot, q, qd))) < 1e-10
 
 
-def test_wrench_and_forward_dynamics_identities(x64):
-    robot = jf.puma560()
+@pytest.mark.parametrize("name", ROBOTS)
+def test_wrench_and_forward_dynamics_identities(x64, name):
+    robot = ROBOTS[name]()
     rng = np.random.default_rng(3)
-    q, qd, qdd, w = (jnp.asarray(rng.uniform(-2, 2, 6)) for _ in range(4))
+    q, qd, qdd = (jnp.asarray(rng.uniform(-2, 2, robot.n)) for _ in range(3))
+    w = jnp.asarray(rng.uniform(-2, 2, 6))
     np.testing.assert_allclose(jf.rnea(robot, q, qd, qdd, w),
                                jf.rnea(robot, q, qd, qdd) + jf.jacobian(robot, q).T @ w, atol=1e-12)
     tau = jf.rnea(robot, q, qd, qdd, w)
@@ -79,24 +113,30 @@ def _energy(robot, q, qd):
     return 0.5 * qd @ jf.mass_matrix(robot, q) @ qd - jnp.sum(robot.mass * (_com_positions(robot, q) @ jnp.asarray(robot.gravity)))
 
 
-def test_passive_fall_conserves_energy(x64):
-    robot = jf.puma560()
-    dt, n = 2e-3, 500
+_RK4 = (0.0, 0.5, 0.5, 1.0), (1.0, 2.0, 2.0, 1.0)  # stage offsets and weights
 
-    def f(x):
-        q, qd = x
-        return qd, jf.forward_dynamics(robot, q, qd, jnp.zeros(6))
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_passive_fall_conserves_energy(x64, name):
+    robot = ROBOTS[name]()
+    dt, n = 2e-3, 500
+    zeros = jnp.zeros(robot.n)
 
     def rk4(x, _):
-        k1 = f(x)
-        k2 = f(jax.tree.map(lambda a, b: a + 0.5 * dt * b, x, k1))
-        k3 = f(jax.tree.map(lambda a, b: a + 0.5 * dt * b, x, k2))
-        k4 = f(jax.tree.map(lambda a, b: a + dt * b, x, k3))
-        return jax.tree.map(lambda a, b, c, d, e: a + dt / 6 * (b + 2 * c + 2 * d + e), x, k1, k2, k3, k4), None
+        # the four stages run as a scan, so forward dynamics is compiled once
+        def stage(carry, cw):
+            acc, k = carry
+            c, weight = cw
+            q, qd = (a + c * dt * b for a, b in zip(x, k))
+            k = (qd, jf.forward_dynamics(robot, q, qd, zeros))
+            return (tuple(a + weight * b for a, b in zip(acc, k)), k), None
 
-    q0 = jnp.array([0.0, 0.3, 2.5, 0.2, 0.5, 0.0])
-    (q, qd), _ = jax.jit(lambda x: jax.lax.scan(rk4, x, None, length=n))((q0, jnp.zeros(6)))
-    e0, e1 = _energy(robot, q0, jnp.zeros(6)), _energy(robot, q, qd)
+        (acc, _), _ = jax.lax.scan(stage, ((zeros, zeros), (zeros, zeros)), jnp.asarray(_RK4).T)
+        return tuple(a + dt / 6 * b for a, b in zip(x, acc)), None
+
+    q0 = jnp.asarray(robot.q_nominal) + jnp.linspace(0.2, -0.3, robot.n)
+    (q, qd), _ = jax.jit(lambda x: jax.lax.scan(rk4, x, None, length=n))((q0, zeros))
+    e0, e1 = _energy(robot, q0, zeros), _energy(robot, q, qd)
     kinetic = 0.5 * qd @ jf.mass_matrix(robot, q) @ qd
     assert float(kinetic) > 1.0  # it really fell
     assert abs(float(e1 - e0)) / float(kinetic) < 1e-6
@@ -139,6 +179,35 @@ def test_payload_and_friction_change_the_model(x64):
     assert np.all(np.sign(friction) == np.sign(qd))  # friction opposes motion
 
 
+def test_off_axis_payload_keeps_the_full_inertia_tensor(x64):
+    """A payload off the flange axis: the arm with it equals the arm plus a separate point mass."""
+    panda = jf.panda()
+    m, c = 1.5, np.array([0.03, -0.02, 0.08])
+    heavy = jf.with_payload(panda, m, c)
+    assert np.any(np.asarray(heavy.inertia)[-1, 3:] != 0)
+    rng = np.random.default_rng(5)
+    q, qd = jnp.asarray(rng.uniform(-1, 1, 7)), jnp.asarray(rng.uniform(-1, 1, 7))
+
+    def point_mass_energy(q, qd):
+        p = lambda q: (jf.fk_links(panda, q)[-1] @ jnp.append(c, 1.0))[:3]
+        v = jax.jvp(p, (q,), (qd,))[1]
+        return 0.5 * m * v @ v - m * p(q) @ jnp.asarray(panda.gravity)
+
+    # M and G of the combined link versus the separate point mass (energy Hessian / gradient)
+    H_extra = jax.hessian(point_mass_energy, 1)(q, qd)
+    np.testing.assert_allclose(jf.mass_matrix(heavy, q), jf.mass_matrix(panda, q) + H_extra, atol=1e-12)
+    g_extra = jax.grad(lambda q: point_mass_energy(q, 0 * qd))(q)  # dV/dq
+    np.testing.assert_allclose(jf.gravity_torque(heavy, q), jf.gravity_torque(panda, q) + g_extra, atol=1e-12)
+
+
+def test_ur5_armature_makes_its_mass_matrix_invertible(x64):
+    q = jnp.asarray(jf.ur5().q_nominal)
+    assert float(jnp.linalg.eigvalsh(jf.mass_matrix(jf.ur5(armature=False), q)).min()) < 1e-12
+    M = jf.mass_matrix(jf.ur5(), q)
+    assert float(jnp.linalg.eigvalsh(M).min()) >= 0.1 - 1e-12
+    np.testing.assert_allclose(jnp.diag(M - jf.mass_matrix(jf.ur5(armature=False), q)), 0.1, atol=1e-12)
+
+
 @pytest.mark.parametrize("call, name", [
     (lambda r: jf.rnea(r, np.zeros(6), np.zeros(5), np.zeros(6)), "qd"),
     (lambda r: jf.rnea(r, np.zeros(6), np.zeros(6), np.full(6, np.nan)), "qdd"),
@@ -147,6 +216,9 @@ def test_payload_and_friction_change_the_model(x64):
     (lambda r: jf.forward_dynamics(r, np.zeros(6), np.zeros(6), np.zeros(2)), "tau"),
     (lambda r: jf.with_payload(r, -1.0), "payload mass"),
     (lambda r: jf.puma560(base_height=np.nan), "base_height"),
+    (lambda r: jf.rnea(jf.panda(), np.zeros(7), np.zeros(6), np.zeros(7)), "qd"),
+    (lambda r: jf.mass_matrix(jf.ur5(), np.zeros(7)), "q"),
+    (lambda r: jf.forward_dynamics(jf.panda(), np.zeros(7), np.zeros(7), np.zeros(6)), "tau"),
 ])
 def test_bad_input_names_the_argument(call, name):
     with pytest.raises(ValueError, match=name):

@@ -1,13 +1,27 @@
 """Kinematics against the toolbox oracle, hand values, autodiff and finite differences."""
 
+import json
+import sys
+import types
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxforce as jf
+from jaxforce.kinematics import ik_rp, link_frames, tool_frame
 
 QN = np.array([0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0])
+ROBOTS = {"puma560": jf.puma560, "ur5": jf.ur5, "panda": jf.panda}
+ARMS = json.loads((Path(__file__).parent / "data" / "ur5_panda_rtb_reference.json").read_text())["robots"]
+
+
+def _states(name):
+    """The toolbox states of one arm as a dict of stacked arrays (leading axis: state)."""
+    states = ARMS[name]["states"]
+    return {k: np.asarray([s[k] for s in states]) for k in states[0]}
 
 
 def test_fk_hand_values(x64):
@@ -26,35 +40,51 @@ def test_base_height_lifts_the_tool(x64):
 
 def test_fk_and_jacobian_match_robotics_toolbox(x64, rtb_reference):
     robot = jf.puma560()
-    for s in rtb_reference["states"]:
-        np.testing.assert_allclose(jf.fk(robot, s["q"]), s["fk"], atol=1e-9)
-        np.testing.assert_allclose(jf.jacobian(robot, s["q"]), s["jacob0"], atol=1e-9)
+    Q = np.stack([s["q"] for s in rtb_reference["states"]])
+    np.testing.assert_allclose(jax.vmap(lambda q: jf.fk(robot, q))(Q),
+                               np.stack([s["fk"] for s in rtb_reference["states"]]), atol=1e-9)
+    np.testing.assert_allclose(jax.vmap(lambda q: jf.jacobian(robot, q))(Q),
+                               np.stack([s["jacob0"] for s in rtb_reference["states"]]), atol=1e-9)
     np.testing.assert_allclose(jf.fk(robot, np.zeros(6)), rtb_reference["fk_qz"], atol=1e-9)
 
 
-def test_fk_links_last_frame_is_fk(x64):
-    robot = jf.puma560()
-    q = np.array([0.1, 0.7, 2.9, -0.4, 0.6, 1.1])
+@pytest.mark.parametrize("name", ["UR5", "Panda"])
+def test_fk_and_jacobian_of_other_arms_match_robotics_toolbox(x64, name):
+    robot = {"UR5": jf.ur5, "Panda": jf.panda}[name](armature=False)
+    s = _states(name)
+    assert robot.n == ARMS[name]["n"] and (robot.convention == "modified") == ARMS[name]["mdh"]
+    np.testing.assert_array_equal(robot.tool, ARMS[name]["tool"])
+    # eager vmap: one dispatch per operation for all states, no compile
+    np.testing.assert_allclose(jax.vmap(lambda q: jf.fk(robot, q))(s["q"]), s["fk"], atol=1e-9)
+    np.testing.assert_allclose(jax.vmap(lambda q: jf.jacobian(robot, q))(s["q"]), s["jacob0"], atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_fk_links_last_frame_with_tool_is_fk(x64, name):
+    robot = ROBOTS[name]()
+    q = np.asarray(robot.q_nominal) + np.linspace(-0.3, 0.4, robot.n)
     links = jf.fk_links(robot, q)
-    assert links.shape == (6, 4, 4)
-    np.testing.assert_allclose(links[-1], jf.fk(robot, q), atol=1e-14)
+    assert links.shape == (robot.n, 4, 4)
+    np.testing.assert_allclose(links[-1] @ robot.tool, jf.fk(robot, q), atol=1e-14)
     for T in links:  # every frame is a rigid transform
         np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
 
 
-def test_jacobian_matches_autodiff_and_finite_differences(x64):
-    robot = jf.puma560()
-    q = jnp.array([0.2, 0.9, 2.6, 0.3, -0.7, 0.5])
+@pytest.mark.parametrize("name", ROBOTS)
+def test_jacobian_matches_autodiff_and_finite_differences(x64, name):
+    robot = ROBOTS[name]()
+    q = jnp.asarray(robot.q_nominal) + jnp.linspace(-0.4, 0.5, robot.n)
     J = jf.jacobian(robot, q)
+    assert J.shape == (6, robot.n)
     J_pos = jax.jacfwd(lambda q: jf.fk(robot, q)[:3, 3])(q)
     np.testing.assert_allclose(J[:3], J_pos, atol=1e-12)
     # angular part: (R(q + h e_i) - R(q - h e_i)) R^T / 2h is skew(omega_i)
     h = 1e-6
     R = jf.fk(robot, q)[:3, :3]
-    for i in range(6):
-        e = jnp.zeros(6).at[i].set(h)
-        W = (jf.fk(robot, q + e)[:3, :3] - jf.fk(robot, q - e)[:3, :3]) @ R.T / (2 * h)
-        np.testing.assert_allclose([W[2, 1], W[0, 2], W[1, 0]], J[3:, i], atol=1e-8)
+    E = h * jnp.eye(robot.n)
+    W = (jax.vmap(lambda e: jf.fk(robot, q + e)[:3, :3])(E) - jax.vmap(lambda e: jf.fk(robot, q - e)[:3, :3])(E)) \
+        @ R.T / (2 * h)
+    np.testing.assert_allclose(jnp.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]]), J[3:], atol=1e-8)
 
 
 def test_pose_error_is_zero_at_target_and_first_order_exact(x64):
@@ -76,16 +106,55 @@ def test_ik_reaches_the_paper_start_point(x64):
     assert float(residual) < 1e-8
 
 
-def test_ik_converges_from_random_nearby_targets(x64):
-    robot = jf.puma560()
-    q_start = jnp.asarray(QN)
+@pytest.mark.parametrize("name", ROBOTS)
+def test_ik_converges_from_random_nearby_targets(x64, name):
+    robot = ROBOTS[name]()
+    q_start = jnp.asarray(robot.q_nominal)
     key = jax.random.key(0)
-    dq = jax.random.uniform(key, (100, 6), minval=-0.3, maxval=0.3)
+    dq = jax.random.uniform(key, (50, robot.n), minval=-0.3, maxval=0.3)
     targets = jax.vmap(lambda d: jf.fk(robot, q_start + d))(dq)
     q, residual = jax.jit(jax.vmap(lambda T: jf.ik(robot, T, q_start, iters=30)))(targets)
+    assert q.shape == (50, robot.n)
     assert float(jnp.max(residual)) < 1e-8
     # FK o IK = id on the targets
     np.testing.assert_allclose(jax.vmap(lambda q: jf.fk(robot, q))(q), targets, atol=1e-8)
+
+
+def test_null_space_posture_keeps_the_panda_elbow_while_the_tool_moves(x64):
+    """A 0.1 m sideways line, 2000 steps of one IK iteration each (as in the closed loop)."""
+    robot = jf.panda()
+    q0 = jnp.asarray(robot.q_nominal)
+    R0, p0 = tool_frame(robot, link_frames(robot, q0))
+    steps = 2000
+
+    @jax.jit
+    def track(posture_gain):
+        def step(q, k):
+            p_t = (p0[0], p0[1] + 0.1 * (k + 1) / steps, p0[2])
+            q = tuple(ik_rp(robot, R0, p_t, q, 1, 1e-3, 1.0, q0, posture_gain))
+            return q, jnp.stack(q)
+        q, qs = jax.lax.scan(step, tuple(q0[i] for i in range(robot.n)), jnp.arange(steps, dtype=q0.dtype))
+        return jnp.stack(q), qs
+
+    elbow = slice(2, 4)  # joints 3 and 4
+    T_end = jf.fk(robot, q0).at[1, 3].add(0.1)
+    q_free, qs_free = track(jnp.zeros(robot.n))
+    q_held, qs_held = track(0.05 * jnp.array([0, 0, 1.0, 1.0, 0, 0, 0]))
+    for q in (q_free, q_held):  # the tool follows the line either way
+        assert float(jnp.max(jnp.abs(jf.pose_error(jf.fk(robot, q), T_end)))) < 1e-6
+    drift_free = jnp.max(jnp.abs(qs_free[:, elbow] - q0[elbow]), axis=0)
+    drift_held = jnp.max(jnp.abs(qs_held[:, elbow] - q0[elbow]), axis=0)
+    assert float(drift_free[0]) > 0.1  # without the term joint 3 wanders along the self-motion
+    assert float(drift_held[0]) < 0.01
+    assert float(drift_held[1]) <= float(drift_free[1]) + 1e-3  # joint 4 moves only as the task needs
+    assert float(jnp.linalg.norm(drift_held)) < 0.5 * float(jnp.linalg.norm(drift_free))
+
+
+def test_ik_posture_term_is_off_for_six_joints(x64):
+    robot = jf.puma560()
+    T = jf.fk(robot, QN + 0.1)
+    plain = jf.ik(robot, T, QN, iters=3)[0]
+    np.testing.assert_array_equal(jf.ik(robot, T, QN, iters=3, q_posture=QN, posture_gain=0.5)[0], plain)
 
 
 def test_ik_is_differentiable_and_float32_works():
@@ -109,3 +178,97 @@ def test_ik_is_differentiable_and_float32_works():
 def test_bad_input_names_the_argument(call, name):
     with pytest.raises(ValueError, match=name):
         call(jf.puma560())
+
+
+@pytest.mark.parametrize("call, name", [
+    (lambda r: jf.fk(r, np.zeros(6)), "q"),
+    (lambda r: jf.jacobian(r, np.zeros(8)), "q"),
+    (lambda r: jf.ik(r, np.eye(4), np.zeros(6)), "q_init"),
+    (lambda r: jf.ik(r, np.eye(4), np.zeros(7), q_posture=np.zeros(6)), "q_posture"),
+])
+def test_shapes_are_checked_against_the_number_of_joints(call, name):
+    with pytest.raises(ValueError, match=name):
+        call(jf.panda())
+
+
+def _dh_args(robot):
+    return dict(a=robot.a, d=robot.d, alpha=robot.alpha, mass=robot.mass, com=robot.com, inertia=robot.inertia)
+
+
+def test_from_dh_rebuilds_the_presets():
+    for make in ROBOTS.values():
+        robot = make()
+        rebuilt = jf.from_dh(**_dh_args(robot), convention=robot.convention, offset=robot.offset,
+                             base=robot.base, tool=robot.tool, qlim=robot.qlim, armature=robot.armature,
+                             viscous=robot.viscous, coulomb=robot.coulomb, q_nominal=robot.q_nominal,
+                             gravity=robot.gravity, name=robot.name)
+        assert jax.tree.structure(rebuilt) == jax.tree.structure(robot)
+        for x, y in zip(jax.tree.leaves(rebuilt), jax.tree.leaves(robot)):
+            np.testing.assert_array_equal(x, y)
+    # principal moments and 3x3 tensors are accepted too
+    panda = jf.panda()
+    I = np.asarray(panda.inertia)
+    tensors = np.stack([[[i[0], i[3], i[5]], [i[3], i[1], i[4]], [i[5], i[4], i[2]]] for i in I])
+    np.testing.assert_array_equal(jf.from_dh(**{**_dh_args(panda), "inertia": tensors}).inertia, I)
+    np.testing.assert_array_equal(jf.from_dh(**{**_dh_args(panda), "inertia": I[:, :3]}).inertia[:, 3:], 0.0)
+
+
+@pytest.mark.parametrize("change, name", [
+    (dict(a=[]), "a"),
+    (dict(d=np.zeros(5)), "d"),
+    (dict(alpha=np.full(7, np.nan)), "alpha"),
+    (dict(mass=-np.ones(7)), "mass"),
+    (dict(com=np.zeros((7, 2))), "com"),
+    (dict(inertia=np.tile([1.0, 1.0, 1.0, 5.0, 0.0, 0.0], (7, 1))), "inertia"),
+    (dict(convention="distal"), "convention"),
+    (dict(base=2 * np.eye(4)), "base"),
+    (dict(tool=np.eye(3)), "tool"),
+    (dict(qlim=np.tile([1.0, -1.0], (7, 1))), "qlim"),
+    (dict(armature=-np.ones(7)), "armature"),
+    (dict(coulomb=np.tile([-1.0, 1.0], (7, 1))), "coulomb"),
+    (dict(q_nominal=np.zeros(6)), "q_nominal"),
+    (dict(gravity=[0.0, 9.81]), "gravity"),
+])
+def test_from_dh_rejects_bad_tables_naming_the_field(change, name):
+    with pytest.raises(ValueError, match=name):
+        jf.from_dh(**{**_dh_args(jf.panda()), **change})
+
+
+def test_robots_stack_and_vmap_as_pytrees(x64):
+    base = jf.panda()
+    plants = [jf.with_payload(base, m, (0.0, 0.01, 0.05)) for m in (0.0, 1.0, 2.0)]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *plants)
+    assert batch.n == 7 and batch.convention == "modified" and batch.mass.shape == (3, 7)
+    q = jnp.asarray(base.q_nominal)
+    G = jax.vmap(lambda r: jf.gravity_torque(r, q))(batch)
+    np.testing.assert_allclose(G[2], jf.gravity_torque(plants[2], q), atol=1e-12)
+    assert base._replace(name="other").name == "other"
+
+
+class _Link(types.SimpleNamespace):
+    pass
+
+
+def _fake_toolbox_robot(robot):
+    """A stand-in for a toolbox DHRobot with the attributes the converter reads."""
+    I = np.asarray(robot.inertia)
+    links = [_Link(a=robot.a[i], d=robot.d[i], alpha=robot.alpha[i], offset=robot.offset[i], m=robot.mass[i],
+                   r=robot.com[i], I=[[I[i, 0], I[i, 3], I[i, 5]], [I[i, 3], I[i, 1], I[i, 4]],
+                                      [I[i, 5], I[i, 4], I[i, 2]]],
+                   Jm=0.0, G=1.0, B=0.0, Tc=np.zeros(2), mdh=robot.convention == "modified", isrevolute=True)
+             for i in range(robot.n)]
+    return types.SimpleNamespace(links=links, base=types.SimpleNamespace(A=robot.base),
+                                 tool=types.SimpleNamespace(A=robot.tool), qlim=np.asarray(robot.qlim).T,
+                                 gravity=robot.gravity, name=robot.name, configs={"qr": robot.q_nominal})
+
+
+def test_from_roboticstoolbox_converts_and_explains_a_missing_toolbox(monkeypatch):
+    monkeypatch.setitem(sys.modules, "roboticstoolbox", types.ModuleType("roboticstoolbox"))
+    panda = jf.panda(armature=False)
+    got = jf.from_roboticstoolbox(_fake_toolbox_robot(panda))
+    assert got.convention == "modified" and got.name == "Panda"
+    for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(panda)):
+        np.testing.assert_array_equal(x, y)
+    monkeypatch.setitem(sys.modules, "roboticstoolbox", None)  # import fails
+    with pytest.raises(ImportError, match="pip install roboticstoolbox-python"):
+        jf.from_roboticstoolbox(object())
