@@ -185,19 +185,12 @@ def test_off_axis_payload_keeps_the_full_inertia_tensor(x64):
     m, c = 1.5, np.array([0.03, -0.02, 0.08])
     heavy = jf.with_payload(panda, m, c)
     assert np.any(np.asarray(heavy.inertia)[-1, 3:] != 0)
-    rng = np.random.default_rng(5)
-    q, qd = jnp.asarray(rng.uniform(-1, 1, 7)), jnp.asarray(rng.uniform(-1, 1, 7))
-
-    def point_mass_energy(q, qd):
-        p = lambda q: (jf.fk_links(panda, q)[-1] @ jnp.append(c, 1.0))[:3]
-        v = jax.jvp(p, (q,), (qd,))[1]
-        return 0.5 * m * v @ v - m * p(q) @ jnp.asarray(panda.gravity)
-
-    # M and G of the combined link versus the separate point mass (energy Hessian / gradient)
-    H_extra = jax.hessian(point_mass_energy, 1)(q, qd)
-    np.testing.assert_allclose(jf.mass_matrix(heavy, q), jf.mass_matrix(panda, q) + H_extra, atol=1e-12)
-    g_extra = jax.grad(lambda q: point_mass_energy(q, 0 * qd))(q)  # dV/dq
-    np.testing.assert_allclose(jf.gravity_torque(heavy, q), jf.gravity_torque(panda, q) + g_extra, atol=1e-12)
+    q = jnp.asarray(np.random.default_rng(5).uniform(-1, 1, 7))
+    # the separate point mass: M_extra = m J_cᵀ J_c, G_extra = J_cᵀ (−m g) with J_c its position Jacobian
+    J_c = jax.jacfwd(lambda q: (jf.fk_links(panda, q)[-1] @ jnp.append(c, 1.0))[:3])(q)
+    np.testing.assert_allclose(jf.mass_matrix(heavy, q), jf.mass_matrix(panda, q) + m * J_c.T @ J_c, atol=1e-12)
+    np.testing.assert_allclose(jf.gravity_torque(heavy, q),
+                               jf.gravity_torque(panda, q) - m * J_c.T @ jnp.asarray(panda.gravity), atol=1e-12)
 
 
 def test_ur5_armature_makes_its_mass_matrix_invertible(x64):

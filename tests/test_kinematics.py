@@ -28,7 +28,7 @@ def test_fk_hand_values(x64):
     robot = jf.puma560()
     np.testing.assert_allclose(jf.fk(robot, np.zeros(6))[:3, 3], [0.4521, -0.15005, 0.4318], atol=1e-12)
     np.testing.assert_allclose(jf.fk(robot, QN)[:3, 3], [0.59630, -0.15005, -0.01435], atol=1e-5)
-    # the qn = (0, pi/4, -pi, 0, pi/4, 0) is the same pose
+    # the toolbox's qn = (0, pi/4, -pi, 0, pi/4, 0) is the same pose
     np.testing.assert_allclose(jf.fk(robot, QN * [1, 1, -1, 1, 1, 1]), jf.fk(robot, QN), atol=1e-12)
 
 
