@@ -7,13 +7,14 @@ Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX confi
 from jaxforce import integrators, loop, pso, refine
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
-from jaxforce.robot import Robot, puma560, with_payload
+from jaxforce.robot import Robot, from_dh, from_roboticstoolbox, panda, puma560, ur5, with_payload
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
 from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
 from jaxforce.tune import TuneResult, tune, tune_sweep
 
 __all__ = [
-    "Adapter", "Robot", "Sensor", "Switch", "Task", "Wall", "integrators", "loop", "Trajectory", "TuneResult", "metrics", "tune", "tune_sweep", "coriolis_torque", "fk", "fk_links", "forward_dynamics",
-    "gravity_torque", "ik", "ise", "jacobian", "mass_matrix", "pose_error", "pso", "puma560",
-    "refine", "rnea", "simulate", "with_payload",
+    "Adapter", "Robot", "Sensor", "Switch", "Task", "Trajectory", "TuneResult", "Wall", "coriolis_torque", "fk",
+    "fk_links", "forward_dynamics", "from_dh", "from_roboticstoolbox", "gravity_torque", "ik", "integrators",
+    "ise", "jacobian", "loop", "mass_matrix", "metrics", "panda", "pose_error", "pso", "puma560", "refine",
+    "rnea", "simulate", "tune", "tune_sweep", "ur5", "with_payload",
 ]

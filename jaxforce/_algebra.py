@@ -12,14 +12,45 @@ nothing.
 
 from __future__ import annotations
 
+import math
 from functools import reduce
 from typing import Any, Sequence
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 Scalar = Any  # a jax/numpy scalar or a Python number (a constant)
 Vec3 = tuple[Scalar, Scalar, Scalar]
 Mat3 = tuple[Vec3, Vec3, Vec3]  # rows
+
+
+def entry(table: Any, *index: int) -> Scalar:
+    """Returns ``table[index]``; a concrete table gives a Python number, so that it folds.
+
+    A robot table that holds values at trace time (NumPy, as in a ``Task``'s controller model)
+    becomes weakly typed constants in the dtype of the computation: zeros and ones fold away
+    (an identity base and tool, zero products of inertia, massless links). Traced tables (a
+    vmapped plant) are indexed as they are.
+    """
+    if isinstance(table, jax.core.Tracer):
+        return table[index]
+    return snap(float(np.asarray(table)[index]))
+
+
+def snap(x: float) -> float:
+    """Returns x rounded to 0 or ±1 when within 1e-12 of it (cos(π/2) is 6e-17 in floating point)."""
+    for c in (0.0, 1.0, -1.0):
+        if abs(x - c) < 1e-12:
+            return c
+    return x
+
+
+def cos_sin(angle: Scalar) -> tuple[Scalar, Scalar]:
+    """Returns (cos, sin) of an angle: Python numbers (snapped) for a constant, arrays otherwise."""
+    if isinstance(angle, (int, float)):
+        return snap(math.cos(angle)), snap(math.sin(angle))
+    return jnp.cos(angle), jnp.sin(angle)
 
 
 def _is(x: Scalar, c: float) -> bool:

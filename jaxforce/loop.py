@@ -124,10 +124,10 @@ class Record(NamedTuple):
     k_hat: jax.Array
 
 
-def start_pose(task: Task) -> tuple[list, A.Mat3]:
+def start_pose(task: Task, dtype: jnp.dtype) -> tuple[list, A.Mat3]:
     """Returns (q0 as n scalars, R0): the IK start configuration and the held orientation fk(q_nominal)."""
     robot = task.robot
-    qn = jnp.asarray(robot.q_nominal)
+    qn = jnp.asarray(robot.q_nominal, dtype)
     R0, _ = tool_frame(robot, link_frames(robot, qn))
     p0 = tuple(task.start[i] for i in range(3))
     q0 = ik_rp(robot, R0, p0, qn, START_IK_ITERS, task.ik_damping, 1.0, qn, task.posture_gain)
@@ -140,7 +140,7 @@ def _zoh_tuple(phi: jax.Array, gamma: jax.Array) -> tuple:
 
 def prepare(params: jax.Array, task: Task) -> Consts:
     """Returns the per-rollout constants for impedance params (m, b, k) in the dtype of ``params``."""
-    q0, R0 = start_pose(task)
+    q0, R0 = start_pose(task, params.dtype)
     normal = tuple(task.wall.normal[i] for i in range(3))
     start = tuple(task.start[i] for i in range(3))
     x_start = A.dot(normal, start)

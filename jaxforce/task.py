@@ -171,13 +171,19 @@ _SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adap
 
 # Per-robot defaults (by ``Robot.name``): start point (m, base frame), wall (unit normal, offset
 # n·p in m), ramp goal (m along n) and the joint gains K1 (1/s²), K2 (1/s) of eq. (13)–(15).
-# The PUMA's are the paper's. For UR5 and Panda the start point lies 0.1 m in front of a wall
-# at a comfortable reach with the arm at its nominal configuration's orientation, and every
-# joint gets the same critically damped gains (ω = 20 rad/s): with the paper's lightly damped
-# wrist gains a tool point off the wrist centre swings by millimetres.
+# The PUMA's are the paper's. The UR5 and the Panda start at their nominal configuration's tool
+# point (``Robot.q_nominal``: tool pointing down) and press down (n = −z) on a table 0.1 m below
+# it, reached after 0.125 s of the 0.8 m/s ramp as in the paper; every joint gets the same
+# critically damped gains (ω = 20 rad/s, ζ = 1): with the paper's lightly damped wrist gains a
+# tool point off the wrist centre swings by millimetres.
+_CRITICAL = dict(K1=400.0, K2=40.0)
 ROBOT_DEFAULTS = {
-    "puma560": dict(start=(0.5, -0.1501, 0.0), wall_normal=(1.0, 0.0, 0.0), x_wall=0.6, x_goal=0.6,
+    "Puma560": dict(start=(0.5, -0.1501, 0.0), wall_normal=(1.0, 0.0, 0.0), x_wall=0.6, x_goal=0.6,
                     K1=(1000.0, 100.0, 100.0, 10.0, 10.0, 10.0), K2=(50.0, 20.0, 20.0, 1.0, 1.0, 1.0)),
+    "UR5": dict(start=(0.487, 0.109, 0.432), wall_normal=(0.0, 0.0, -1.0), x_wall=-0.332, x_goal=-0.332,
+                K1=(_CRITICAL["K1"],) * 6, K2=(_CRITICAL["K2"],) * 6),
+    "Panda": dict(start=(0.484, 0.0, 0.413), wall_normal=(0.0, 0.0, -1.0), x_wall=-0.313, x_goal=-0.313,
+                  K1=(_CRITICAL["K1"],) * 7, K2=(_CRITICAL["K2"],) * 7),
 }
 
 
@@ -207,7 +213,9 @@ class Task:
       ik_iters (static), ik_damping, ik_gain: damped least-squares IK per control step (eq. 5–8).
       posture_gain: null-space pull towards the start configuration of a redundant arm (1/step).
       integrator: "euler" (semi-implicit, default) or "rk4" (static).
-      robot: the controller's model. plant: the simulated arm (None = same as ``robot``).
+      robot: the controller's model (static: its DH and inertia tables are compiled in as
+        constants, so zeros and ones fold; a new robot compiles anew). plant: the simulated arm
+        (None = same as ``robot``; a pytree leaf, so plants can be vmapped).
       sensor, switch, adapter: optional ``Sensor``, ``Switch``, ``Adapter`` (None = off).
     The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
     """
@@ -228,8 +236,8 @@ class Task:
     ik_gain: Any = 1.0
     posture_gain: Any = 0.1
     integrator: str = static("euler")
-    robot: Robot = None  # type: ignore[assignment]
-    plant: Optional[Robot] = None
+    robot: Robot = static(None)  # the controller's model: compiled in, its tables fold as constants
+    plant: Optional[Robot] = None  # a leaf: a batch of plants can be vmapped
     sensor: Optional[Sensor] = None
     switch: Optional[Switch] = None
     adapter: Optional[Adapter] = None
@@ -374,7 +382,7 @@ def _validate(task: Task) -> None:
 
 
 def _reach_text(robot: Robot) -> str:
-    if robot.name == "puma560":
+    if robot.name == "Puma560":
         return "PUMA 560: about 0.15–0.86 m from the shoulder"
     return f"{robot.name}: within {_reach_radius(robot):.2f} m of the base"
 
@@ -389,7 +397,7 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
     """Returns whether the tool can reach p: the PUMA's exact wrist-centre annulus, else a reach sphere."""
     base = np.asarray(robot.base, dtype=float)
     local = base[:3, :3].T @ (p - base[:3, 3])
-    if robot.name == "puma560":
+    if robot.name == "Puma560":
         a2, a3, d3, d4 = (float(robot.a[1]), float(robot.a[2]), float(robot.d[2]), float(robot.d[3]))
         x, y, z = local
         r2 = x * x + y * y - d3 * d3

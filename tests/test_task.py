@@ -62,7 +62,7 @@ def test_flat_names_build_and_read_the_sub_configs():
 def test_static_fields_are_marked_on_the_fields_and_each_sub_config_validates_itself():
     import dataclasses
     static = {f.name for f in dataclasses.fields(jf.Task) if f.metadata.get("static")}
-    assert static == {"dt", "duration", "feedforward", "ik_iters", "integrator"}
+    assert static == {"dt", "duration", "feedforward", "ik_iters", "integrator", "robot"}
     assert [f.name for f in dataclasses.fields(jf.task.Sensor) if f.metadata.get("static")] == ["delay"]
     with pytest.raises(ValueError, match=r"Task\.wall_normal must be"):
         jf.task.Wall(normal=(1.0, 1.0, 0.0))
