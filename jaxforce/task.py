@@ -169,31 +169,30 @@ FLAT = {
 }
 _SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adapter}
 
-# Per-robot defaults (by ``Robot.name``): start point (m, base frame), wall (unit normal, offset
-# n·p in m), ramp goal (m along n) and the joint gains K1 (1/s²), K2 (1/s) of eq. (13)–(15).
-# The PUMA's are the paper's. The UR5 and the Panda start at their nominal configuration's tool
-# point (``Robot.q_nominal``: tool pointing down) and press down (n = −z) on a table 0.1 m below
-# it, reached after 0.125 s of the 0.8 m/s ramp as in the paper; every joint gets the same
-# critically damped gains (ω = 20 rad/s, ζ = 1): with the paper's lightly damped wrist gains a
-# tool point off the wrist centre swings by millimetres.
-_CRITICAL = dict(K1=400.0, K2=40.0)
+# Per-robot defaults (by ``Robot.name``): start point (m, base frame), wall normal and the joint
+# gains K1 (1/s²), K2 (1/s) of eq. (13)–(15). Unless given, the wall lies ``WALL_GAP`` beyond the
+# start point along its normal (x_wall = n·start + 0.1 m: reached after 0.125 s of the paper's
+# 0.8 m/s ramp) and the ramp stops on it (x_goal = x_wall). The PUMA's numbers are the paper's.
+# The UR5 and the Panda start at their nominal configuration's tool point (``Robot.q_nominal``:
+# tool pointing down) and press down (n = −z) on a table; every joint gets the same critically
+# damped gains (ω = 20 rad/s, ζ = 1): with the paper's lightly damped wrist gains a tool point
+# off the wrist centre swings by millimetres.
+WALL_GAP = 0.1  # m
 ROBOT_DEFAULTS = {
-    "Puma560": dict(start=(0.5, -0.1501, 0.0), wall_normal=(1.0, 0.0, 0.0), x_wall=0.6, x_goal=0.6,
+    "Puma560": dict(start=(0.5, -0.1501, 0.0), wall_normal=(1.0, 0.0, 0.0),
                     K1=(1000.0, 100.0, 100.0, 10.0, 10.0, 10.0), K2=(50.0, 20.0, 20.0, 1.0, 1.0, 1.0)),
-    "UR5": dict(start=(0.487, 0.109, 0.432), wall_normal=(0.0, 0.0, -1.0), x_wall=-0.332, x_goal=-0.332,
-                K1=(_CRITICAL["K1"],) * 6, K2=(_CRITICAL["K2"],) * 6),
-    "Panda": dict(start=(0.484, 0.0, 0.413), wall_normal=(0.0, 0.0, -1.0), x_wall=-0.313, x_goal=-0.313,
-                  K1=(_CRITICAL["K1"],) * 7, K2=(_CRITICAL["K2"],) * 7),
+    "UR5": dict(start=(0.487, 0.109, 0.432), wall_normal=(0.0, 0.0, -1.0), K1=(400.0,) * 6, K2=(40.0,) * 6),
+    "Panda": dict(start=(0.484, 0.0, 0.413), wall_normal=(0.0, 0.0, -1.0), K1=(400.0,) * 7, K2=(40.0,) * 7),
 }
 
 
 def robot_defaults(robot: Robot) -> dict:
-    """Returns the default start, wall, goal and joint gains of ``Task(robot=robot)`` (see ``ROBOT_DEFAULTS``)."""
+    """Returns the default start, wall normal and joint gains of ``Task(robot=robot)`` (``ROBOT_DEFAULTS``)."""
     try:
         return ROBOT_DEFAULTS[robot.name]
     except KeyError:
         raise ValueError(f"Task.robot: no default start point, wall and gains for robot {robot.name!r}; "
-                         f"give start, x_wall, wall_normal, x_goal, K1 and K2 "
+                         f"give start, wall_normal, K1 and K2 "
                          f"(known robots: {sorted(ROBOT_DEFAULTS)})") from None
 
 
@@ -253,9 +252,14 @@ class Task:
             _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
         defaults = robot_defaults(robot)
         values = {f.name: f.default for f in dataclasses.fields(Task)}
-        values.update(robot=robot, start=defaults["start"], x_goal=defaults["x_goal"],
-                      K1=defaults["K1"], K2=defaults["K2"],
-                      wall=Wall(normal=defaults["wall_normal"], offset=defaults["x_wall"]))
+        normal = kwargs.get("wall_normal", defaults["wall_normal"])
+        start = kwargs.get("start", defaults["start"])
+        x_wall = kwargs.get("x_wall")
+        if x_wall is None and all(is_concrete(v) for v in (normal, start)) and np.shape(normal) == (3,) \
+                and np.shape(start) == (3,):
+            x_wall = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float))) + WALL_GAP
+        values.update(robot=robot, start=defaults["start"], x_goal=x_wall, K1=defaults["K1"], K2=defaults["K2"],
+                      wall=Wall(normal=defaults["wall_normal"], offset=0.0 if x_wall is None else x_wall))
         _set_all(values, kwargs)
         for name, value in values.items():
             object.__setattr__(self, name, value)
