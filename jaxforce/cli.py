@@ -109,6 +109,33 @@ def _prefer_classic_cpu_emitters() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()
 
 
+ROBOTS = ("puma560", "ur5", "panda")
+
+
+def _arm_arguments(p: argparse.ArgumentParser) -> None:
+    """Adds --robot and --wall-normal to a sub-command."""
+    p.add_argument("--robot", choices=ROBOTS, default="puma560",
+                   help="the arm (default: puma560, the paper's); ur5 and panda press down on a table")
+    p.add_argument("--wall-normal", type=_number, nargs=3, default=None, metavar=("NX", "NY", "NZ"),
+                   help="direction the tool presses in (normalised; default: the robot's, +x for the "
+                        "PUMA); the wall lies 0.1 m beyond the start point along it")
+
+
+def _task(args: argparse.Namespace):
+    """Returns the Task of a simulate/tune command line."""
+    import numpy as np
+
+    import jaxforce as jf
+
+    options: dict[str, Any] = dict(robot=getattr(jf, args.robot)(), k_env=args.k_env, duration=args.duration)
+    if args.wall_normal is not None:
+        n = np.asarray(args.wall_normal, dtype=float)
+        if not np.linalg.norm(n) > 0:
+            raise _Usage("argument --wall-normal: must not be the zero vector")
+        options["wall_normal"] = tuple(n / np.linalg.norm(n))
+    return jf.Task(**options)
+
+
 # ------------------------------------------------------------------------------------------
 # the parser
 
@@ -163,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of stiffness --k-env and print ISE, overshoot, settling time ...")
     s.add_argument("--k-env", type=_nonnegative, default=500.0, metavar="N_PER_M",
                    help="wall stiffness in N/m (default: 500)")
+    _arm_arguments(s)
     s.add_argument("--m", type=_positive, required=True, metavar="KG", help="impedance mass (kg, > 0)")
     s.add_argument("--b", type=_nonnegative, required=True, metavar="NS_PER_M",
                    help="impedance damping (N s/m, >= 0)")
@@ -179,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "timing (compilation apart).")
     t.add_argument("--k-env", type=_nonnegative, default=500.0, metavar="N_PER_M",
                    help="wall stiffness in N/m (default: 500)")
+    _arm_arguments(t)
     t.add_argument("--particles", type=_integer(1), default=10, metavar="N",
                    help="swarm size (default: 10)")
     t.add_argument("--iters", type=_integer(1), default=15, metavar="N",
@@ -260,7 +289,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from jaxforce import experiments as E
 
     plot = _check_plot_file(args.plot)
-    task = jf.Task(k_env=args.k_env, duration=args.duration)
+    task = _task(args)
     params = jnp.array([args.m, args.b, args.k])
     progress = _progress(args)
     progress.stage("simulating (the first call compiles the closed loop: ~10 s on a CPU) ...")
@@ -271,11 +300,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         E.response_figure(traj, args.k_env, [args.m, args.b, args.k]).savefig(plot, dpi=E.DPI)
         progress.stage(f"wrote {plot}")
     if args.json:
-        print(json.dumps(_clean({"k_env": args.k_env, "params": {"m": args.m, "b": args.b, "k": args.k},
+        print(json.dumps(_clean({"robot": args.robot, "k_env": args.k_env, "params": {"m": args.m, "b": args.b, "k": args.k},
                                  "duration": args.duration, "failed": failed, "metrics": m,
                                  "units": E.METRIC_UNITS}), indent=1))
     else:
-        _print_metrics(f"k_env = {args.k_env:g} N/m, {E.params_label([args.m, args.b, args.k])}, "
+        _print_metrics(f"{args.robot}, k_env = {args.k_env:g} N/m, {E.params_label([args.m, args.b, args.k])}, "
                        f"T = {args.duration:g} s" + (" — FAILED (left the workspace or blew up)"
                                                      if failed else ""), m)
     return 0
@@ -289,7 +318,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from jaxforce import experiments as E
 
     plot = _check_plot_file(args.plot)
-    task = jf.Task(k_env=args.k_env, duration=args.duration)
+    task = _task(args)
     progress = _progress(args)
     result, timing = E.tune_timed(task, jax.random.key(args.seed), args.particles, args.iters,
                                   variant=args.variant, refine_steps=args.refine_steps,
@@ -297,7 +326,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     params = [float(v) for v in np.asarray(result.params)]
     hist = np.asarray(result.swarm.history_gbest)
     info = {
-        "k_env": args.k_env, "variant": args.variant, "n_particles": args.particles,
+        "robot": args.robot, "k_env": args.k_env, "variant": args.variant, "n_particles": args.particles,
         "iters": args.iters, "seed": args.seed, "refine_steps": args.refine_steps,
         "duration": args.duration,
         "params": {"m": params[0], "b": params[1], "k": params[2]},
@@ -314,7 +343,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(_clean(info), indent=1))
         return 0
-    print(f"k_env = {args.k_env:g} N/m, {args.variant} PSO, {args.particles} particles × "
+    print(f"{args.robot}, k_env = {args.k_env:g} N/m, {args.variant} PSO, {args.particles} particles × "
           f"{args.iters} iterations, seed {args.seed}"
           + (f", {args.refine_steps} refinement steps" if args.refine_steps else ""))
     print(f"  tuned {E.params_label(params)}")
