@@ -414,87 +414,6 @@ def worker_numpy(spec):
             "peak_rss_mib": peak_rss_mib()}
 
 
-def _pinocchio_model(pin, ref):
-    """The PUMA 560 of numpy_reference as a Pinocchio model: joint i turns about z_{i-1}."""
-    model = pin.Model()
-    parent, placement = 0, pin.SE3.Identity()
-    for i in range(6):
-        jid = model.addJoint(parent, pin.JointModelRZ(), placement, f"j{i + 1}")
-        # DH link transform Tz(d) Tx(a) Rx(alpha) from the joint frame to DH frame i.
-        ca, sa = math.cos(ref.DH_ALPHA[i]), math.sin(ref.DH_ALPHA[i])
-        rot = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
-        link = pin.SE3(rot, np.array([ref.DH_A[i], 0.0, ref.DH_D[i]]))
-        com = link.act(ref.COM[i])
-        inertia = rot @ np.diag(ref.INERTIA_DIAG[i]) @ rot.T
-        model.appendBodyToJoint(jid, pin.Inertia(ref.MASS[i], com, inertia), pin.SE3.Identity())
-        parent, placement = jid, link
-    model.armature = ref.ARMATURE.copy()
-    model.gravity = pin.Motion(np.array([0.0, 0.0, -9.81]), np.zeros(3))
-    return model
-
-
-def _pinocchio_ise(pin, ref, model, data, params, task):
-    """ISE of one particle with Pinocchio's FK, Jacobian, RNEA and CRBA in the same loop."""
-    m, b, kk = (float(v) for v in params)
-    dt, n_steps = task.dt, task.n_steps
-    Phi, Gam = ref.impedance_zoh(m, b, kk, dt)
-    beta = 1.0 - math.exp(-dt / task.ref_time_constant)
-    K1, K2 = np.asarray(task.K1), np.asarray(task.K2)
-    sx, sy, sz = task.start
-    R0, _, q0 = ref.initial_pose(task)
-    lam2 = task.ik_damping ** 2 * np.eye(6)
-    world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-    q, qd = q0.copy(), np.zeros(6)
-    q_d_prev, qd_d_prev = q0.copy(), np.zeros(6)
-    s = np.zeros(2)
-    f_r = ise = 0.0
-    on = failed = False
-    zeros6 = np.zeros(6)
-    fext = [pin.Force.Zero() for _ in range(model.njoints)]
-    target = np.array([0.0, sy, sz])
-    for k in range(n_steps):
-        t = k * dt
-        pin.computeJointJacobians(model, data, q)
-        oM6 = data.oMi[6]
-        x, y, z = oM6.translation
-        J = pin.getJointJacobian(model, data, 6, world)
-        xdot = J[0] @ qd
-        f = max(0.0, task.k_env * (x - task.x_wall) + task.b_env * xdot) if x > task.x_wall else 0.0
-        x_ref = min(sx + task.ramp_slope * t, task.x_goal)
-        on = on or (x > task.x_wall) or (x_ref >= task.x_goal)
-        f_r = f_r + beta * (task.f_desired * on - f_r)
-        err = f_r - f
-        ise += err * err * dt
-        s = Phi @ s + Gam * err
-        target[0] = x_ref + s[0]
-        q_d = q_d_prev.copy()
-        for _ in range(task.ik_iters):
-            pin.computeJointJacobians(model, data, q_d)
-            Mi = data.oMi[6]
-            R = Mi.rotation
-            e = np.concatenate([target - Mi.translation,
-                                0.5 * (np.cross(R[:, 0], R0[:, 0]) + np.cross(R[:, 1], R0[:, 1])
-                                       + np.cross(R[:, 2], R0[:, 2]))])
-            Ji = pin.getJointJacobian(model, data, 6, world)
-            q_d = q_d + task.ik_gain * (Ji.T @ np.linalg.solve(Ji @ Ji.T + lam2, e))
-        qd_d = (q_d - q_d_prev) / dt
-        qdd_r = K1 * (q_d - q) + K2 * (qd_d - qd)
-        # The wall pushes the tool with -f along x; Pinocchio's fext is the force ON the joint,
-        # in its local frame, about its origin (the tool point here).
-        fext[6] = pin.Force(oM6.rotation.T @ np.array([-f, 0.0, 0.0]), np.zeros(3))
-        tau = pin.rnea(model, data, q, qd, qdd_r, fext).copy()
-        bias = pin.rnea(model, data, q, qd, zeros6, fext).copy()
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
-        qdd = np.linalg.solve(M, tau - bias)
-        qd = qd + dt * qdd
-        q = q + dt * qd
-        failed = failed or (not np.all(np.isfinite(qd))) or abs(x - task.x_wall) > 0.3 \
-            or math.hypot(y - sy, z - sz) > 0.3
-        q_d_prev, qd_d_prev = q_d, qd_d
-    return math.inf if (failed or not math.isfinite(ise)) else ise
-
-
 def worker_pinocchio(spec):
     try:
         import pinocchio as pin
@@ -505,9 +424,9 @@ def worker_pinocchio(spec):
     task = ref.Task(dt=DT, duration=steps * DT, k_env=spec["k_env"])
     if task.feedforward != "velocity":
         raise NotImplementedError("the Pinocchio baseline implements feedforward='velocity' only")
-    model = _pinocchio_model(pin, ref)
-    data = model.createData()
-    make_run = lambda p: lambda: [_pinocchio_ise(pin, ref, model, data, row, task) for row in p]  # noqa: E731
+    R0 = ref.initial_pose(task)[0]
+    physics = lambda task, _: ref.PinocchioPhysics(task, R0, pin)  # noqa: E731
+    make_run = lambda p: lambda: [ref.run(row, task, physics) for row in p]  # noqa: E731
     records = _sizes_under_cap(spec, make_run)
     # Same model and loop as the NumPy reference: particle 0 must agree to rounding.
     check = ref.simulate_ise(PAPER_PARAMS, task, stop_on_failure=False)

@@ -137,7 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
             "into --out. Takes a few minutes on a laptop CPU at the default sizes."))
     r.add_argument("--out", default="results", metavar="DIR", help="output directory (default: results)")
     r.add_argument("--seed", type=_integer(0), default=0, metavar="N",
-                   help="first PRNG seed; the adaptive column uses this one (default: 0)")
+                   help="master PRNG seed: every random stream (PSO restarts, robust tuning, "
+                        "noise) is a named sub-key of it (default: 0)")
     r.add_argument("--particles", type=_integer(1), default=None, metavar="N",
                    help="PSO swarm size (default: 10, the paper's)")
     r.add_argument("--iters", type=_integer(1), default=None, metavar="N",
@@ -145,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", choices=VARIANTS, default="paper",
                    help="PSO compared with the standard one and shown in Fig. 3 (default: paper)")
     r.add_argument("--seeds", type=_integer(1), default=None, metavar="N",
-                   help="seeds per variant, run in one vmapped call (default: 8)")
+                   help="PSO restarts per variant, run in one vmapped call (default: 8)")
     r.add_argument("--duration", type=_positive, default=None, metavar="S",
                    help="simulated horizon in seconds (default: 2.0, the paper's)")
     r.add_argument("--extended", action="store_true",
@@ -231,25 +232,19 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from jaxforce import experiments as E
 
     out = _check_out_dir(args.out)
-    sizes = dict(E.QUICK) if args.quick else {}
+    sizes: dict[str, Any] = dict(E.QUICK) if args.quick else {}
     for name, value in (("n_particles", args.particles), ("iters", args.iters),
                         ("n_seeds", args.seeds), ("duration", args.duration)):
         if value is not None:
             sizes[name] = value
     config = E.Config(seed=args.seed, variant=args.variant, **sizes)
     progress = _progress(args)
-    summary = E.reproduce(out, config, progress)
-    print(E.sweep_table(summary))
-    t = summary["timing"]
-    print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {t['total_s']:.0f} s")
+    results = E.reproduce(out, config, progress, extended=args.extended)
+    print(E.sweep_table(results))
+    print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {results.timings.total_s:.0f} s")
     if args.extended:
-        import jax
-
-        from jaxforce import studies
-
-        progress.stage("beyond the paper: robust tuning, stiffness switch, mismatch (compiling ...)")
-        studies.run_all(out, quick=args.quick, key=jax.random.key(args.seed))
-        print(f"wrote {', '.join(studies.OUTPUT_FILES)} to {out}/")
+        extended = E.reproduce_extended(out, config, results, progress)
+        print(f"wrote {', '.join(E.EXTENDED_OUTPUT_FILES)} to {out}/ in {extended.total_s:.0f} s")
     return 0
 
 

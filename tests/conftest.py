@@ -41,3 +41,12 @@ def rtb_reference():
         for k, v in state.items():
             state[k] = np.asarray(v)
     return data
+
+
+@pytest.fixture(scope="session")
+def quick_reproduction():
+    """The reproduction at ``--quick`` size (``Config.quick()``), computed once per test process;
+    test_experiments and test_claims share it, and with it their compiled shapes."""
+    from jaxforce import experiments as E
+
+    return E.run(E.Config.quick())

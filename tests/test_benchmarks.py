@@ -16,10 +16,9 @@ import numpy as np
 import pytest
 
 import jaxforce
+from benchmarks import numpy_reference
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCH))
-import numpy_reference  # noqa: E402
 
 PAPER = (1.0, 60.0, 10.0)  # (m, b, k) of the paper's case
 
@@ -31,7 +30,9 @@ def _both(params, duration, k_env):
     return ours, ref
 
 
-@pytest.mark.parametrize("params, k_env", [(PAPER, 500.0), ((0.1, 10.0, 0.1), 1000.0), ((30.0, 5.0, 300.0), 250.0)])
+@pytest.mark.parametrize(
+    "params, k_env", [(PAPER, 500.0), ((0.1, 10.0, 0.1), 1000.0), ((30.0, 5.0, 300.0), 250.0)]
+)
 def test_numpy_reference_matches_ise_through_first_contact(x64, params, k_env):
     # 0.4 s covers the approach, the contact at ~0.17 s and the force transient; k_env is a Task
     # leaf, so the three cases share one compile.
@@ -53,6 +54,18 @@ def test_batched_numpy_variants_match_the_per_particle_reference():
     single = np.array([numpy_reference.simulate_ise(p, task, stop_on_failure=False) for p in params])
     for batched in (numpy_reference.simulate_ise_batched, numpy_reference.simulate_ise_soa):
         np.testing.assert_allclose(batched(params, task), single, rtol=1e-12)
+    assert np.isinf(single[-1]) and np.all(np.isfinite(single[:-1]))
+
+
+def test_pinocchio_backend_matches_the_reference_when_installed():
+    pin = pytest.importorskip("pinocchio")
+    task = numpy_reference.Task(duration=0.2)
+    np.testing.assert_allclose(
+        numpy_reference.simulate_ise_pinocchio(PAPER, task),
+        numpy_reference.simulate_ise(PAPER, task),
+        rtol=1e-12,
+    )
+    assert pin.__version__
 
 
 def _run_bench(*args, timeout=240):
@@ -61,9 +74,23 @@ def _run_bench(*args, timeout=240):
 
 
 def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
-    proc = _run_bench("--sizes", "1", "4", "--steps", "50", "--dtypes", "float32", "--repeats", "2",
-                      "--no-loop", "--no-tune", "--no-pinocchio", "--extra-horizons",
-                      "--out", str(tmp_path))
+    proc = _run_bench(
+        "--sizes",
+        "1",
+        "4",
+        "--steps",
+        "50",
+        "--dtypes",
+        "float32",
+        "--repeats",
+        "2",
+        "--no-loop",
+        "--no-tune",
+        "--no-pinocchio",
+        "--extra-horizons",
+        "--out",
+        str(tmp_path),
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     (path,) = tmp_path.glob("*.json")
     record = json.loads(path.read_text())
@@ -84,8 +111,9 @@ def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
         assert [r["size"] for r in record["results"][key]] == [1, 4]
         assert all(r["particle_steps_per_s"] > 0 for r in record["results"][key])
     # Particle 0 is the same in every implementation: float32 jaxforce vs float64 NumPy.
-    np.testing.assert_allclose(vmap[0]["ise_particle0"], record["results"]["numpy"][0]["ise_particle0"],
-                               rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(
+        vmap[0]["ise_particle0"], record["results"]["numpy"][0]["ise_particle0"], rtol=1e-3, atol=1e-6
+    )
     assert all({"name", "floor", "measured", "met"} <= set(f) for f in record["floors"])
     assert "particle-steps/s" in proc.stdout
 

@@ -1,8 +1,7 @@
-"""Studies: plant mismatch changes the plant only (by construction), the post-switch ISE and the
-markdown writer, and the switch study end to end on a fixed schedule (the full ``run_all`` is
-opt-in, JAXFORCE_SLOW_TESTS=1: it compiles eight closed loops)."""
+"""Studies: plant mismatch changes the plant only (by construction), the post-switch ISE, the
+switch study end to end on a fixed schedule, and the extended report and figures from typed
+results (the full ``studies.run`` is opt-in, JAXFORCE_SLOW_TESTS=1: it compiles eight loops)."""
 
-import json
 import math
 import os
 
@@ -12,11 +11,36 @@ import numpy as np
 import pytest
 
 import jaxforce as jf
-from jaxforce import studies
+from jaxforce import experiments as E
 from jaxforce.adapt import GainSchedule
+from jaxforce.experiments import figures, report, results, studies
+from jaxforce.experiments.results import (
+    ExtendedResults,
+    GainCurve,
+    MismatchResult,
+    MismatchSet,
+    RobustResult,
+    SwitchResult,
+    SwitchRun,
+)
 
 SHORT = jf.Task(duration=0.4)  # the structure of test_simulate's SHORT: shares its compile
 GOOD = jnp.array([0.1, 13.0, 0.8])
+# the structure of test_adapt's SWITCH loop (6-point schedule, 1 s): shares its compile
+GRID = jnp.array([250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0])
+SCHEDULE = GainSchedule(
+    GRID,
+    jnp.array(
+        [
+            [0.1, 7.19, 0.173],
+            [0.1, 13.16, 0.793],
+            [0.1, 27.92, 0.184],
+            [0.1, 37.57, 29.56],
+            [0.1, 50.49, 2.23],
+            [0.1, 70.06, 31.72],
+        ]
+    ),
+)
 
 
 def test_plant_mismatch_changes_the_plant_only():
@@ -42,47 +66,81 @@ def test_post_switch_ise_sums_only_after_the_switch():
     assert studies.post_switch_ise(traj, 0.0) == pytest.approx((50 * 1.0 + 50 * 4.0) * 0.01)
 
 
-def _fake_results():
-    r = {"k_env": [500.0, 2000.0], "ise": {"fixed_500": [1.0, math.inf], "robust_worst": [2.0, 3.0]},
-         "worst_ise": {"fixed_500": math.inf, "robust_worst": 3.0}, "mean_ise": {"fixed_500": math.inf, "robust_worst": 2.5},
-         "params": {"fixed_500": [0.1, 13.0, 0.8], "robust_worst": [0.1, 20.0, 1.0]}}
-    s = {"k_before": 500.0, "k_after": 2000.0, "switch_time": 1.0, "duration": 2.0,
-         "post_switch_ise": {"fixed": 3.0, "adaptive": 2.0, "oracle": 1.0},
-         "total_ise": {"fixed": 4.0, "adaptive": 3.0, "oracle": 2.0},
-         "k_hat_within_2pct_after_s": 0.05, "rls_forgetting": 0.95, "retune_ratio": 1.1}
-    m = {"conditions": ["nominal", "payload 2 kg"], "ise": {"nominal gains": [1.0, 2.0]},
-         "overshoot_pct": {"nominal gains": [5.0, 9.0]}, "params": {}, "noise_std": 0.5, "k_env": 500.0}
-    return {"robust": r, "switch": s, "mismatch": m}
+@pytest.fixture(scope="module")
+def switch():
+    return studies.switch_study(jf.Task(duration=1.0), SCHEDULE, switch_time=0.5)
 
 
-def test_markdown_has_the_three_tables():
-    md = studies._markdown(_fake_results())
-    assert md.startswith("# Beyond the paper")
-    assert "| 2000 | inf | 3 |" in md and "| **worst** | **inf** | **3** |" in md
-    assert "| adaptive | 2 | 3 |" in md and "| payload 2 kg | 2 / 9 |" in md
-
-
-def test_switch_study_table_and_figure(tmp_path):
-    # the structure of test_adapt's SWITCH loop (6-point schedule, 1 s): shares its compile
-    grid = jnp.array([250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0])
-    sched = GainSchedule(grid, jnp.array([[0.1, 7.19, 0.173], [0.1, 13.16, 0.793], [0.1, 27.92, 0.184],
-                                          [0.1, 37.57, 29.56], [0.1, 50.49, 2.23], [0.1, 70.06, 31.72]]))
-    table, fig, traj = studies.switch_study(jf.Task(duration=1.0), sched, switch_time=0.5)
+def test_switch_study_result_and_trajectories(switch):
+    result, traj = switch
     assert traj.f.shape == (3, 1000)
-    post = table["post_switch_ise"]
-    assert set(post) == {"fixed", "adaptive", "oracle"} and all(np.isfinite(list(post.values())))
-    assert post["adaptive"] < post["fixed"]
-    assert table["k_hat_within_2pct_after_s"] < 0.2
-    fig.savefig(tmp_path / "switch.png")
-    assert (tmp_path / "switch.png").stat().st_size > 1000
+    assert [r.name for r in result.runs] == ["fixed", "adaptive", "oracle"]
+    assert all(np.isfinite(r.post_switch_ise) and r.post_switch_ise <= r.total_ise for r in result.runs)
+    assert result.run("adaptive").post_switch_ise < result.run("fixed").post_switch_ise
+    assert result.k_hat_within_2pct_after_s < 0.2
+    assert result.run("oracle").params == pytest.approx(tuple(float(v) for v in SCHEDULE.params[3]))
     with pytest.raises(ValueError, match="grid"):
-        studies.switch_study(jf.Task(duration=1.0), sched, k_after=1500.0)
+        studies.switch_study(jf.Task(duration=1.0), SCHEDULE, k_after=1500.0)
+
+
+def _fake_extended(switch_result):
+    ks = (500.0, 2000.0)
+    robust = RobustResult(
+        ks,
+        (
+            GainCurve("fixed", ((0.1, 13.0, 0.8),) * 2, (1.0, math.inf)),
+            GainCurve("robust_worst", ((0.1, 20.0, 1.0),) * 2, (2.0, 3.0)),
+            GainCurve("per_stiffness", ((0.1, 13.0, 0.8), (0.1, 37.0, 29.0)), (1.0, 2.5)),
+        ),
+    )
+    mismatch = MismatchResult(
+        500.0,
+        0.5,
+        ("nominal", "payload 2 kg"),
+        (
+            MismatchSet("nominal gains", (0.1, 13.0, 0.8), (1.0, 2.0), (5.0, 9.0)),
+            MismatchSet("tuned on 'all'", (0.1, 14.0, 0.9), (1.2, 1.5), (0.0, 1.0)),
+        ),
+    )
+    return ExtendedResults(
+        "jaxforce reproduce --extended --quick", E.Config.quick(), robust, switch_result, mismatch, 12.0
+    )
+
+
+def test_extended_markdown_has_the_three_tables(switch):
+    md = report.extended_markdown(_fake_extended(switch[0]))
+    assert md.startswith("# Beyond the paper")
+    assert "| 2000 | ∞ | 3 | 2.5 |" in md and "| **worst** | **∞** | **3** | **2.5** |" in md
+    assert "| payload 2 kg | 2 / 9 | 1.5 / 1 |" in md
+    assert "25 % on payload 2 kg" in md  # 1 − 1.5/2: re-tuning recovers a quarter of the ISE
+    assert f"| adaptive | {switch[0].run('adaptive').post_switch_ise:.4g} |" in md
+
+
+def test_extended_results_survive_json(switch):
+    ext = _fake_extended(switch[0])
+    back = results.loads(ExtendedResults, results.dumps(ext))
+    assert back == ext and back.robust.curve("fixed").worst_ise == math.inf
+
+
+def test_extended_figures_follow_the_style(switch):
+    figs = figures.extended_figures(_fake_extended(switch[0]), switch[1])
+    assert set(figs) == set(figures.EXTENDED_FIGURES)
+    for name, fig in figs.items():
+        assert fig.dpi == figures.DPI and fig.get_figwidth() == figures.WIDTH, name
+        for ax in fig.axes:
+            assert ax.get_legend() is not None and "(" in ax.get_ylabel(), name
+
+
+def test_switch_result_type_is_exported():
+    assert (
+        SwitchResult._fields[:3] == ("k_before", "k_after", "switch_time") and SwitchRun._fields[0] == "name"
+    )
 
 
 @pytest.mark.skipif(os.environ.get("JAXFORCE_SLOW_TESTS") != "1", reason="compiles 8 loops (minutes)")
-def test_run_all_quick_writes_tables_and_figures(tmp_path):
-    results = studies.run_all(tmp_path, quick=True)
-    for name in ("extended.md", "extended.json", "robust.png", "switch.png", "mismatch.png"):
-        assert (tmp_path / name).exists()
-    assert json.loads((tmp_path / "extended.json").read_text())["quick"] is True
-    assert set(results) == {"quick", "robust", "switch", "mismatch"}
+def test_reproduce_extended_quick_writes_tables_and_figures(quick_reproduction, tmp_path):
+    paper = E.summarize(quick_reproduction, extended=True)
+    ext = E.reproduce_extended(tmp_path, E.Config.quick(), paper)
+    for name in E.EXTENDED_OUTPUT_FILES:
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert results.loads(ExtendedResults, (tmp_path / "extended.json").read_text()) == ext

@@ -1,0 +1,86 @@
+"""Renders the README's generated blocks from the JSON files of ``jaxforce reproduce --extended``.
+
+A generated block sits between marker comments, ``<!-- results:NAME -->`` and
+``<!-- /results:NAME -->``; everything between them is replaced by ``report.readme_blocks``
+rendered from ``docs/results/results.json`` and ``extended.json``. Run from the repository root::
+
+    python -m jaxforce.experiments.render           # rewrite README.md
+    python -m jaxforce.experiments.render --check   # exit 1 if README.md is out of date
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from jaxforce.experiments import outputs, report
+from jaxforce.experiments.results import ExtendedResults, PaperResults, loads
+
+RESULTS_DIR = Path("docs") / "results"
+_BLOCK = re.compile(
+    r"(<!-- (?P<tag>[\w-]+):(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /(?P=tag):(?P=name) -->)", re.DOTALL
+)
+
+
+def replace_blocks(text: str, blocks: dict[str, str], tag: str = "results") -> str:
+    """Returns ``text`` with the body of every ``<!-- tag:NAME -->`` block replaced by blocks[NAME].
+
+    Raises ValueError for a block of ``tag`` whose NAME is not in ``blocks``, or a name of
+    ``blocks`` that has no block in ``text``.
+    """
+    seen: set[str] = set()
+
+    def sub(m: re.Match) -> str:
+        if m.group("tag") != tag:
+            return m.group(0)
+        name = m.group("name")
+        if name not in blocks:
+            raise ValueError(f"no content for the block <!-- {tag}:{name} -->")
+        seen.add(name)
+        return m.group(1) + blocks[name] + m.group(5)
+
+    out = _BLOCK.sub(sub, text)
+    missing = sorted(set(blocks) - seen)
+    if missing:
+        raise ValueError(f"no block for {', '.join(missing)} (<!-- {tag}:NAME --> ... <!-- /{tag}:NAME -->)")
+    return out
+
+
+def load_results(results_dir: Path = RESULTS_DIR) -> tuple[PaperResults, ExtendedResults | None]:
+    """Returns the results read from ``results_dir`` (extended: None when it has no extended.json)."""
+    paper = loads(PaperResults, (results_dir / outputs.PAPER_JSON).read_text(encoding="utf-8"))
+    ext_path = results_dir / outputs.EXTENDED_JSON
+    ext = loads(ExtendedResults, ext_path.read_text(encoding="utf-8")) if ext_path.exists() else None
+    return paper, ext
+
+
+def render_readme(text: str, results_dir: Path = RESULTS_DIR) -> str:
+    """Returns the README ``text`` with its results blocks rendered from ``results_dir``."""
+    return replace_blocks(text, report.readme_blocks(*load_results(results_dir)))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Rewrites (or with --check, compares) README.md; returns the exit status."""
+    ap = argparse.ArgumentParser(prog="python -m jaxforce.experiments.render", description=__doc__)
+    ap.add_argument("--check", action="store_true", help="exit 1 if the file is out of date")
+    ap.add_argument("--readme", default="README.md", help="the file to render (default: README.md)")
+    ap.add_argument("--results", default=str(RESULTS_DIR), help="directory of the JSON files")
+    args = ap.parse_args(argv)
+    path = Path(args.readme)
+    old = path.read_text(encoding="utf-8")
+    new = render_readme(old, Path(args.results))
+    if args.check:
+        if new != old:
+            print(f"{path} is out of date: run python -m jaxforce.experiments.render", file=sys.stderr)
+            return 1
+        return 0
+    if new != old:
+        path.write_text(new, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
