@@ -8,7 +8,7 @@ Robotics Toolbox for Python (RTB) in a scratch virtualenv outside the repo:
     /tmp/rtbenv/bin/python tests/data/make_rtb_reference.py
 
 Model: ``rtb.models.DH.Puma560()`` with the first link's d set to 0 (base
-frame = shoulder frame, DESIGN.md section 1) and friction removed
+frame = shoulder frame, docs/model.md "The robot") and friction removed
 (``nofriction(coulomb=True, viscous=True)``).  Everything else is the toolbox
 model as shipped.
 
@@ -30,9 +30,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "puma560_rtb_reference.json")
 
 # ---------------------------------------------------------------------------
-# DESIGN.md section 1, typed in by hand for the parameter comparison and for
+# docs/model.md "The robot", typed in by hand for the parameter comparison and for
 # the independent cross-check implementation below.
-DESIGN = dict(
+MODEL = dict(
     a=[0, 0.4318, 0.0203, 0, 0, 0],
     d=[0, 0, 0.15005, 0.4318, 0, 0],
     alpha=[pi / 2, 0, -pi / 2, pi / 2, -pi / 2, 0],
@@ -67,7 +67,7 @@ def build_models():
 
 
 def compare_params(robot):
-    """Return a list of human-readable differences RTB vs DESIGN.md."""
+    """Return a list of human-readable differences RTB vs docs/model.md."""
     diffs = []
     got = dict(
         a=[L.a for L in robot.links],
@@ -82,13 +82,13 @@ def compare_params(robot):
         gravity=list(robot.gravity),
         qn=list(robot.qn),
     )
-    for k, want in DESIGN.items():
+    for k, want in MODEL.items():
         g = np.asarray(got[k], float)
         w = np.asarray(want, float)
         if g.shape != w.shape or not np.array_equal(g, w):
             if g.shape == w.shape and np.allclose(g, w, rtol=0, atol=1e-15):
                 continue
-            diffs.append(f"{k}: RTB {g.tolist()} vs DESIGN {w.tolist()}")
+            diffs.append(f"{k}: RTB {g.tolist()} vs MODEL {w.tolist()}")
     for i, L in enumerate(robot.links):
         Imat = np.asarray(L.I)
         if np.any(Imat - np.diag(np.diag(Imat))):
@@ -101,7 +101,7 @@ def compare_params(robot):
 
 
 # ---------------------------------------------------------------------------
-# Independent numpy implementation (DESIGN.md parameters), for cross-checks.
+# Independent numpy implementation (docs/model.md parameters), for cross-checks.
 def dh(theta, d, a, alpha):
     ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
     return np.array([[ct, -st * ca, st * sa, a * ct],
@@ -113,7 +113,7 @@ def dh(theta, d, a, alpha):
 def frames(q):
     T = [np.eye(4)]
     for i in range(6):
-        T.append(T[-1] @ dh(q[i], DESIGN["d"][i], DESIGN["a"][i], DESIGN["alpha"][i]))
+        T.append(T[-1] @ dh(q[i], MODEL["d"][i], MODEL["a"][i], MODEL["alpha"][i]))
     return T  # T[0] = base, T[i] = frame i
 
 
@@ -133,27 +133,27 @@ def my_inertia(q, armature=True):
     M = np.zeros((6, 6))
     for i in range(6):
         R, p = T[i + 1][:3, :3], T[i + 1][:3, 3]
-        pc = p + R @ np.asarray(DESIGN["r"][i], float)
+        pc = p + R @ np.asarray(MODEL["r"][i], float)
         Jv, Jw = np.zeros((3, 6)), np.zeros((3, 6))
         for j in range(i + 1):
             z, o = T[j][:3, 2], T[j][:3, 3]
             Jv[:, j] = np.cross(z, pc - o)
             Jw[:, j] = z
-        Ib = R @ np.diag(DESIGN["I"][i]) @ R.T
-        M += DESIGN["m"][i] * Jv.T @ Jv + Jw.T @ Ib @ Jw
+        Ib = R @ np.diag(MODEL["I"][i]) @ R.T
+        M += MODEL["m"][i] * Jv.T @ Jv + Jw.T @ Ib @ Jw
     if armature:
-        M += np.diag(np.asarray(DESIGN["Jm"]) * np.asarray(DESIGN["G"]) ** 2)
+        M += np.diag(np.asarray(MODEL["Jm"]) * np.asarray(MODEL["G"]) ** 2)
     return M
 
 
 def my_potential(q):
     T = frames(q)
-    g = np.asarray(DESIGN["gravity"], float)
+    g = np.asarray(MODEL["gravity"], float)
     V = 0.0
     for i in range(6):
         R, p = T[i + 1][:3, :3], T[i + 1][:3, 3]
-        pc = p + R @ np.asarray(DESIGN["r"][i], float)
-        V -= DESIGN["m"][i] * g @ pc
+        pc = p + R @ np.asarray(MODEL["r"][i], float)
+        V -= MODEL["m"][i] * g @ pc
     return V
 
 
@@ -212,7 +212,7 @@ def main():
               tau_w, robot.rne_python(q, qd, qdd, fext=w))
         track("rne vs M qdd + C qd + g", tau, M @ qdd + cqd + g)
         track("rne_noarm vs rne - JmG^2 qdd", tau0,
-              tau - np.asarray(DESIGN["Jm"]) * np.asarray(DESIGN["G"]) ** 2 * qdd)
+              tau - np.asarray(MODEL["Jm"]) * np.asarray(MODEL["G"]) ** 2 * qdd)
         # --- fext convention
         track("rne_wrench - rne vs jacobe.T @ w", tau_w - tau, Je.T @ w)
         track("rne_wrench - rne vs jacob0.T @ w_base", tau_w - tau, J0.T @ w_base)
@@ -246,7 +246,7 @@ def main():
     qn = np.asarray(robot.qn, float)
     fk_qz = robot.fkine(robot.qz).A
     fk_qn = robot.fkine(qn).A
-    assert np.allclose(fk_qn, robot.fkine(np.asarray(DESIGN["qn"])).A, atol=1e-12)
+    assert np.allclose(fk_qn, robot.fkine(np.asarray(MODEL["qn"])).A, atol=1e-12)
 
     notes = {
         "frames": "All quantities in the base frame = shoulder frame (RTB Puma560 with "
@@ -278,7 +278,7 @@ def main():
                 "tau = rne - J0^T F_env; jaxforce's 'tau = RNEA + J^T F_ext' therefore matches "
                 "RTB's fext when F_ext is the wrench the robot applies to the wall (= -F_env). "
                 "The same convention holds in RTB's C frne and in rne_python (checked).",
-        "qn": "RTB 1.5.0 defines qn = [0, pi/4, -pi, 0, pi/4, 0] (q3 = -pi, DESIGN.md writes "
+        "qn": "RTB 1.5.0 defines qn = [0, pi/4, -pi, 0, pi/4, 0] (q3 = -pi, docs/model.md writes "
               "+pi); identical pose since joints are revolute. fk_qn below uses RTB's qn.",
         "random_states": "numpy.random.default_rng(0); per state, in this order: "
                          "q = U(-pi,pi,6), qd = U(-2,2,6), qdd = U(-2,2,6), w = U(-20,20,6).",

@@ -1,0 +1,79 @@
+"""Renders the generated blocks of README.md and benchmarks/RESULTS.md from committed JSON.
+
+- README.md: ``<!-- results:NAME -->`` blocks from docs/results/results.json and extended.json
+  (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
+- benchmarks/RESULTS.md: the ``<!-- bench:record -->`` block, the tables of the newest record in
+  benchmarks/results/ (written by ``benchmarks/particles_per_second.py``), and
+  ``<!-- bench:records -->``, the list of committed records.
+
+Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
+``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import particles_per_second  # noqa: E402
+from jaxforce.experiments.render import render_readme, replace_blocks  # noqa: E402
+
+BENCH_RESULTS = ROOT / "benchmarks" / "results"
+
+
+def records(results_dir: Path = BENCH_RESULTS) -> list[tuple[Path, dict]]:
+    """Returns the benchmark records of ``results_dir``, oldest first (by their date field)."""
+    out = [(p, json.loads(p.read_text(encoding="utf-8"))) for p in sorted(results_dir.glob("*.json"))]
+    return sorted(out, key=lambda pr: pr[1]["date"])
+
+
+def render_results_md(text: str, results_dir: Path = BENCH_RESULTS) -> str:
+    """Returns RESULTS.md ``text`` with its ``bench`` blocks rendered from ``results_dir``."""
+    recs = records(results_dir)
+    if not recs:
+        raise ValueError(f"no benchmark record in {results_dir}")
+    path, newest = recs[-1]
+    listing = "\n".join(f"- `benchmarks/results/{p.name}`: `{r['command']}`" for p, r in recs) + "\n"
+    blocks = {"record": particles_per_second._markdown(newest), "records": listing,
+              "command": f"`{newest['command']}` (record `benchmarks/results/{path.name}`)\n"}
+    return replace_blocks(text, blocks, tag="bench")
+
+
+def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
+    """Returns {file: (current text, rendered text)} of README.md and benchmarks/RESULTS.md."""
+    readme, results_md = root / "README.md", root / "benchmarks" / "RESULTS.md"
+    out = {}
+    text = readme.read_text(encoding="utf-8")
+    out[readme] = (text, render_readme(text, root / "docs" / "results"))
+    text = results_md.read_text(encoding="utf-8")
+    out[results_md] = (text, render_results_md(text, root / "benchmarks" / "results"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rewrites (or with --check, compares) the rendered files; returns the exit status."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if a file is out of date")
+    args = ap.parse_args(argv)
+    stale = []
+    for path, (old, new) in rendered().items():
+        if old == new:
+            continue
+        stale.append(path)
+        if not args.check:
+            path.write_text(new, encoding="utf-8")
+    if args.check and stale:
+        print("out of date: " + ", ".join(str(p.relative_to(ROOT)) for p in stale)
+              + " (run python benchmarks/render_docs.py)", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
