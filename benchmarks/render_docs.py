@@ -40,8 +40,11 @@ def render_results_md(text: str, results_dir: Path = BENCH_RESULTS) -> str:
         raise ValueError(f"no benchmark record in {results_dir}")
     path, newest = recs[-1]
     listing = "\n".join(f"- `benchmarks/results/{p.name}`: `{r['command']}`" for p, r in recs) + "\n"
-    blocks = {"record": particles_per_second._markdown(newest), "records": listing,
-              "command": f"`{newest['command']}` (record `benchmarks/results/{path.name}`)\n"}
+    blocks = {
+        "record": particles_per_second._markdown(newest),
+        "records": listing,
+        "command": f"`{newest['command']}` (record `benchmarks/results/{path.name}`)\n",
+    }
     return replace_blocks(text, blocks, tag="bench")
 
 
@@ -69,8 +72,12 @@ def main(argv: list[str] | None = None) -> int:
         if not args.check:
             path.write_text(new, encoding="utf-8")
     if args.check and stale:
-        print("out of date: " + ", ".join(str(p.relative_to(ROOT)) for p in stale)
-              + " (run python benchmarks/render_docs.py)", file=sys.stderr)
+        print(
+            "out of date: "
+            + ", ".join(str(p.relative_to(ROOT)) for p in stale)
+            + " (run python benchmarks/render_docs.py)",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

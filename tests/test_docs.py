@@ -31,6 +31,11 @@ def test_readme_images_exist_and_no_doc_points_outside_the_repo():
     readme = (ROOT / "README.md").read_text()
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", readme)
     assert images and all((ROOT / p).is_file() and p.startswith("docs/results/") for p in images)
-    for path in [ROOT / "README.md", *ROOT.glob("docs/*.md"), *ROOT.glob("jaxforce/experiments/*.py"),
-                 *ROOT.glob("benchmarks/*.py"), *ROOT.glob("notebooks/*.ipynb")]:
+    for path in [
+        ROOT / "README.md",
+        *ROOT.glob("docs/*.md"),
+        *ROOT.glob("jaxforce/experiments/*.py"),
+        *ROOT.glob("benchmarks/*.py"),
+        *ROOT.glob("notebooks/*.ipynb"),
+    ]:
         assert "DESIGN.md" not in path.read_text(), path
