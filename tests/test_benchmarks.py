@@ -1,6 +1,6 @@
 """Tests of benchmarks/: the NumPy reference reproduces jaxforce's ISE, and the benchmark script runs.
 
-The NumPy reference imports nothing from jaxforce, so agreement to 1e-6 in float64 cross-checks the
+The NumPy reference imports nothing from jaxforce, so agreement to 1e-12 in float64 cross-checks the
 physics (FK, Jacobian, DLS IK, RNEA, mass matrix, impedance filter, wall) as well as the benchmark's
 baseline. The benchmark runs in its tiny mode as a subprocess, so the script cannot rot.
 """
@@ -38,13 +38,13 @@ def test_numpy_reference_matches_ise_through_first_contact(x64, params, k_env):
     # leaf, so the three cases share one compile.
     ours, ref = _both(params, 0.4, k_env)
     assert np.isfinite(ours) and ours > 0
-    np.testing.assert_allclose(ours, ref, rtol=1e-6)
+    np.testing.assert_allclose(ours, ref, rtol=1e-12)  # measured: 2e-15 to 1.2e-14
 
 
 def test_numpy_reference_matches_ise_on_the_papers_case(x64):
     ours, ref = _both(PAPER, 2.0, 500.0)
-    np.testing.assert_allclose(ours, ref, rtol=1e-6)
-    np.testing.assert_allclose(ours, 20.3321367174, rtol=1e-9)  # the recorded value (float64)
+    np.testing.assert_allclose(ours, ref, rtol=1e-12)  # measured: 7e-16
+    np.testing.assert_allclose(ours, 20.332136717400, rtol=1e-12)  # regression value (float64, this loop)
 
 
 def test_batched_numpy_variants_match_the_per_particle_reference():
