@@ -22,7 +22,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import particles_per_second  # noqa: E402
-from jaxforce.experiments.render import render_readme, replace_blocks  # noqa: E402
+from jaxforce.experiments.render import render_readme, replace_blocks, reports  # noqa: E402
 
 BENCH_RESULTS = ROOT / "benchmarks" / "results"
 
@@ -49,13 +49,16 @@ def render_results_md(text: str, results_dir: Path = BENCH_RESULTS) -> str:
 
 
 def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
-    """Returns {file: (current text, rendered text)} of README.md and benchmarks/RESULTS.md."""
+    """Returns {file: (current text, rendered text)} of README.md, benchmarks/RESULTS.md and the
+    reports in docs/results/."""
     readme, results_md = root / "README.md", root / "benchmarks" / "RESULTS.md"
     out = {}
     text = readme.read_text(encoding="utf-8")
     out[readme] = (text, render_readme(text, root / "docs" / "results"))
     text = results_md.read_text(encoding="utf-8")
     out[results_md] = (text, render_results_md(text, root / "benchmarks" / "results"))
+    for path, new in reports(root / "docs" / "results").items():
+        out[path] = (path.read_text(encoding="utf-8"), new)
     return out
 
 

@@ -12,7 +12,9 @@ from jaxforce.experiments.render import replace_blocks
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", ["README.md", "benchmarks/RESULTS.md"])
+@pytest.mark.parametrize(
+    "name", ["README.md", "benchmarks/RESULTS.md", "docs/results/results.md", "docs/results/extended.md"]
+)
 def test_generated_blocks_match_the_committed_json(name):
     old, new = render_docs.rendered(ROOT)[ROOT / name]
     assert old == new, f"{name} disagrees with its JSON: run python benchmarks/render_docs.py"

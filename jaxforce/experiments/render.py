@@ -4,8 +4,11 @@ A generated block sits between marker comments, ``<!-- results:NAME -->`` and
 ``<!-- /results:NAME -->``; everything between them is replaced by ``report.readme_blocks``
 rendered from ``docs/results/results.json`` and ``extended.json``. Run from the repository root::
 
-    python -m jaxforce.experiments.render           # rewrite README.md
-    python -m jaxforce.experiments.render --check   # exit 1 if README.md is out of date
+    python -m jaxforce.experiments.render           # rewrite README.md (and the reports)
+    python -m jaxforce.experiments.render --check   # exit 1 if one of them is out of date
+
+It also re-renders results.md and extended.md of the results directory from their JSON, so a
+change of the report's wording reaches every copy.
 """
 
 from __future__ import annotations
@@ -57,28 +60,43 @@ def load_results(results_dir: Path = RESULTS_DIR) -> tuple[PaperResults, Extende
     return paper, ext
 
 
+def reports(results_dir: Path = RESULTS_DIR) -> dict[Path, str]:
+    """Returns {path: markdown} of results.md (and extended.md) re-rendered from the JSON files."""
+    paper, ext = load_results(results_dir)
+    out = {results_dir / outputs.PAPER_MD: report.paper_markdown(paper)}
+    if ext is not None:
+        out[results_dir / outputs.EXTENDED_MD] = report.extended_markdown(ext)
+    return out
+
+
 def render_readme(text: str, results_dir: Path = RESULTS_DIR) -> str:
     """Returns the README ``text`` with its results blocks rendered from ``results_dir``."""
     return replace_blocks(text, report.readme_blocks(*load_results(results_dir)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Rewrites (or with --check, compares) README.md; returns the exit status."""
+    """Rewrites (or with --check, compares) README.md and the reports; returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m jaxforce.experiments.render", description=__doc__)
     ap.add_argument("--check", action="store_true", help="exit 1 if the file is out of date")
     ap.add_argument("--readme", default="README.md", help="the file to render (default: README.md)")
     ap.add_argument("--results", default=str(RESULTS_DIR), help="directory of the JSON files")
     args = ap.parse_args(argv)
-    path = Path(args.readme)
-    old = path.read_text(encoding="utf-8")
-    new = render_readme(old, Path(args.results))
+    readme = Path(args.readme)
+    text = readme.read_text(encoding="utf-8")
+    files = {readme: (text, render_readme(text, Path(args.results)))}
+    for path, new in reports(Path(args.results)).items():
+        files[path] = (path.read_text(encoding="utf-8") if path.exists() else "", new)
+    stale = [path for path, (old, new) in files.items() if old != new]
     if args.check:
-        if new != old:
-            print(f"{path} is out of date: run python -m jaxforce.experiments.render", file=sys.stderr)
+        if stale:
+            print(
+                f"out of date: {', '.join(map(str, stale))}: run python -m jaxforce.experiments.render",
+                file=sys.stderr,
+            )
             return 1
         return 0
-    if new != old:
-        path.write_text(new, encoding="utf-8")
+    for path in stale:
+        path.write_text(files[path][1], encoding="utf-8")
     return 0
 
 

@@ -320,9 +320,9 @@ def robust_table(ext: ExtendedResults) -> str:
     head = ["k_env (N/m)"] + [ROBUST_NAMES.get(c.name, c.name) for c in r.curves]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for i, k in enumerate(r.k_envs):
-        lines.append(f"| {k:g} | " + " | ".join(f(c.ise[i], ".4g") for c in r.curves) + " |")
-    lines.append("| **worst** | " + " | ".join(f"**{f(c.worst_ise, '.4g')}**" for c in r.curves) + " |")
-    lines.append("| mean | " + " | ".join(f(c.mean_ise, ".4g") for c in r.curves) + " |")
+        lines.append(f"| {k:g} | " + " | ".join(f(c.ise[i]) for c in r.curves) + " |")
+    lines.append("| **worst** | " + " | ".join(f"**{f(c.worst_ise)}**" for c in r.curves) + " |")
+    lines.append("| mean | " + " | ".join(f(c.mean_ise) for c in r.curves) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -420,7 +420,7 @@ def extended_markdown(ext: ExtendedResults) -> str:
         "|---|---|---|",
     ]
     for run in ext.switch.runs:
-        L.append(f"| {run.name} | {f(run.post_switch_ise, '.4g')} | {f(run.total_ise, '.4g')} |")
+        L.append(f"| {run.name} | {f(run.post_switch_ise)} | {f(run.total_ise)} |")
     L += [
         "",
         switch_text(ext),
