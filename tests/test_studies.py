@@ -113,7 +113,7 @@ def test_extended_markdown_has_the_three_tables(switch):
     assert "| 2000 | ∞ | 3 | 2.5 |" in md and "| **worst** | **∞** | **3** | **2.5** |" in md
     assert "| payload 2 kg | 2 / 9 | 1.5 / 1 |" in md
     assert "25 % on payload 2 kg" in md  # 1 − 1.5/2: re-tuning recovers a quarter of the ISE
-    assert f"| adaptive | {switch[0].run('adaptive').post_switch_ise:.4g} |" in md
+    assert f"| adaptive | {switch[0].run('adaptive').post_switch_ise:.3g} |" in md
 
 
 def test_extended_results_survive_json(switch):
