@@ -16,7 +16,7 @@ per control step warm-started from the previous solution; computed-torque inner 
 semi-implicit Euler plant at 1 ms.
 
 There is **one** closed loop, ``run(params, task, physics)``, written against a small physics
-interface (``Physics``: ``initial``, ``measure``, ``ik``, ``acceleration`` and the layout helpers
+interface (``Physics``: ``initial``, ``measure``, ``ik``, ``acceleration`` and the layout functions
 ``per_joint``, ``per_particle``, ``all_joints``). Backends:
 
 * ``PerParticle``: one particle, (6,) vectors and 4x4 homogeneous transforms;
