@@ -138,13 +138,25 @@ def test_tune_prints_progress_and_a_summary():
 
 
 def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, monkeypatch, capsys):
+    from types import SimpleNamespace
+
     from jaxforce import experiments as E
-    from jaxforce import studies
 
     calls = {}
-    monkeypatch.setattr(E, "reproduce", lambda out, config, progress: {"timing": {"total_s": 0.0}})
-    monkeypatch.setattr(E, "sweep_table", lambda summary: "")
-    monkeypatch.setattr(studies, "run_all", lambda out, quick, key: calls.update(out=out, quick=quick))
+    paper = SimpleNamespace(timings=SimpleNamespace(total_s=0.0))
+
+    def reproduce(out, config, progress, extended):
+        calls.update(config=config, extended=extended)
+        return paper
+
+    def reproduce_extended(out, config, paper_results, progress):
+        calls.update(out=out, paper=paper_results, same_config=config is calls["config"])
+        return SimpleNamespace(total_s=0.0)
+
+    monkeypatch.setattr(E, "reproduce", reproduce)
+    monkeypatch.setattr(E, "sweep_table", lambda results: "")
+    monkeypatch.setattr(E, "reproduce_extended", reproduce_extended)
     status, out, _ = run_main(["reproduce", "--quick", "--extended", "--quiet", "--out", str(tmp_path)], capsys)
-    assert status == 0 and calls["quick"] is True and str(calls["out"]) == str(tmp_path)
+    assert status == 0 and calls["extended"] is True and str(calls["out"]) == str(tmp_path)
+    assert calls["config"] == E.Config.quick() and calls["paper"] is paper and calls["same_config"]
     assert "extended.md" in out
