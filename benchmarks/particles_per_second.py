@@ -53,7 +53,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import math
 import os
 import platform
 import socket
@@ -77,6 +76,7 @@ SCHEMA = 1
 # ============================================================================================
 # shared helpers (no JAX at module level: the NumPy and Pinocchio workers never import it)
 
+
 def particles(n: int) -> np.ndarray:
     """Returns (n, 3) impedance parameters: log-uniform in [0.1, 1000]^3 (seed 0), row 0 = (1, 60, 10)."""
     p = 10.0 ** np.random.default_rng(0).uniform(-1.0, 3.0, size=(n, 3))
@@ -99,6 +99,7 @@ def peak_rss_mib() -> float:
     kib = _proc_status_kib("VmHWM")
     if kib is None:
         import resource
+
         kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return kib / 1024.0
 
@@ -147,14 +148,17 @@ def _per_cpu_s(work: float, cpu_s: float):
 # ============================================================================================
 # JAX workers
 
+
 def _setup_jax(spec):
     """Imports jax with the spec's dtype and device; returns (jax, jnp, device)."""
     import jax
+
     jax.config.update("jax_enable_x64", spec["dtype"] == "float64")
     # Compile times are part of the record: never read them from a persistent cache (the test
     # suite's conftest points JAX_COMPILATION_CACHE_DIR at one and subprocesses inherit it).
     jax.config.update("jax_enable_compilation_cache", False)
     import jax.numpy as jnp
+
     platform_ = spec.get("device", "cpu")
     try:
         devices = jax.devices(platform_)
@@ -170,6 +174,7 @@ class DeviceMissing(RuntimeError):
 
 def _task(spec, **changes):
     import jaxforce
+
     return jaxforce.Task(dt=DT, duration=spec["steps"] * DT, k_env=spec["k_env"], **changes)
 
 
@@ -194,10 +199,16 @@ def _device_peak_bytes(device):
 def _jax_env(devices) -> dict:
     import jax
     import jaxlib
+
     d = devices[0]
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "platform": d.platform,
-            "device": str(d), "device_kind": getattr(d, "device_kind", None),
-            "device_count": len(devices)}
+    return {
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "platform": d.platform,
+        "device": str(d),
+        "device_kind": getattr(d, "device_kind", None),
+        "device_count": len(devices),
+    }
 
 
 def worker_info(spec):
@@ -209,6 +220,7 @@ def worker_vmap(spec):
     """One swarm size: compile, first call, steady state, memory and XLA cost of ``swarm_ise``."""
     jax, jnp, devices = _setup_jax(spec)
     from jaxforce.tune import swarm_ise
+
     n, steps = spec["size"], spec["steps"]
     task = _task(spec)
     dtype = jnp.dtype(spec["dtype"])
@@ -216,6 +228,7 @@ def worker_vmap(spec):
     record = {"dtype": spec["dtype"], "size": n, "steps": steps, "sharded": bool(spec.get("shard"))}
     if spec.get("shard"):
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
         if len(devices) < 2 or n % len(devices):
             return dict(record, skipped=f"needs >= 2 devices dividing the swarm (have {len(devices)})")
         mesh = Mesh(np.asarray(devices), ("swarm",))
@@ -234,23 +247,33 @@ def worker_vmap(spec):
     if out.dtype != dtype or out.shape != (n,):
         raise AssertionError(f"swarm_ise returned {out.dtype}{out.shape}, expected {dtype}({n},)")
     cpu0 = _cpu_s()
-    median_s, times = _median_time(lambda: compiled(positions, task).block_until_ready(),
-                                   spec["repeats"])
+    median_s, times = _median_time(lambda: compiled(positions, task).block_until_ready(), spec["repeats"])
     cpu_s = _cpu_s() - cpu0
     run_peak = peak_rss_mib()
     ise = np.asarray(out)
     record.update(
-        compile_s=compile_s, first_call_s=first_s, median_s=median_s, times_s=times,
-        repeats=len(times), particle_steps_per_s=n * steps / median_s, particles_per_s=n / median_s,
-        cores_busy=cpu_s / sum(times), particle_steps_per_cpu_s=_per_cpu_s(n * steps * len(times), cpu_s),
-        out_dtype=str(out.dtype), n_failed=int(np.sum(~np.isfinite(ise))),
+        compile_s=compile_s,
+        first_call_s=first_s,
+        median_s=median_s,
+        times_s=times,
+        repeats=len(times),
+        particle_steps_per_s=n * steps / median_s,
+        particles_per_s=n / median_s,
+        cores_busy=cpu_s / sum(times),
+        particle_steps_per_cpu_s=_per_cpu_s(n * steps * len(times), cpu_s),
+        out_dtype=str(out.dtype),
+        n_failed=int(np.sum(~np.isfinite(ise))),
         ise_particle0=float(ise[0]),
-        rss_before_compile_mib=rss_before, rss_after_compile_mib=rss_after_compile,
+        rss_before_compile_mib=rss_before,
+        rss_after_compile_mib=rss_after_compile,
         peak_rss_after_compile_mib=peak_after_compile,
         run_peak_rss_mib=run_peak if can_reset else None,
         peak_rss_mib=max(peak_after_compile, run_peak),
-        device_peak_bytes=_device_peak_bytes(devices[0]), loadavg=loadavg(),
-        cost=_cost(compiled) if spec.get("cost", True) else None, env=_jax_env(devices))
+        device_peak_bytes=_device_peak_bytes(devices[0]),
+        loadavg=loadavg(),
+        cost=_cost(compiled) if spec.get("cost", True) else None,
+        env=_jax_env(devices),
+    )
     return record
 
 
@@ -258,6 +281,7 @@ def worker_loop(spec):
     """Python loop of the jitted single-particle ``jaxforce.ise``, sizes ascending under a time cap."""
     _, jnp, devices = _setup_jax(spec)
     import jaxforce
+
     task, steps = _task(spec), spec["steps"]
     dtype = np.dtype(spec["dtype"])
     rows = [np.asarray(p, dtype) for p in particles(max(spec["sizes"]))]
@@ -280,7 +304,7 @@ def worker_loop(spec):
             continue
         repeats = max(1, min(spec["repeats"], int(spec["cap_s"] // est)))
 
-        def run():
+        def run(n=n):
             for p in rows[:n]:
                 jaxforce.ise(p, task).block_until_ready()
 
@@ -288,13 +312,26 @@ def worker_loop(spec):
         median_s, times = _median_time(run, repeats)
         cpu_s = _cpu_s() - cpu0
         rate = n * steps / median_s
-        results.append(dict(record, first_call_s=compile_s, median_s=median_s, times_s=times,
-                            repeats=repeats, particle_steps_per_s=rate, particles_per_s=n / median_s,
-                            cores_busy=cpu_s / sum(times),
-                            particle_steps_per_cpu_s=_per_cpu_s(n * steps * repeats, cpu_s),
-                            loadavg=loadavg()))
-    return {"records": results, "first_call_s": compile_s, "peak_rss_mib": peak_rss_mib(),
-            "env": _jax_env(devices)}
+        results.append(
+            dict(
+                record,
+                first_call_s=compile_s,
+                median_s=median_s,
+                times_s=times,
+                repeats=repeats,
+                particle_steps_per_s=rate,
+                particles_per_s=n / median_s,
+                cores_busy=cpu_s / sum(times),
+                particle_steps_per_cpu_s=_per_cpu_s(n * steps * repeats, cpu_s),
+                loadavg=loadavg(),
+            )
+        )
+    return {
+        "records": results,
+        "first_call_s": compile_s,
+        "peak_rss_mib": peak_rss_mib(),
+        "env": _jax_env(devices),
+    }
 
 
 def _tune_record(fn, repeats):
@@ -305,14 +342,20 @@ def _tune_record(fn, repeats):
     out = fn()
     second_s = time.perf_counter() - t0
     median_s, times = _median_time(fn, repeats)
-    return out, {"first_call_s": first_s, "second_call_s": second_s, "median_s": median_s,
-                 "times_s": times, "repeats": repeats}
+    return out, {
+        "first_call_s": first_s,
+        "second_call_s": second_s,
+        "median_s": median_s,
+        "times_s": times,
+        "repeats": repeats,
+    }
 
 
 def worker_tune(spec):
     """One ``tune`` (10 x 15 paper PSO) and the 6-stiffness ``tune_sweep``, first call and steady."""
     jax, jnp, devices = _setup_jax(spec)
     import jaxforce
+
     task, steps = _task(spec), spec["steps"]
     n, iters, variant = spec["n_particles"], spec["iters"], spec["variant"]
     key = jax.random.key(0)
@@ -323,11 +366,18 @@ def worker_tune(spec):
         return jax.block_until_ready(r)
 
     r, tune_rec = _tune_record(tune, spec["repeats"])
-    tune_rec.update(n_particles=n, iters=iters, variant=variant, steps=steps, k_env=spec["k_env"],
-                    particle_evaluations=evals,
-                    particle_steps_per_s=evals * steps / tune_rec["median_s"],
-                    best_fitness=float(r.fitness), best_params=np.asarray(r.params).tolist(),
-                    fitness_dtype=str(r.fitness.dtype))
+    tune_rec.update(
+        n_particles=n,
+        iters=iters,
+        variant=variant,
+        steps=steps,
+        k_env=spec["k_env"],
+        particle_evaluations=evals,
+        particle_steps_per_s=evals * steps / tune_rec["median_s"],
+        best_fitness=float(r.fitness),
+        best_params=np.asarray(r.params).tolist(),
+        fitness_dtype=str(r.fitness.dtype),
+    )
 
     k_envs = jnp.asarray(spec["k_envs"], jnp.result_type(float))
 
@@ -345,24 +395,39 @@ def worker_tune(spec):
     # Steady state of the same computation behind one stable outer jit.
     stable = jax.jit(lambda k, key_: jaxforce.tune_sweep(task, k, key_, n, iters, variant=variant))
     _, steady = _tune_record(lambda: jax.block_until_ready(stable(k_envs, key)), spec["repeats"])
-    sweep_rec = {"k_envs": list(spec["k_envs"]), "n_particles": n, "iters": iters, "variant": variant,
-                 "steps": steps, "first_call_s": sweep_first, "second_call_s": sweep_second,
-                 "outer_jit_first_call_s": steady["first_call_s"],
-                 "outer_jit_median_s": steady["median_s"], "outer_jit_times_s": steady["times_s"],
-                 "repeats": steady["repeats"],
-                 "particle_steps_per_s": len(spec["k_envs"]) * evals * steps / steady["median_s"],
-                 "best_fitness": np.asarray(s.fitness).tolist(),
-                 "best_params": np.asarray(s.params).tolist()}
-    return {"tune": tune_rec, "sweep": sweep_rec, "peak_rss_mib": peak_rss_mib(), "loadavg": loadavg(),
-            "env": _jax_env(devices)}
+    sweep_rec = {
+        "k_envs": list(spec["k_envs"]),
+        "n_particles": n,
+        "iters": iters,
+        "variant": variant,
+        "steps": steps,
+        "first_call_s": sweep_first,
+        "second_call_s": sweep_second,
+        "outer_jit_first_call_s": steady["first_call_s"],
+        "outer_jit_median_s": steady["median_s"],
+        "outer_jit_times_s": steady["times_s"],
+        "repeats": steady["repeats"],
+        "particle_steps_per_s": len(spec["k_envs"]) * evals * steps / steady["median_s"],
+        "best_fitness": np.asarray(s.fitness).tolist(),
+        "best_params": np.asarray(s.params).tolist(),
+    }
+    return {
+        "tune": tune_rec,
+        "sweep": sweep_rec,
+        "peak_rss_mib": peak_rss_mib(),
+        "loadavg": loadavg(),
+        "env": _jax_env(devices),
+    }
 
 
 # ============================================================================================
 # NumPy and Pinocchio workers (float64, no JAX)
 
+
 def _numpy_reference():
     sys.path.insert(0, str(HERE))
     import numpy_reference
+
     return numpy_reference
 
 
@@ -390,12 +455,21 @@ def _sizes_under_cap(spec, make_run) -> list[dict]:
         cpu_s = _cpu_s() - cpu0
         median_s = statistics.median(times)
         rate = n * steps / median_s
-        results.append(dict(record, median_s=median_s, times_s=times, repeats=len(times),
-                            particle_steps_per_s=rate, particles_per_s=n / median_s,
-                            cores_busy=cpu_s / sum(times),
-                            particle_steps_per_cpu_s=_per_cpu_s(n * steps * len(times), cpu_s),
-                            n_failed=int(np.sum(~np.isfinite(ise))), ise_particle0=float(ise[0]),
-                            loadavg=loadavg()))
+        results.append(
+            dict(
+                record,
+                median_s=median_s,
+                times_s=times,
+                repeats=len(times),
+                particle_steps_per_s=rate,
+                particles_per_s=n / median_s,
+                cores_busy=cpu_s / sum(times),
+                particle_steps_per_cpu_s=_per_cpu_s(n * steps * len(times), cpu_s),
+                n_failed=int(np.sum(~np.isfinite(ise))),
+                ise_particle0=float(ise[0]),
+                loadavg=loadavg(),
+            )
+        )
     return results
 
 
@@ -408,10 +482,18 @@ def worker_numpy(spec):
     elif spec["mode"] == "soa":
         make_run = lambda p: lambda: ref.simulate_ise_soa(p, task)  # noqa: E731
     else:
-        make_run = lambda p: lambda: [ref.simulate_ise(row, task, stop_on_failure=False)  # noqa: E731
-                                      for row in p]
-    return {"records": _sizes_under_cap(spec, make_run), "numpy": np.__version__,
-            "peak_rss_mib": peak_rss_mib()}
+
+        def make_run(p):
+            return lambda: [
+                ref.simulate_ise(row, task, stop_on_failure=False)  # noqa: E731
+                for row in p
+            ]
+
+    return {
+        "records": _sizes_under_cap(spec, make_run),
+        "numpy": np.__version__,
+        "peak_rss_mib": peak_rss_mib(),
+    }
 
 
 def worker_pinocchio(spec):
@@ -432,12 +514,22 @@ def worker_pinocchio(spec):
     check = ref.simulate_ise(PAPER_PARAMS, task, stop_on_failure=False)
     measured = next((r["ise_particle0"] for r in records if "ise_particle0" in r), None)
     rel = None if measured is None or check == 0 else abs(measured - check) / abs(check)
-    return {"records": records, "pinocchio": pin.__version__, "numpy_reference_ise_particle0": check,
-            "rel_diff_particle0_vs_numpy_reference": rel}
+    return {
+        "records": records,
+        "pinocchio": pin.__version__,
+        "numpy_reference_ise_particle0": check,
+        "rel_diff_particle0_vs_numpy_reference": rel,
+    }
 
 
-WORKERS = {"info": worker_info, "vmap": worker_vmap, "loop": worker_loop, "tune": worker_tune,
-           "numpy": worker_numpy, "pinocchio": worker_pinocchio}
+WORKERS = {
+    "info": worker_info,
+    "vmap": worker_vmap,
+    "loop": worker_loop,
+    "tune": worker_tune,
+    "numpy": worker_numpy,
+    "pinocchio": worker_pinocchio,
+}
 
 
 def _worker_main(spec_json: str) -> int:
@@ -454,6 +546,7 @@ def _worker_main(spec_json: str) -> int:
 # ============================================================================================
 # driver
 
+
 def _xla_flags(args) -> str:
     """Returns the XLA_FLAGS the workers run with: the caller's, plus the CLI's emitter choice."""
     flags = os.environ.get("XLA_FLAGS", "")
@@ -469,8 +562,9 @@ def _spawn(spec, args, env_extra=None, python=None):
     for k, v in (env_extra or {}).items():
         env[k] = f"{env[k]} {v}" if env.get(k) else v
     cmd = [python or sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
-    label = " ".join(f"{k}={v}" for k, v in spec.items() if k in ("kind", "mode", "dtype", "size",
-                                                                    "steps", "shard"))
+    label = " ".join(
+        f"{k}={v}" for k, v in spec.items() if k in ("kind", "mode", "dtype", "size", "steps", "shard")
+    )
     print(f"[bench] {label} ...", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     try:
@@ -507,18 +601,43 @@ def _floors(res, steps):
     floors = [
         ("vmap float32 @1000, particle-steps/s", 500_000.0, f32_1000),
         ("vmap / Python loop of jitted ise @1000 (float32)", 15.0, ratio(f32_1000, loop32)),
-        ("vmap float32 @1000 / NumPy reference per particle (float64)", 300.0, ratio(f32_1000, np_single_rate)),
-        ("vmap float64 @1000 / NumPy reference per particle (float64)", 300.0, ratio(f64_1000, np_single_rate)),
-        ("vmap float32 @1000 / batched NumPy (structure of arrays) @1000 (float64)", 3.0, ratio(f32_1000, np_b)),
-        ("vmap float64 @1000 / batched NumPy (structure of arrays) @1000 (float64)", 3.0, ratio(f64_1000, np_b)),
+        (
+            "vmap float32 @1000 / NumPy reference per particle (float64)",
+            300.0,
+            ratio(f32_1000, np_single_rate),
+        ),
+        (
+            "vmap float64 @1000 / NumPy reference per particle (float64)",
+            300.0,
+            ratio(f64_1000, np_single_rate),
+        ),
+        (
+            "vmap float32 @1000 / batched NumPy (structure of arrays) @1000 (float64)",
+            3.0,
+            ratio(f32_1000, np_b),
+        ),
+        (
+            "vmap float64 @1000 / batched NumPy (structure of arrays) @1000 (float64)",
+            3.0,
+            ratio(f64_1000, np_b),
+        ),
         ("vmap float32 @1000 / plain batched NumPy @1000 (float64)", 3.0, ratio(f32_1000, np_plain)),
     ]
-    out = [{"name": n, "floor": f, "measured": m, "met": None if m is None else bool(m >= f),
-            "steps": steps} for n, f, m in floors]
+    out = [
+        {"name": n, "floor": f, "measured": m, "met": None if m is None else bool(m >= f), "steps": steps}
+        for n, f, m in floors
+    ]
     mib = big[0]["peak_rss_mib"] if big else None
-    out.append({"name": "peak RSS, vmap float32, 10000 particles (MiB)", "floor": 4096.0,
-                "measured": mib, "met": None if mib is None else bool(mib < 4096.0),
-                "steps": steps, "kind": "ceiling"})
+    out.append(
+        {
+            "name": "peak RSS, vmap float32, 10000 particles (MiB)",
+            "floor": 4096.0,
+            "measured": mib,
+            "met": None if mib is None else bool(mib < 4096.0),
+            "steps": steps,
+            "kind": "ceiling",
+        }
+    )
     return out
 
 
@@ -531,97 +650,142 @@ def _markdown(result) -> str:
     res, m, cfg = result["results"], result["machine"], result["config"]
     steps = cfg["steps"]
     rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
-    out = [f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms, "
-           f"{m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), jax {m['jax']}, "
-           f"XLA_FLAGS `{m.get('xla_flags') or ''}`, load average {m['loadavg_start']} at the start "
-           f"and {m['loadavg_end']} at the end.", "",
-           "Particle-steps per second (wall clock; median of the repeats):", "",
-           "| dtype | particles | compile s | steady s | vmap | particles/s | cores busy | vmap per CPU-s "
-           "| peak RSS MiB | run RSS MiB | loop of jitted ise | vmap, 2 devices | NumPy | NumPy batched "
-           "| NumPy SoA | Pinocchio |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    out = [
+        f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms, "
+        f"{m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), jax {m['jax']}, "
+        f"XLA_FLAGS `{m.get('xla_flags') or ''}`, load average {m['loadavg_start']} at the start "
+        f"and {m['loadavg_end']} at the end.",
+        "",
+        "Particle-steps per second (wall clock; median of the repeats):",
+        "",
+        "| dtype | particles | compile s | steady s | vmap | particles/s | cores busy | vmap per CPU-s "
+        "| peak RSS MiB | run RSS MiB | loop of jitted ise | vmap, 2 devices | NumPy | NumPy batched "
+        "| NumPy SoA | Pinocchio |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in res.get("vmap", []):
         if "particle_steps_per_s" not in r:
             continue
         d, n = r["dtype"], r["size"]
-        f64 = lambda key: rate(key, size=n)  # noqa: E731
-        cells = [d, f"{n:,}", f"{r['compile_s']:.1f}", f"{r['median_s']:.3f}",
-                 _fmt_rate(r["particle_steps_per_s"]), f"{r['particles_per_s']:,.1f}", f"{r['cores_busy']:.2f}",
-                 _fmt_rate(r.get("particle_steps_per_cpu_s")), f"{r['peak_rss_mib']:.0f}",
-                 "-" if r.get("run_peak_rss_mib") is None else f"{r['run_peak_rss_mib']:.0f}",
-                 _fmt_rate(rate("loop", dtype=d, size=n)), _fmt_rate(rate("shard", dtype=d, size=n)),
-                 *(_fmt_rate(f64(k)) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio"))]
+        f64 = lambda key, n=n: rate(key, size=n)  # noqa: E731
+        cells = [
+            d,
+            f"{n:,}",
+            f"{r['compile_s']:.1f}",
+            f"{r['median_s']:.3f}",
+            _fmt_rate(r["particle_steps_per_s"]),
+            f"{r['particles_per_s']:,.1f}",
+            f"{r['cores_busy']:.2f}",
+            _fmt_rate(r.get("particle_steps_per_cpu_s")),
+            f"{r['peak_rss_mib']:.0f}",
+            "-" if r.get("run_peak_rss_mib") is None else f"{r['run_peak_rss_mib']:.0f}",
+            _fmt_rate(rate("loop", dtype=d, size=n)),
+            _fmt_rate(rate("shard", dtype=d, size=n)),
+            *(_fmt_rate(f64(k)) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio")),
+        ]
         out.append("| " + " | ".join(cells) + " |")
-    out += ["", "NumPy and Pinocchio columns are float64 whatever the row's dtype (they have no float32 "
-            "path); `-` = not run or skipped (see the JSON for why)."]
+    out += [
+        "",
+        "NumPy and Pinocchio columns are float64 whatever the row's dtype (they have no float32 "
+        "path); `-` = not run or skipped (see the JSON for why).",
+    ]
     hz = [r for r in res.get("horizon", []) if "particle_steps_per_s" in r]
     if hz:
-        out += ["", "| horizon (steps) | dtype | particles | steady s | particle-steps/s | cores busy "
-                "| per CPU-s |", "|---:|---|---:|---:|---:|---:|---:|"]
-        main = [r for r in res.get("vmap", []) if r.get("dtype") == hz[0]["dtype"]
-                and r.get("size") == hz[0]["size"] and "median_s" in r]
+        out += [
+            "",
+            "| horizon (steps) | dtype | particles | steady s | particle-steps/s | cores busy | per CPU-s |",
+            "|---:|---|---:|---:|---:|---:|---:|",
+        ]
+        main = [
+            r
+            for r in res.get("vmap", [])
+            if r.get("dtype") == hz[0]["dtype"] and r.get("size") == hz[0]["size"] and "median_s" in r
+        ]
         for r in sorted(hz + main, key=lambda r: r["steps"]):
-            out.append(f"| {r['steps']} | {r['dtype']} | {r['size']:,} | {r['median_s']:.3f} | "
-                       f"{_fmt_rate(r['particle_steps_per_s'])} | {r['cores_busy']:.2f} | "
-                       f"{_fmt_rate(r.get('particle_steps_per_cpu_s'))} |")
+            out.append(
+                f"| {r['steps']} | {r['dtype']} | {r['size']:,} | {r['median_s']:.3f} | "
+                f"{_fmt_rate(r['particle_steps_per_s'])} | {r['cores_busy']:.2f} | "
+                f"{_fmt_rate(r.get('particle_steps_per_cpu_s'))} |"
+            )
     tune = res.get("tune") or {}
     if tune:
-        out += ["", "| dtype | what | first call s | second call s | steady s (median) | particle-steps/s |",
-                "|---|---|---:|---:|---:|---:|"]
+        out += [
+            "",
+            "| dtype | what | first call s | second call s | steady s (median) | particle-steps/s |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
         for d, t in tune.items():
             if "tune" not in t:
                 out.append(f"| {d} | tune | {t.get('error', t)} | | | |")
                 continue
             a, s = t["tune"], t["sweep"]
-            out.append(f"| {d} | `tune`, {a['n_particles']} x {a['iters']} {a['variant']} | "
-                       f"{a['first_call_s']:.2f} | {a['second_call_s']:.2f} | {a['median_s']:.3f} | "
-                       f"{_fmt_rate(a['particle_steps_per_s'])} |")
-            out.append(f"| {d} | `tune_sweep`, {len(s['k_envs'])} stiffnesses | {s['first_call_s']:.2f} | "
-                       f"{s['second_call_s']:.2f} | {s['outer_jit_median_s']:.3f} | "
-                       f"{_fmt_rate(s['particle_steps_per_s'])} |")
+            out.append(
+                f"| {d} | `tune`, {a['n_particles']} x {a['iters']} {a['variant']} | "
+                f"{a['first_call_s']:.2f} | {a['second_call_s']:.2f} | {a['median_s']:.3f} | "
+                f"{_fmt_rate(a['particle_steps_per_s'])} |"
+            )
+            out.append(
+                f"| {d} | `tune_sweep`, {len(s['k_envs'])} stiffnesses | {s['first_call_s']:.2f} | "
+                f"{s['second_call_s']:.2f} | {s['outer_jit_median_s']:.3f} | "
+                f"{_fmt_rate(s['particle_steps_per_s'])} |"
+            )
     out += ["", "| floor | measured | floor | verdict |", "|---|---:|---:|---|"]
     for f in result["floors"]:
         v = f["measured"]
         verdict = "not measured" if v is None else ("met" if f["met"] else "**missed**")
         cmp = "<" if f.get("kind") == "ceiling" else ">="
-        out.append(f"| {f['name']} | {'-' if v is None else f'{v:,.1f}'} | {cmp} {f['floor']:,.0f} | {verdict} |")
+        out.append(
+            f"| {f['name']} | {'-' if v is None else f'{v:,.1f}'} | {cmp} {f['floor']:,.0f} | {verdict} |"
+        )
     return "\n".join(out) + "\n"
 
 
 def _print_table(result):
     res = result["results"]
     print()
-    print(f"jaxforce closed loop, {result['config']['steps']} steps of {DT * 1e3:g} ms, "
-          f"{result['machine']['device']} ({result['machine']['cpu_count']} CPUs), "
-          f"jax {result['machine']['jax']}; particle-steps/s")
-    head = (f"{'dtype':8} {'size':>6} | {'compile s':>9} {'steady s':>9} {'vmap':>11} {'particles/s':>11} "
-            f"{'cores':>5} {'RSS MiB':>8} | {'loop':>9} {'shard':>11} | {'numpy':>7} {'np batch':>9} "
-            f"{'np SoA':>9} {'pinocchio':>9}")
+    print(
+        f"jaxforce closed loop, {result['config']['steps']} steps of {DT * 1e3:g} ms, "
+        f"{result['machine']['device']} ({result['machine']['cpu_count']} CPUs), "
+        f"jax {result['machine']['jax']}; particle-steps/s"
+    )
+    head = (
+        f"{'dtype':8} {'size':>6} | {'compile s':>9} {'steady s':>9} {'vmap':>11} {'particles/s':>11} "
+        f"{'cores':>5} {'RSS MiB':>8} | {'loop':>9} {'shard':>11} | {'numpy':>7} {'np batch':>9} "
+        f"{'np SoA':>9} {'pinocchio':>9}"
+    )
     print(head)
     print("-" * len(head))
-    others = {k: res.get(k) or [] for k in ("loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio",
-                                             "shard")}
+    others = {
+        k: res.get(k) or [] for k in ("loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "shard")
+    }
     for r in res.get("vmap", []):
         if "particle_steps_per_s" not in r:
             continue
         d, n = r["dtype"], r["size"]
         np_rates = [_rate(others[k], size=n) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio")]
-        print(f"{d:8} {n:>6} | {r['compile_s']:>9.2f} {r['median_s']:>9.3f} "
-              f"{_fmt_rate(r['particle_steps_per_s']):>11} {r['particles_per_s']:>11,.1f} "
-              f"{r['cores_busy']:>5.2f} {r['peak_rss_mib']:>8.0f} | {_fmt_rate(_rate(others['loop'], dtype=d, size=n)):>9} "
-              f"{_fmt_rate(_rate(others['shard'], dtype=d, size=n)):>11} | "
-              + " ".join(f"{_fmt_rate(v):>{w}}" for v, w in zip(np_rates, (7, 9, 9, 9))))
+        print(
+            f"{d:8} {n:>6} | {r['compile_s']:>9.2f} {r['median_s']:>9.3f} "
+            f"{_fmt_rate(r['particle_steps_per_s']):>11} {r['particles_per_s']:>11,.1f} "
+            f"{r['cores_busy']:>5.2f} {r['peak_rss_mib']:>8.0f} | "
+            f"{_fmt_rate(_rate(others['loop'], dtype=d, size=n)):>9} "
+            f"{_fmt_rate(_rate(others['shard'], dtype=d, size=n)):>11} | "
+            + " ".join(f"{_fmt_rate(v):>{w}}" for v, w in zip(np_rates, (7, 9, 9, 9)))
+        )
     for r in res.get("horizon", []):
         if "particle_steps_per_s" in r:
-            print(f"horizon {r['steps']} steps, {r['dtype']} x {r['size']}: {r['median_s']:.3f} s, "
-                  f"{_fmt_rate(r['particle_steps_per_s'])} particle-steps/s")
+            print(
+                f"horizon {r['steps']} steps, {r['dtype']} x {r['size']}: {r['median_s']:.3f} s, "
+                f"{_fmt_rate(r['particle_steps_per_s'])} particle-steps/s"
+            )
     for dtype, t in (res.get("tune") or {}).items():
         if "tune" in t:
             a, s = t["tune"], t["sweep"]
-            print(f"tune {dtype} ({a['n_particles']} x {a['iters']} {a['variant']}): first call "
-                  f"{a['first_call_s']:.2f} s, steady {a['median_s']:.3f} s | sweep x{len(s['k_envs'])}: "
-                  f"first {s['first_call_s']:.2f} s, second {s['second_call_s']:.2f} s, "
-                  f"steady (outer jit) {s['outer_jit_median_s']:.3f} s")
+            print(
+                f"tune {dtype} ({a['n_particles']} x {a['iters']} {a['variant']}): first call "
+                f"{a['first_call_s']:.2f} s, steady {a['median_s']:.3f} s | sweep x{len(s['k_envs'])}: "
+                f"first {s['first_call_s']:.2f} s, second {s['second_call_s']:.2f} s, "
+                f"steady (outer jit) {s['outer_jit_median_s']:.3f} s"
+            )
         else:
             print(f"tune {dtype}: {t}")
     for key in ("vmap", "loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "shard", "horizon"):
@@ -640,46 +804,88 @@ def _print_table(result):
 
 
 def _parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 100, 1000, 10000],
-                    help="swarm sizes (default 1 10 100 1000 10000; 100000 fits in memory too)")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=[1, 10, 100, 1000, 10000],
+        help="swarm sizes (default 1 10 100 1000 10000; 100000 fits in memory too)",
+    )
     ap.add_argument("--steps", type=int, default=2000, help="horizon in 1 ms steps (default 2000)")
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
     ap.add_argument("--repeats", type=int, default=5, help="timed calls after warm-up (median; default 5)")
-    ap.add_argument("--large-size", type=int, default=10000,
-                    help="sizes >= this use --large-repeats (default 10000)")
-    ap.add_argument("--large-repeats", type=int, default=None,
-                    help="repeats for sizes >= --large-size (default: --repeats)")
+    ap.add_argument(
+        "--large-size", type=int, default=10000, help="sizes >= this use --large-repeats (default 10000)"
+    )
+    ap.add_argument(
+        "--large-repeats",
+        type=int,
+        default=None,
+        help="repeats for sizes >= --large-size (default: --repeats)",
+    )
     ap.add_argument("--k-env", type=float, default=500.0, help="wall stiffness, N/m (paper case: 500)")
     ap.add_argument("--device", default="cpu", choices=["cpu", "gpu"])
-    ap.add_argument("--cap", type=float, default=150.0,
-                    help="seconds per size for the slow baselines (loop, NumPy, Pinocchio; default 150)")
+    ap.add_argument(
+        "--cap",
+        type=float,
+        default=150.0,
+        help="seconds per size for the slow baselines (loop, NumPy, Pinocchio; default 150)",
+    )
     ap.add_argument("--loop-max", type=int, default=1000, help="largest size for the Python loop")
     ap.add_argument("--numpy-max", type=int, default=10, help="largest size for NumPy per particle")
-    ap.add_argument("--numpy-batched-max", type=int, default=1000,
-                    help="largest size for the plain batched NumPy (default 1000)")
-    ap.add_argument("--numpy-soa-max", type=int, default=10000,
-                    help="largest size for the structure-of-arrays batched NumPy (default 10000)")
+    ap.add_argument(
+        "--numpy-batched-max",
+        type=int,
+        default=1000,
+        help="largest size for the plain batched NumPy (default 1000)",
+    )
+    ap.add_argument(
+        "--numpy-soa-max",
+        type=int,
+        default=10000,
+        help="largest size for the structure-of-arrays batched NumPy (default 10000)",
+    )
     ap.add_argument("--no-loop", action="store_true", help="skip the Python loop of jitted ise")
     ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baselines")
     ap.add_argument("--no-pinocchio", action="store_true", help="skip the Pinocchio baseline")
-    ap.add_argument("--pinocchio-python", default=None,
-                    help="interpreter with pinocchio (and numpy) for that baseline (default: this one)")
+    ap.add_argument(
+        "--pinocchio-python",
+        default=None,
+        help="interpreter with pinocchio (and numpy) for that baseline (default: this one)",
+    )
     ap.add_argument("--no-tune", action="store_true", help="skip timing tune and tune_sweep")
     ap.add_argument("--tune-variant", default="paper", choices=["paper", "standard"])
-    ap.add_argument("--tune-repeats", type=int, default=3,
-                    help="timed calls of tune and of the sweep after warm-up (default 3)")
-    ap.add_argument("--shard", action="store_true",
-                    help=f"also run vmap with the swarm sharded over 2 host devices ({SHARD_FLAG})")
+    ap.add_argument(
+        "--tune-repeats",
+        type=int,
+        default=3,
+        help="timed calls of tune and of the sweep after warm-up (default 3)",
+    )
+    ap.add_argument(
+        "--shard",
+        action="store_true",
+        help=f"also run vmap with the swarm sharded over 2 host devices ({SHARD_FLAG})",
+    )
     ap.add_argument("--shard-sizes", type=int, nargs="+", default=[100, 1000, 10000])
     ap.add_argument("--shard-dtypes", nargs="+", default=["float32"], choices=["float32", "float64"])
-    ap.add_argument("--extra-horizons", type=int, nargs="*", default=[500],
-                    help="also time vmap float32 at --horizon-size with these horizons (default 500)")
+    ap.add_argument(
+        "--extra-horizons",
+        type=int,
+        nargs="*",
+        default=[500],
+        help="also time vmap float32 at --horizon-size with these horizons (default 500)",
+    )
     ap.add_argument("--horizon-size", type=int, default=1000)
-    ap.add_argument("--xla-emitters", default="classic", choices=["classic", "default"],
-                    help="XLA CPU emitters: 'classic' adds " + CLASSIC_EMITTERS + " as the jaxforce CLI "
-                         "does (unless XLA_FLAGS already chooses); 'default' leaves XLA's own choice")
+    ap.add_argument(
+        "--xla-emitters",
+        default="classic",
+        choices=["classic", "default"],
+        help="XLA CPU emitters: 'classic' adds " + CLASSIC_EMITTERS + " as the jaxforce CLI "
+        "does (unless XLA_FLAGS already chooses); 'default' leaves XLA's own choice",
+    )
     ap.add_argument("--no-cost", action="store_true", help="skip XLA cost analysis")
     ap.add_argument("--worker-timeout", type=float, default=3600.0)
     ap.add_argument("--out", default=str(HERE / "results"), help="directory of the JSON record")
@@ -715,40 +921,92 @@ def main(argv=None) -> int:
         res["loop"] = []
     for dtype in args.dtypes:  # each dtype's loop right after its vmap runs: similar machine load
         for n in args.sizes:
-            res["vmap"].append(_spawn(dict(common, kind="vmap", dtype=dtype, size=n,
-                                           repeats=repeats_for(n), cost=not args.no_cost), args))
+            res["vmap"].append(
+                _spawn(
+                    dict(
+                        common,
+                        kind="vmap",
+                        dtype=dtype,
+                        size=n,
+                        repeats=repeats_for(n),
+                        cost=not args.no_cost,
+                    ),
+                    args,
+                )
+            )
         if loop_sizes:
-            out = _spawn(dict(common, kind="loop", dtype=dtype, sizes=loop_sizes, repeats=args.repeats,
-                              cap_s=args.cap), args)
+            out = _spawn(
+                dict(
+                    common, kind="loop", dtype=dtype, sizes=loop_sizes, repeats=args.repeats, cap_s=args.cap
+                ),
+                args,
+            )
             res["loop"] += out.get("records", [out])
     if not args.no_numpy:
-        for mode, key, cap in (("single", "numpy", args.numpy_max),
-                               ("batched", "numpy_batched", args.numpy_batched_max),
-                               ("soa", "numpy_soa", args.numpy_soa_max)):
+        for mode, key, cap in (
+            ("single", "numpy", args.numpy_max),
+            ("batched", "numpy_batched", args.numpy_batched_max),
+            ("soa", "numpy_soa", args.numpy_soa_max),
+        ):
             sizes = [n for n in args.sizes if n <= cap]
             if sizes:
-                out = _spawn(dict(common, kind="numpy", mode=mode, sizes=sizes, repeats=args.repeats,
-                                  cap_s=args.cap), args)
+                out = _spawn(
+                    dict(common, kind="numpy", mode=mode, sizes=sizes, repeats=args.repeats, cap_s=args.cap),
+                    args,
+                )
                 res[key] = out.get("records", [out])
     if not args.no_pinocchio:
         sizes = [n for n in args.sizes if n <= args.numpy_max]
-        out = _spawn(dict(common, kind="pinocchio", sizes=sizes, repeats=args.repeats, cap_s=args.cap), args,
-                     python=args.pinocchio_python)
+        out = _spawn(
+            dict(common, kind="pinocchio", sizes=sizes, repeats=args.repeats, cap_s=args.cap),
+            args,
+            python=args.pinocchio_python,
+        )
         res["pinocchio"] = out.get("records", [out])
         res["pinocchio_info"] = {k: v for k, v in out.items() if k != "records"}
     if args.extra_horizons:
-        res["horizon"] = [_spawn(dict(common, kind="vmap", dtype="float32", size=args.horizon_size,
-                                      steps=s, repeats=repeats_for(args.horizon_size), cost=False), args)
-                          for s in args.extra_horizons]
+        res["horizon"] = [
+            _spawn(
+                dict(
+                    common,
+                    kind="vmap",
+                    dtype="float32",
+                    size=args.horizon_size,
+                    steps=s,
+                    repeats=repeats_for(args.horizon_size),
+                    cost=False,
+                ),
+                args,
+            )
+            for s in args.extra_horizons
+        ]
     if args.shard and args.device == "cpu":
-        res["shard"] = [_spawn(dict(common, kind="vmap", dtype=d, size=n, repeats=repeats_for(n),
-                                    shard=True, cost=False), args, {"XLA_FLAGS": SHARD_FLAG})
-                        for d in args.shard_dtypes for n in args.shard_sizes]
+        res["shard"] = [
+            _spawn(
+                dict(common, kind="vmap", dtype=d, size=n, repeats=repeats_for(n), shard=True, cost=False),
+                args,
+                {"XLA_FLAGS": SHARD_FLAG},
+            )
+            for d in args.shard_dtypes
+            for n in args.shard_sizes
+        ]
     if not args.no_tune:
-        res["tune"] = {d: _spawn(dict(common, kind="tune", dtype=d, n_particles=10, iters=15,
-                                      variant=args.tune_variant, k_envs=list(SWEEP_K_ENVS),
-                                      repeats=args.tune_repeats), args)
-                       for d in args.dtypes}
+        res["tune"] = {
+            d: _spawn(
+                dict(
+                    common,
+                    kind="tune",
+                    dtype=d,
+                    n_particles=10,
+                    iters=15,
+                    variant=args.tune_variant,
+                    k_envs=list(SWEEP_K_ENVS),
+                    repeats=args.tune_repeats,
+                ),
+                args,
+            )
+            for d in args.dtypes
+        }
 
     info = _first_env(res) or _spawn(dict(common, kind="info", dtype="float32"), args)
     host = socket.gethostname()
@@ -759,17 +1017,32 @@ def main(argv=None) -> int:
         "wall_s": (datetime.datetime.now() - started).total_seconds(),
         "command": " ".join(["python", "benchmarks/particles_per_second.py"] + list(argv)),
         "machine": {
-            "cpu_count": os.cpu_count(), "cpu_model": _cpu_model(), "platform": platform.platform(),
-            "python": platform.python_version(), "numpy": np.__version__,
-            "mem_total_mib": _mem_total_mib(), "loadavg_start": load_start, "loadavg_end": loadavg(),
+            "cpu_count": os.cpu_count(),
+            "cpu_model": _cpu_model(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "mem_total_mib": _mem_total_mib(),
+            "loadavg_start": load_start,
+            "loadavg_end": loadavg(),
             "xla_flags": _xla_flags(args),
             **info,
         },
-        "config": {"sizes": args.sizes, "steps": args.steps, "dtypes": args.dtypes, "dt": DT,
-                   "k_env": args.k_env, "repeats": args.repeats, "large_size": args.large_size,
-                   "large_repeats": args.large_repeats, "cap_s": args.cap, "device": args.device,
-                   "xla_emitters": args.xla_emitters, "tune_variant": args.tune_variant,
-                   "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)"},
+        "config": {
+            "sizes": args.sizes,
+            "steps": args.steps,
+            "dtypes": args.dtypes,
+            "dt": DT,
+            "k_env": args.k_env,
+            "repeats": args.repeats,
+            "large_size": args.large_size,
+            "large_repeats": args.large_repeats,
+            "cap_s": args.cap,
+            "device": args.device,
+            "xla_emitters": args.xla_emitters,
+            "tune_variant": args.tune_variant,
+            "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
+        },
         "results": res,
     }
     result["floors"] = _floors(res, args.steps)

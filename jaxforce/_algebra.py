@@ -13,8 +13,9 @@ nothing.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import reduce
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp

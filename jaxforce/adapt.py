@@ -22,8 +22,9 @@ class GainSchedule(NamedTuple):
     params: jax.Array  # (G, 3) tuned (m, b, k) per grid stiffness
 
 
-def rls_update(k_hat: jax.Array, p: jax.Array, phi: jax.Array, f: jax.Array,
-               forgetting: jax.Array, active: jax.Array) -> tuple[jax.Array, jax.Array]:
+def rls_update(
+    k_hat: jax.Array, p: jax.Array, phi: jax.Array, f: jax.Array, forgetting: jax.Array, active: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Returns (k̂, P) after one scalar RLS step on f = k φ, φ = x − x_wall (only when ``active``).
 
     ``k̂ += K (f − φ k̂)``, ``K = P φ / (λ + φ² P)``, ``P = (1 − K φ) P / λ`` with forgetting λ.

@@ -13,8 +13,9 @@ import math
 import os
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -38,6 +39,7 @@ def _die(prog: str, message: str) -> None:
 
 # ------------------------------------------------------------------------------------------
 # argument types (argparse prefixes their messages with "argument --flag:")
+
 
 def _number(text: str) -> float:
     try:
@@ -72,6 +74,7 @@ def _integer(minimum: int):
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
         return value
+
     parse.__name__ = f"integer >= {minimum}"
     return parse
 
@@ -87,13 +90,14 @@ def _check_out_dir(path: str, flag: str = "--out") -> Path:
     return p
 
 
-def _check_plot_file(path: Optional[str], flag: str = "--plot") -> Optional[Path]:
+def _check_plot_file(path: str | None, flag: str = "--plot") -> Path | None:
     if path is None:
         return None
     p = Path(path)
     if p.suffix.lower() not in PLOT_SUFFIXES:
-        raise _Usage(f"argument {flag}: the file name must end in one of {', '.join(PLOT_SUFFIXES)}, "
-                     f"got {path!r}")
+        raise _Usage(
+            f"argument {flag}: the file name must end in one of {', '.join(PLOT_SUFFIXES)}, got {path!r}"
+        )
     if p.is_dir():
         raise _Usage(f"argument {flag}: {path!r} is a directory")
     _check_out_dir(str(p.parent) if str(p.parent) else ".", flag)
@@ -114,11 +118,21 @@ ROBOTS = ("puma560", "ur5", "panda")
 
 def _arm_arguments(p: argparse.ArgumentParser) -> None:
     """Adds --robot and --wall-normal to a sub-command."""
-    p.add_argument("--robot", choices=ROBOTS, default="puma560",
-                   help="the arm (default: puma560, the paper's); ur5 and panda press down on a table")
-    p.add_argument("--wall-normal", type=_number, nargs=3, default=None, metavar=("NX", "NY", "NZ"),
-                   help="direction the tool presses in (normalised; default: the robot's, +x for the "
-                        "PUMA); the wall lies 0.1 m beyond the start point along it")
+    p.add_argument(
+        "--robot",
+        choices=ROBOTS,
+        default="puma560",
+        help="the arm (default: puma560, the paper's); ur5 and panda press down on a table",
+    )
+    p.add_argument(
+        "--wall-normal",
+        type=_number,
+        nargs=3,
+        default=None,
+        metavar=("NX", "NY", "NZ"),
+        help="direction the tool presses in (normalised; default: the robot's, +x for the "
+        "PUMA); the wall lies 0.1 m beyond the start point along it",
+    )
 
 
 def _task(args: argparse.Namespace):
@@ -139,88 +153,172 @@ def _task(args: argparse.Namespace):
 # ------------------------------------------------------------------------------------------
 # the parser
 
+
 def build_parser() -> argparse.ArgumentParser:
     """Returns the ``jaxforce`` parser with its three sub-commands."""
     from jaxforce.experiments import QUICK, SWEEP_K_ENVS
     from jaxforce.pso import VARIANTS
 
-    parser = _Parser(prog="jaxforce", description=(
-        "PUMA 560 impedance force control on a spring wall, with (m, b, k) tuned by particle "
-        "swarm optimisation (Thunyajareern et al.). Run 'jaxforce reproduce' to regenerate the "
-        "paper's figures and the stiffness sweep."))
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                                parser_class=_Parser)
+    parser = _Parser(
+        prog="jaxforce",
+        description=(
+            "PUMA 560 impedance force control on a spring wall, with (m, b, k) tuned by particle "
+            "swarm optimisation (Thunyajareern et al.). Run 'jaxforce reproduce' to regenerate the "
+            "paper's figures and the stiffness sweep."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
 
     common = _Parser(add_help=False)
     common.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
     r = sub.add_parser(
-        "reproduce", parents=[common], help="the paper's figures 3-8, the stiffness sweep and results.md",
+        "reproduce",
+        parents=[common],
+        help="the paper's figures 3-8, the stiffness sweep and results.md",
         description=(
             "Tune (m, b, k) with the standard PSO and with the comparison variant for every seed and "
             f"every k_env in {', '.join(f'{k:g}' for k in SWEEP_K_ENVS)} N/m (one vmapped call per "
             "variant), simulate fixed (tuned at 500 N/m) vs re-tuned gains, and write "
             "fig3_fitness.png ... fig8_fixed_k1000.png, sweep.png, results.md and results.json "
-            "into --out. Takes a few minutes on a laptop CPU at the default sizes."))
+            "into --out. Takes a few minutes on a laptop CPU at the default sizes."
+        ),
+    )
     r.add_argument("--out", default="results", metavar="DIR", help="output directory (default: results)")
-    r.add_argument("--seed", type=_integer(0), default=0, metavar="N",
-                   help="master PRNG seed: every random stream (PSO restarts, robust tuning, "
-                        "noise) is a named sub-key of it (default: 0)")
-    r.add_argument("--particles", type=_integer(1), default=None, metavar="N",
-                   help="PSO swarm size (default: 10, the paper's)")
-    r.add_argument("--iters", type=_integer(1), default=None, metavar="N",
-                   help="PSO iterations (default: 15, the paper's)")
-    r.add_argument("--variant", choices=VARIANTS, default="paper",
-                   help="PSO compared with the standard one and shown in Fig. 3 (default: paper)")
-    r.add_argument("--seeds", type=_integer(1), default=None, metavar="N",
-                   help="PSO restarts per variant, run in one vmapped call (default: 8)")
-    r.add_argument("--duration", type=_positive, default=None, metavar="S",
-                   help="simulated horizon in seconds (default: 2.0, the paper's)")
-    r.add_argument("--extended", action="store_true",
-                   help=("also run the beyond-the-paper studies (robust tuning, a mid-task stiffness "
-                         "switch with online re-tuning, model mismatch and noise) into the same "
-                         "directory: extended.md, extended.json, robust.png, switch.png, "
-                         "mismatch.png (about 20 minutes on a 2-core CPU; with --quick, minutes)"))
-    r.add_argument("--quick", action="store_true",
-                   help=("reduced sizes for a smoke test: " +
-                         ", ".join(f"{k.replace('n_', '')} {v}" for k, v in QUICK.items()) +
-                         " (explicit options still win)"))
+    r.add_argument(
+        "--seed",
+        type=_integer(0),
+        default=0,
+        metavar="N",
+        help="master PRNG seed: every random stream (PSO restarts, robust tuning, "
+        "noise) is a named sub-key of it (default: 0)",
+    )
+    r.add_argument(
+        "--particles",
+        type=_integer(1),
+        default=None,
+        metavar="N",
+        help="PSO swarm size (default: 10, the paper's)",
+    )
+    r.add_argument(
+        "--iters",
+        type=_integer(1),
+        default=None,
+        metavar="N",
+        help="PSO iterations (default: 15, the paper's)",
+    )
+    r.add_argument(
+        "--variant",
+        choices=VARIANTS,
+        default="paper",
+        help="PSO compared with the standard one and shown in Fig. 3 (default: paper)",
+    )
+    r.add_argument(
+        "--seeds",
+        type=_integer(1),
+        default=None,
+        metavar="N",
+        help="PSO restarts per variant, run in one vmapped call (default: 8)",
+    )
+    r.add_argument(
+        "--duration",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="simulated horizon in seconds (default: 2.0, the paper's)",
+    )
+    r.add_argument(
+        "--extended",
+        action="store_true",
+        help=(
+            "also run the beyond-the-paper studies (robust tuning, a mid-task stiffness "
+            "switch with online re-tuning, model mismatch and noise) into the same "
+            "directory: extended.md, extended.json, robust.png, switch.png, "
+            "mismatch.png (about 20 minutes on a 2-core CPU; with --quick, minutes)"
+        ),
+    )
+    r.add_argument(
+        "--quick",
+        action="store_true",
+        help=(
+            "reduced sizes for a smoke test: "
+            + ", ".join(f"{k.replace('n_', '')} {v}" for k, v in QUICK.items())
+            + " (explicit options still win)"
+        ),
+    )
 
-    s = sub.add_parser("simulate", parents=[common], help="simulate one (m, b, k) and print its metrics",
-                       description="Simulate the closed loop for impedance (m, b, k) against a wall "
-                                   "of stiffness --k-env and print ISE, overshoot, settling time ...")
-    s.add_argument("--k-env", type=_nonnegative, default=500.0, metavar="N_PER_M",
-                   help="wall stiffness in N/m (default: 500)")
+    s = sub.add_parser(
+        "simulate",
+        parents=[common],
+        help="simulate one (m, b, k) and print its metrics",
+        description="Simulate the closed loop for impedance (m, b, k) against a wall "
+        "of stiffness --k-env and print ISE, overshoot, settling time ...",
+    )
+    s.add_argument(
+        "--k-env",
+        type=_nonnegative,
+        default=500.0,
+        metavar="N_PER_M",
+        help="wall stiffness in N/m (default: 500)",
+    )
     _arm_arguments(s)
     s.add_argument("--m", type=_positive, required=True, metavar="KG", help="impedance mass (kg, > 0)")
-    s.add_argument("--b", type=_nonnegative, required=True, metavar="NS_PER_M",
-                   help="impedance damping (N s/m, >= 0)")
-    s.add_argument("--k", type=_nonnegative, required=True, metavar="N_PER_M",
-                   help="impedance stiffness (N/m, >= 0)")
-    s.add_argument("--duration", type=_positive, default=2.0, metavar="S",
-                   help="simulated horizon in seconds (default: 2.0)")
+    s.add_argument(
+        "--b", type=_nonnegative, required=True, metavar="NS_PER_M", help="impedance damping (N s/m, >= 0)"
+    )
+    s.add_argument(
+        "--k", type=_nonnegative, required=True, metavar="N_PER_M", help="impedance stiffness (N/m, >= 0)"
+    )
+    s.add_argument(
+        "--duration",
+        type=_positive,
+        default=2.0,
+        metavar="S",
+        help="simulated horizon in seconds (default: 2.0)",
+    )
     s.add_argument("--plot", metavar="FILE", help="also write force and position plots (.png, .pdf, .svg)")
     s.add_argument("--json", action="store_true", help="print machine-readable JSON")
 
-    t = sub.add_parser("tune", parents=[common], help="tune (m, b, k) by PSO for one wall stiffness",
-                       description="Tune the impedance (m, b, k) by PSO on the ISE (eq. 23) for a "
-                                   "wall of stiffness --k-env; prints the parameters, fitness and "
-                                   "timing (compilation apart).")
-    t.add_argument("--k-env", type=_nonnegative, default=500.0, metavar="N_PER_M",
-                   help="wall stiffness in N/m (default: 500)")
+    t = sub.add_parser(
+        "tune",
+        parents=[common],
+        help="tune (m, b, k) by PSO for one wall stiffness",
+        description="Tune the impedance (m, b, k) by PSO on the ISE (eq. 23) for a "
+        "wall of stiffness --k-env; prints the parameters, fitness and "
+        "timing (compilation apart).",
+    )
+    t.add_argument(
+        "--k-env",
+        type=_nonnegative,
+        default=500.0,
+        metavar="N_PER_M",
+        help="wall stiffness in N/m (default: 500)",
+    )
     _arm_arguments(t)
-    t.add_argument("--particles", type=_integer(1), default=10, metavar="N",
-                   help="swarm size (default: 10)")
-    t.add_argument("--iters", type=_integer(1), default=15, metavar="N",
-                   help="PSO iterations (default: 15)")
+    t.add_argument("--particles", type=_integer(1), default=10, metavar="N", help="swarm size (default: 10)")
+    t.add_argument("--iters", type=_integer(1), default=15, metavar="N", help="PSO iterations (default: 15)")
     t.add_argument("--seed", type=_integer(0), default=0, metavar="N", help="PRNG seed (default: 0)")
-    t.add_argument("--refine-steps", type=_integer(0), default=0, metavar="N",
-                   help="Adam steps polishing the PSO result (default: 0); compiling the "
-                        "gradient of the closed loop takes minutes on a CPU")
-    t.add_argument("--variant", choices=VARIANTS, default="standard",
-                   help="'standard' (log-space, decreasing inertia) or 'paper' (eq. 19-22 as printed)")
-    t.add_argument("--duration", type=_positive, default=2.0, metavar="S",
-                   help="simulated horizon in seconds (default: 2.0)")
+    t.add_argument(
+        "--refine-steps",
+        type=_integer(0),
+        default=0,
+        metavar="N",
+        help="Adam steps polishing the PSO result (default: 0); compiling the "
+        "gradient of the closed loop takes minutes on a CPU",
+    )
+    t.add_argument(
+        "--variant",
+        choices=VARIANTS,
+        default="standard",
+        help="'standard' (log-space, decreasing inertia) or 'paper' (eq. 19-22 as printed)",
+    )
+    t.add_argument(
+        "--duration",
+        type=_positive,
+        default=2.0,
+        metavar="S",
+        help="simulated horizon in seconds (default: 2.0)",
+    )
     t.add_argument("--plot", metavar="FILE", help="also plot the tuned response (.png, .pdf, .svg)")
     t.add_argument("--json", action="store_true", help="print machine-readable JSON")
     return parser
@@ -228,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------------------
 # commands
+
 
 def _progress(args: argparse.Namespace):
     from jaxforce.experiments import Progress, StderrProgress
@@ -262,8 +361,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     out = _check_out_dir(args.out)
     sizes: dict[str, Any] = dict(E.QUICK) if args.quick else {}
-    for name, value in (("n_particles", args.particles), ("iters", args.iters),
-                        ("n_seeds", args.seeds), ("duration", args.duration)):
+    for name, value in (
+        ("n_particles", args.particles),
+        ("iters", args.iters),
+        ("n_seeds", args.seeds),
+        ("duration", args.duration),
+    ):
         if value is not None:
             sizes[name] = value
     config = E.Config(seed=args.seed, variant=args.variant, **sizes)
@@ -295,13 +398,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         E.response_figure(traj, args.k_env, [args.m, args.b, args.k]).savefig(plot, dpi=E.DPI)
         progress.stage(f"wrote {plot}")
     if args.json:
-        print(json.dumps(_clean({"robot": args.robot, "k_env": args.k_env, "params": {"m": args.m, "b": args.b, "k": args.k},
-                                 "duration": args.duration, "failed": failed, "metrics": m,
-                                 "units": E.METRIC_UNITS}), indent=1))
+        print(
+            json.dumps(
+                _clean(
+                    {
+                        "robot": args.robot,
+                        "k_env": args.k_env,
+                        "params": {"m": args.m, "b": args.b, "k": args.k},
+                        "duration": args.duration,
+                        "failed": failed,
+                        "metrics": m,
+                        "units": E.METRIC_UNITS,
+                    }
+                ),
+                indent=1,
+            )
+        )
     else:
-        _print_metrics(f"{args.robot}, k_env = {args.k_env:g} N/m, {E.params_label([args.m, args.b, args.k])}, "
-                       f"T = {args.duration:g} s" + (" — FAILED (left the workspace or blew up)"
-                                                     if failed else ""), m)
+        _print_metrics(
+            f"{args.robot}, k_env = {args.k_env:g} N/m, {E.params_label([args.m, args.b, args.k])}, "
+            f"T = {args.duration:g} s" + (" — FAILED (left the workspace or blew up)" if failed else ""),
+            m,
+        )
     return 0
 
 
@@ -315,20 +433,34 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     plot = _check_plot_file(args.plot)
     task = _task(args)
     progress = _progress(args)
-    result, timing = E.tune_timed(task, jax.random.key(args.seed), args.particles, args.iters,
-                                  variant=args.variant, refine_steps=args.refine_steps,
-                                  progress=progress)
+    result, timing = E.tune_timed(
+        task,
+        jax.random.key(args.seed),
+        args.particles,
+        args.iters,
+        variant=args.variant,
+        refine_steps=args.refine_steps,
+        progress=progress,
+    )
     params = [float(v) for v in np.asarray(result.params)]
     hist = np.asarray(result.swarm.history_gbest)
     info = {
-        "robot": args.robot, "k_env": args.k_env, "variant": args.variant, "n_particles": args.particles,
-        "iters": args.iters, "seed": args.seed, "refine_steps": args.refine_steps,
+        "robot": args.robot,
+        "k_env": args.k_env,
+        "variant": args.variant,
+        "n_particles": args.particles,
+        "iters": args.iters,
+        "seed": args.seed,
+        "refine_steps": args.refine_steps,
         "duration": args.duration,
         "params": {"m": params[0], "b": params[1], "k": params[2]},
-        "fitness": float(result.fitness), "pso_fitness": float(result.pso_fitness),
-        "settle_iteration": E.settle_iteration(hist), "last_improvement": E.last_improvement(hist),
+        "fitness": float(result.fitness),
+        "pso_fitness": float(result.pso_fitness),
+        "settle_iteration": E.settle_iteration(hist),
+        "last_improvement": E.last_improvement(hist),
         "history_gbest": [float(v) for v in hist],
-        "compile_s": timing.compile_s, "run_s": timing.run_s,
+        "compile_s": timing.compile_s,
+        "run_s": timing.run_s,
         "particles_per_s": timing.simulations_per_s,
     }
     if plot is not None:
@@ -338,23 +470,29 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(_clean(info), indent=1))
         return 0
-    print(f"{args.robot}, k_env = {args.k_env:g} N/m, {args.variant} PSO, {args.particles} particles × "
-          f"{args.iters} iterations, seed {args.seed}"
-          + (f", {args.refine_steps} refinement steps" if args.refine_steps else ""))
+    print(
+        f"{args.robot}, k_env = {args.k_env:g} N/m, {args.variant} PSO, {args.particles} particles × "
+        f"{args.iters} iterations, seed {args.seed}"
+        + (f", {args.refine_steps} refinement steps" if args.refine_steps else "")
+    )
     print(f"  tuned {E.params_label(params)}")
     print(f"  ISE {info['fitness']:.6g} N² s (after PSO {info['pso_fitness']:.6g})")
-    print(f"  gbest within 1 % of its final value from iteration {info['settle_iteration']} "
-          f"(0 = initial swarm); last improvement at iteration {info['last_improvement']}")
-    print(f"  compile {timing.compile_s:.1f} s{' (reused)' if timing.reused else ''}, tuning "
-          f"{timing.run_s:.2f} s, {timing.simulations_per_s:.3g} particle simulations/s"
-          + (" (PSO only)" if args.refine_steps else ""))
+    print(
+        f"  gbest within 1 % of its final value from iteration {info['settle_iteration']} "
+        f"(0 = initial swarm); last improvement at iteration {info['last_improvement']}"
+    )
+    print(
+        f"  compile {timing.compile_s:.1f} s{' (reused)' if timing.reused else ''}, tuning "
+        f"{timing.run_s:.2f} s, {timing.simulations_per_s:.3g} particle simulations/s"
+        + (" (PSO only)" if args.refine_steps else "")
+    )
     return 0
 
 
 _COMMANDS = {"reproduce": _cmd_reproduce, "simulate": _cmd_simulate, "tune": _cmd_tune}
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Runs the ``jaxforce`` command line; returns the exit status (2 for bad arguments)."""
     _prefer_classic_cpu_emitters()  # read when JAX starts its CPU backend, i.e. after this
     parser = build_parser()

@@ -9,7 +9,7 @@ the wall normal (``task``).
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -26,11 +26,16 @@ def impedance_zoh(params: jax.Array, dt: float) -> tuple[jax.Array, jax.Array]:
     """
     m, b, k = params[0], params[1], params[2]
     zero = jnp.zeros_like(m)
-    aug = jnp.stack([
-        jnp.stack([zero, jnp.ones_like(m), zero]),
-        jnp.stack([-k / m, -b / m, 1.0 / m]),
-        jnp.stack([zero, zero, zero]),
-    ]) * dt
+    aug = (
+        jnp.stack(
+            [
+                jnp.stack([zero, jnp.ones_like(m), zero]),
+                jnp.stack([-k / m, -b / m, 1.0 / m]),
+                jnp.stack([zero, zero, zero]),
+            ]
+        )
+        * dt
+    )
     E = jax.scipy.linalg.expm(aug)
     return E[:2, :2], E[:2, 2]
 
@@ -40,8 +45,9 @@ def reference_gain(dt: float, time_constant: jax.Array) -> jax.Array:
     return 1.0 - jnp.exp(-dt / time_constant)
 
 
-def contact_force(x: jax.Array, xd: jax.Array, k_env: jax.Array, b_env: jax.Array,
-                  x_wall: jax.Array) -> jax.Array:
+def contact_force(
+    x: jax.Array, xd: jax.Array, k_env: jax.Array, b_env: jax.Array, x_wall: jax.Array
+) -> jax.Array:
     """Returns the wall's normal force on the tool (N, ≥ 0), eq. (18) made unilateral.
 
     ``f = max(0, k_env (x − x_wall) + b_env ẋ)`` while x > x_wall, else 0: the wall pushes, never
@@ -56,9 +62,16 @@ def ramp(t: jax.Array, x_start: jax.Array, slope: jax.Array, x_goal: jax.Array) 
     return jnp.minimum(x_start + slope * t, x_goal)
 
 
-def joint_acceleration_ref(q: Sequence, qd: Sequence, q_des: Sequence, qd_des: Sequence,
-                           qdd_des: Sequence, K1: jax.Array, K2: jax.Array,
-                           feedforward: str) -> list:
+def joint_acceleration_ref(
+    q: Sequence,
+    qd: Sequence,
+    q_des: Sequence,
+    qd_des: Sequence,
+    qdd_des: Sequence,
+    K1: jax.Array,
+    K2: jax.Array,
+    feedforward: str,
+) -> list:
     """Returns q̈_r of the computed-torque law (eq. 13–15), per joint.
 
     "velocity": K2 (q̇_d − q̇) + K1 (q_d − q); "full": adds q̈_d; "none": K1 (q_d − q) − K2 q̇.

@@ -9,7 +9,7 @@ robot has it, joint friction are included the way Robotics Toolbox's ``rne``/``i
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -37,14 +37,23 @@ def _inertia(robot: Robot, k: int):
 def _inertia_times(diag, prod, w: A.Vec3) -> A.Vec3:
     """Returns I w for the symmetric tensor with ``diag`` (Ixx, Iyy, Izz) and ``prod`` (Ixy, Iyz, Ixz)."""
     xy, yz, xz = prod
-    return (A.add(A.add(A.mul(diag[0], w[0]), A.mul(xy, w[1])), A.mul(xz, w[2])),
-            A.add(A.add(A.mul(diag[1], w[1]), A.mul(xy, w[0])), A.mul(yz, w[2])),
-            A.add(A.add(A.mul(diag[2], w[2]), A.mul(xz, w[0])), A.mul(yz, w[1])))
+    return (
+        A.add(A.add(A.mul(diag[0], w[0]), A.mul(xy, w[1])), A.mul(xz, w[2])),
+        A.add(A.add(A.mul(diag[1], w[1]), A.mul(xy, w[0])), A.mul(yz, w[2])),
+        A.add(A.add(A.mul(diag[2], w[2]), A.mul(xz, w[0])), A.mul(yz, w[1])),
+    )
 
 
-def rnea_frames(robot: Robot, frames: list[Frame], qd: Sequence[A.Scalar], qdd: Sequence[A.Scalar],
-                gravity: bool = True, f_tip: Sequence[A.Scalar] = _ZERO6,
-                friction: bool = True, armature: bool = True) -> list[A.Scalar]:
+def rnea_frames(
+    robot: Robot,
+    frames: list[Frame],
+    qd: Sequence[A.Scalar],
+    qdd: Sequence[A.Scalar],
+    gravity: bool = True,
+    f_tip: Sequence[A.Scalar] = _ZERO6,
+    friction: bool = True,
+    armature: bool = True,
+) -> list[A.Scalar]:
     """Returns joint torques τ = M q̈ + C q̇ + G + Jᵀ f_tip (+ friction) by Newton–Euler (n scalars).
 
     World-frame formulation: the forward pass propagates ω, ω̇ and the acceleration of each link
@@ -59,7 +68,9 @@ def rnea_frames(robot: Robot, frames: list[Frame], qd: Sequence[A.Scalar], qdd: 
     axes = joint_axes(robot, frames)
     w: A.Vec3 = (0.0, 0.0, 0.0)
     wd: A.Vec3 = (0.0, 0.0, 0.0)
-    acc: A.Vec3 = tuple(A.sub(0.0, A.entry(robot.gravity, j)) for j in range(3)) if gravity else (0.0, 0.0, 0.0)
+    acc: A.Vec3 = (
+        tuple(A.sub(0.0, A.entry(robot.gravity, j)) for j in range(3)) if gravity else (0.0, 0.0, 0.0)
+    )
     forces, moments, coms = [], [], []
     for k in range(n_joints):
         (_, p0), (R, p) = frames[k], frames[k + 1]
@@ -87,16 +98,25 @@ def rnea_frames(robot: Robot, frames: list[Frame], qd: Sequence[A.Scalar], qdd: 
     o_next = tool_point(robot, frames)
     for k in reversed(range(n_joints)):
         z, o = axes[k]
-        n = A.vadd(A.vadd(n, A.cross(A.vsub(o_next, o), f)),
-                   A.vadd(A.cross(A.vsub(coms[k], o), forces[k]), moments[k]))
+        n = A.vadd(
+            A.vadd(n, A.cross(A.vsub(o_next, o), f)),
+            A.vadd(A.cross(A.vsub(coms[k], o), forces[k]), moments[k]),
+        )
         f = A.vadd(f, forces[k])
         o_next = o
         t = A.dot(n, z)
         if armature:
             t = A.add(t, A.mul(A.entry(robot.armature, k), qdd[k]))
         if friction:
-            coulomb = jnp.where(qd[k] > 0, A.entry(robot.coulomb, k, 0), jnp.where(qd[k] < 0, A.entry(robot.coulomb, k, 1), 0.0)) \
-                if not isinstance(qd[k], (int, float)) else 0.0
+            coulomb = (
+                jnp.where(
+                    qd[k] > 0,
+                    A.entry(robot.coulomb, k, 0),
+                    jnp.where(qd[k] < 0, A.entry(robot.coulomb, k, 1), 0.0),
+                )
+                if not isinstance(qd[k], (int, float))
+                else 0.0
+            )
             t = A.add(t, A.add(A.mul(A.entry(robot.viscous, k), qd[k]), coulomb))
         tau[k] = t
     return tau
@@ -131,7 +151,9 @@ def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
                 # (R I Rᵀ)_ab: the principal part first, then the products of inertia
                 rot = A.dot([A.mul(R[a_][k], diag[k]) for k in range(3)], [R[b_][k] for k in range(3)])
                 for k, l, x in pairs:
-                    rot = A.add(rot, A.mul(prod[x], A.add(A.mul(R[a_][k], R[b_][l]), A.mul(R[a_][l], R[b_][k]))))
+                    rot = A.add(
+                        rot, A.mul(prod[x], A.add(A.mul(R[a_][k], R[b_][l]), A.mul(R[a_][l], R[b_][k])))
+                    )
                 shift = A.mul(m, A.sub(cc if a_ == b_ else 0.0, A.mul(c[a_], c[b_])))
                 Io[a_][b_] = A.add(Io[a_][b_], A.add(rot, shift))
                 Io[b_][a_] = Io[a_][b_]
@@ -145,7 +167,7 @@ def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
     return M
 
 
-def _vec(x: Optional[jax.Array], name: str, n: int) -> list[A.Scalar]:
+def _vec(x: jax.Array | None, name: str, n: int) -> list[A.Scalar]:
     if x is None:
         return [0.0] * n
     x = check_array(x, name, (n,))
@@ -156,18 +178,21 @@ def _out(v: Sequence[A.Scalar], like: jax.Array) -> jax.Array:
     return jnp.stack([jnp.broadcast_to(jnp.asarray(x, like.dtype), ()) for x in v])
 
 
-def rnea(robot: Robot, q: jax.Array, qd: jax.Array, qdd: jax.Array,
-         f_tip: Optional[jax.Array] = None) -> jax.Array:
+def rnea(
+    robot: Robot, q: jax.Array, qd: jax.Array, qdd: jax.Array, f_tip: jax.Array | None = None
+) -> jax.Array:
     """Returns the (n,) joint torques τ = M(q) q̈ + C(q, q̇) q̇ + G(q) + Jᵀ f_tip (eq. 9–11).
 
     Recursive Newton–Euler with gravity and armature (and the robot's friction, zero for the
     default PUMA 560). ``f_tip`` is a (6,) wrench [force; moment about the tool point] in the world
-    frame that the tool exerts on the environment, so ``rnea(..., f_tip) = rnea(...) + jacobian(q).T @ f_tip``.
+    frame that the tool exerts on the environment, so
+    ``rnea(..., f_tip) = rnea(...) + jacobian(q).T @ f_tip``.
     """
     q = check_array(q, "q", (robot.n,))
     frames = link_frames(robot, q)
-    tau = rnea_frames(robot, frames, _vec(qd, "qd", robot.n), _vec(qdd, "qdd", robot.n), True,
-                      _vec(f_tip, "f_tip", 6))
+    tau = rnea_frames(
+        robot, frames, _vec(qd, "qd", robot.n), _vec(qdd, "qdd", robot.n), True, _vec(f_tip, "f_tip", 6)
+    )
     return _out(tau, q)
 
 
@@ -187,25 +212,37 @@ def gravity_torque(robot: Robot, q: jax.Array) -> jax.Array:
 def coriolis_torque(robot: Robot, q: jax.Array, qd: jax.Array) -> jax.Array:
     """Returns the (n,) Coriolis and centrifugal torque C(q, q̇) q̇ of eq. (9) (no gravity, no friction)."""
     q = check_array(q, "q", (robot.n,))
-    tau = rnea_frames(robot, link_frames(robot, q), _vec(qd, "qd", robot.n), [0.0] * robot.n, gravity=False,
-                      friction=False)
+    tau = rnea_frames(
+        robot, link_frames(robot, q), _vec(qd, "qd", robot.n), [0.0] * robot.n, gravity=False, friction=False
+    )
     return _out(tau, q)
 
 
-def forward_dynamics_frames(robot: Robot, frames: list[Frame], qd: Sequence[A.Scalar],
-                            tau: Sequence[A.Scalar], f_tip: Sequence[A.Scalar] = _ZERO6) -> list[A.Scalar]:
+def forward_dynamics_frames(
+    robot: Robot,
+    frames: list[Frame],
+    qd: Sequence[A.Scalar],
+    tau: Sequence[A.Scalar],
+    f_tip: Sequence[A.Scalar] = _ZERO6,
+) -> list[A.Scalar]:
     """Returns q̈ solving eq. (10), M q̈ = τ − C q̇ − G − Jᵀ f_tip (− friction), by Cholesky."""
     bias = rnea_frames(robot, frames, qd, [0.0] * robot.n, True, f_tip)
     return A.cholesky_solve(crba_frames(robot, frames), [A.sub(t, b) for t, b in zip(tau, bias)])
 
 
-def forward_dynamics(robot: Robot, q: jax.Array, qd: jax.Array, tau: jax.Array,
-                     f_tip: Optional[jax.Array] = None) -> jax.Array:
+def forward_dynamics(
+    robot: Robot, q: jax.Array, qd: jax.Array, tau: jax.Array, f_tip: jax.Array | None = None
+) -> jax.Array:
     """Returns the (n,) joint accelerations q̈ of eq. (10) for torques τ and tool wrench f_tip.
 
     The inverse of ``rnea``: ``rnea(q, qd, forward_dynamics(q, qd, tau, f), f) == tau``.
     """
     q = check_array(q, "q", (robot.n,))
-    qdd = forward_dynamics_frames(robot, link_frames(robot, q), _vec(qd, "qd", robot.n), _vec(tau, "tau", robot.n),
-                                  _vec(f_tip, "f_tip", 6))
+    qdd = forward_dynamics_frames(
+        robot,
+        link_frames(robot, q),
+        _vec(qd, "qd", robot.n),
+        _vec(tau, "tau", robot.n),
+        _vec(f_tip, "f_tip", 6),
+    )
     return _out(qdd, q)

@@ -7,7 +7,7 @@ loop from kinematics it shares with the sensors), and returns (q, q̇) at t + dt
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 Accel = Callable[[tuple, tuple, object], tuple]
 

@@ -8,7 +8,7 @@ configuration — batch them with ``jax.vmap``.
 
 from __future__ import annotations
 
-from typing import Optional
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -23,8 +23,10 @@ Frame = tuple[A.Mat3, A.Vec3]  # (rotation rows, origin) of one frame in the wor
 
 def _transform(T: jax.Array) -> Frame:
     """Returns the (R, p) tuples of a (4, 4) robot table (base or tool), NumPy 0/1 folded."""
-    return (tuple(tuple(A.entry(T, r, c) for c in range(3)) for r in range(3)),
-            tuple(A.entry(T, r, 3) for r in range(3)))
+    return (
+        tuple(tuple(A.entry(T, r, c) for c in range(3)) for r in range(3)),
+        tuple(A.entry(T, r, 3) for r in range(3)),
+    )
 
 
 def _link_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
@@ -35,16 +37,22 @@ def _link_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
     a, d = A.entry(robot.a, i), A.entry(robot.d, i)
     if robot.convention == "modified":
         # Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)
-        R = ((ct, A.sub(0.0, st), 0.0), (A.mul(ca, st), A.mul(ca, ct), A.sub(0.0, sa)),
-             (A.mul(sa, st), A.mul(sa, ct), ca))
+        R = (
+            (ct, A.sub(0.0, st), 0.0),
+            (A.mul(ca, st), A.mul(ca, ct), A.sub(0.0, sa)),
+            (A.mul(sa, st), A.mul(sa, ct), ca),
+        )
         return R, (a, A.mul(-sa, d), A.mul(ca, d))
     # Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)
-    R = ((ct, A.sub(0.0, A.mul(st, ca)), A.mul(st, sa)), (st, A.mul(ct, ca), A.sub(0.0, A.mul(ct, sa))),
-         (0.0, sa, ca))
+    R = (
+        (ct, A.sub(0.0, A.mul(st, ca)), A.mul(st, sa)),
+        (st, A.mul(ct, ca), A.sub(0.0, A.mul(ct, sa))),
+        (0.0, sa, ca),
+    )
     return R, (A.mul(a, ct), A.mul(a, st), d)
 
 
-def link_frames(robot: Robot, q: jax.Array) -> list[Frame]:
+def link_frames(robot: Robot, q: jax.Array | Sequence[A.Scalar]) -> list[Frame]:
     """Returns the n + 1 frames (base, then links 1..n) as (R, p) tuples in the world frame.
 
     Frame i is ``T_i = base · A_1 ⋯ A_i`` (eq. 4), ``A_i`` in the robot's DH convention (see
@@ -78,7 +86,7 @@ def joint_axes(robot: Robot, frames: list[Frame]) -> list[tuple[A.Vec3, A.Vec3]]
     frame i through its origin.
     """
     first = 1 if robot.convention == "modified" else 0
-    return [(A.column(R, 2), p) for R, p in frames[first:first + robot.n]]
+    return [(A.column(R, 2), p) for R, p in frames[first : first + robot.n]]
 
 
 def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
@@ -112,8 +120,9 @@ def dls_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> l
     return _damped_solve(J, e, damping)
 
 
-def dls_posture_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar,
-                     v: list[A.Scalar]) -> list[A.Scalar]:
+def dls_posture_step(
+    J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar, v: list[A.Scalar]
+) -> list[A.Scalar]:
     """Returns dθ = J⁺ e + (I − J⁺ J) v, the damped step plus a joint velocity v in the null space.
 
     Written as ``v + J⁺ (e − J v)``: one factorisation of J Jᵀ + λ² I serves both terms.
@@ -122,8 +131,17 @@ def dls_posture_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scal
     return [A.add(vi, di) for vi, di in zip(v, _damped_solve(J, e_rest, damping))]
 
 
-def ik_rp(robot: Robot, R_t: A.Mat3, p_t: A.Vec3, q_init, iters: int,
-          damping: A.Scalar, gain: A.Scalar, q_posture=None, posture_gain: A.Scalar = 0.0) -> list[A.Scalar]:
+def ik_rp(
+    robot: Robot,
+    R_t: A.Mat3,
+    p_t: A.Vec3,
+    q_init,
+    iters: int,
+    damping: A.Scalar,
+    gain: A.Scalar,
+    q_posture=None,
+    posture_gain: A.Scalar = 0.0,
+) -> list[A.Scalar]:
     """Returns q (n scalars) after ``iters`` damped least-squares steps towards (R_t, p_t) (eq. 5–8).
 
     Each step is ``q += gain · dθ`` with ``dθ = Jᵀ(J Jᵀ + λ² I)⁻¹ e`` (λ = ``damping``, e the pose
@@ -134,7 +152,9 @@ def ik_rp(robot: Robot, R_t: A.Mat3, p_t: A.Vec3, q_init, iters: int,
     redundancy while the tool tracks its target. For n <= 6 the term is left out.
     """
     n = robot.n
-    posture = n > 6 and q_posture is not None and not (isinstance(posture_gain, (int, float)) and posture_gain == 0)
+    posture = (
+        n > 6 and q_posture is not None and not (isinstance(posture_gain, (int, float)) and posture_gain == 0)
+    )
     q_post = [q_posture[i] for i in range(n)] if posture else None
     k_post = [posture_gain[i] for i in range(n)] if posture and np.ndim(posture_gain) else [posture_gain] * n
 
@@ -155,8 +175,9 @@ def ik_rp(robot: Robot, R_t: A.Mat3, p_t: A.Vec3, q_init, iters: int,
         for _ in range(iters):
             q = body(q)
         return q
-    q, _ = jax.lax.scan(lambda q, _: (tuple(body(q)), None), tuple(q_init[i] for i in range(n)),
-                        None, length=iters)
+    q, _ = jax.lax.scan(
+        lambda q, _: (tuple(body(q)), None), tuple(q_init[i] for i in range(n)), None, length=iters
+    )
     return list(q)
 
 
@@ -170,7 +191,7 @@ def _split(T: jax.Array) -> tuple[A.Mat3, A.Vec3]:
 
 
 def fk(robot: Robot, q: jax.Array) -> jax.Array:
-    """Returns the (4, 4) pose of the tool frame (frame n composed with ``robot.tool``), world frame (eq. 1)."""
+    """Returns the (4, 4) world-frame pose of the tool (frame n composed with ``robot.tool``, eq. 1)."""
     q = check_array(q, "q", (robot.n,))
     R, p = tool_frame(robot, link_frames(robot, q))
     return _to_matrix(R, p, q)
@@ -206,9 +227,16 @@ def pose_error(T: jax.Array, T_target: jax.Array) -> jax.Array:
     return jnp.stack(pose_error_rp(R, p, R_t, p_t))
 
 
-def ik(robot: Robot, T_target: jax.Array, q_init: jax.Array, iters: int = 20,
-       damping: float = 1e-3, gain: float = 1.0, q_posture: Optional[jax.Array] = None,
-       posture_gain: float = 0.0) -> tuple[jax.Array, jax.Array]:
+def ik(
+    robot: Robot,
+    T_target: jax.Array,
+    q_init: jax.Array,
+    iters: int = 20,
+    damping: float = 1e-3,
+    gain: float = 1.0,
+    q_posture: jax.Array | None = None,
+    posture_gain: float = 0.0,
+) -> tuple[jax.Array, jax.Array]:
     """Returns (q, residual_norm): damped least-squares IK from ``q_init`` towards ``T_target``.
 
     Eq. (5)–(8) with the pseudo-inverse damped: ``dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ de``, ``θ += k dθ``,

@@ -29,15 +29,14 @@ state and shared by sensing, control and plant when the plant is the controller'
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxforce import _algebra as A
 from jaxforce.adapt import nearest_index, rls_update
-from jaxforce.control import (contact_force, impedance_zoh, joint_acceleration_ref, ramp,
-                              reference_gain)
+from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_ref, ramp, reference_gain
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
 from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
@@ -57,7 +56,7 @@ class Consts(NamedTuple):
     x_start: jax.Array  # () n·start, m
     beta: jax.Array  # () force-reference gain 1 − e^(−dt/c)
     zoh: tuple  # (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1) impedance filter discretisation of params
-    zoh_table: Optional[tuple]  # the schedule's discretisations, 6 × (G,) (adapter only)
+    zoh_table: tuple | None  # the schedule's discretisations, 6 × (G,) (adapter only)
 
 
 class AdapterState(NamedTuple):
@@ -81,8 +80,8 @@ class LoopState(NamedTuple):
     on: jax.Array  # () bool, force reference switched on (latched)
     ise: jax.Array  # () accumulated ∫(f_r − f)² dt, N² s
     failed: jax.Array  # () bool, the run blew up or left the workspace
-    f_past: Optional[tuple]  # sensor delay × () true forces of the last steps (oldest first), N
-    adapter: Optional[AdapterState]
+    f_past: tuple | None  # sensor delay × () true forces of the last steps (oldest first), N
+    adapter: AdapterState | None
 
 
 class Sensed(NamedTuple):
@@ -92,7 +91,7 @@ class Sensed(NamedTuple):
     x: jax.Array  # () n·p, m
     f: jax.Array  # () true contact force, N
     f_meas: jax.Array  # () force the controller sees, N
-    f_past: Optional[tuple]  # updated delay line
+    f_past: tuple | None  # updated delay line
 
 
 class Outer(NamedTuple):
@@ -104,7 +103,7 @@ class Outer(NamedTuple):
     f_ref: jax.Array
     on: jax.Array
     ise: jax.Array
-    adapter: Optional[AdapterState]
+    adapter: AdapterState | None
 
 
 class Record(NamedTuple):
@@ -149,11 +148,19 @@ def prepare(params: jax.Array, task: Task) -> Consts:
     if task.adapter is not None:
         table = jnp.asarray(task.adapter.schedule.params, params.dtype)
         zoh_table = _zoh_tuple(*jax.vmap(impedance_zoh, (0, None))(table, task.dt))
-    return Consts(tuple(q0), R0, normal, p_tangent, x_start, reference_gain(task.dt, task.ref_time_constant),
-                  _zoh_tuple(*impedance_zoh(params, task.dt)), zoh_table)
+    return Consts(
+        tuple(q0),
+        R0,
+        normal,
+        p_tangent,
+        x_start,
+        reference_gain(task.dt, task.ref_time_constant),
+        _zoh_tuple(*impedance_zoh(params, task.dt)),
+        zoh_table,
+    )
 
 
-def init(params: jax.Array, task: Task, consts: Optional[Consts] = None) -> LoopState:
+def init(params: jax.Array, task: Task, consts: Consts | None = None) -> LoopState:
     """Returns the state at t = 0: at rest in the start pose, filters empty, nothing failed."""
     consts = prepare(params, task) if consts is None else consts
     zero = jnp.zeros((), params.dtype)
@@ -163,8 +170,19 @@ def init(params: jax.Array, task: Task, consts: Optional[Consts] = None) -> Loop
         k_nominal = jnp.asarray(task.k_env, params.dtype)
         adapter = AdapterState(k_nominal, jnp.asarray(1e6, params.dtype), k_nominal, consts.zoh)
     f_past = (zero,) * task.sensor_delay if task.sensor is not None and task.sensor_delay else None
-    return LoopState(consts.q0, rest, consts.q0, rest, (zero, zero), zero, jnp.array(False), zero,
-                     jnp.array(False), f_past, adapter)
+    return LoopState(
+        consts.q0,
+        rest,
+        consts.q0,
+        rest,
+        (zero, zero),
+        zero,
+        jnp.array(False),
+        zero,
+        jnp.array(False),
+        f_past,
+        adapter,
+    )
 
 
 def environment(task: Task, t: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -193,8 +211,9 @@ def _wrench(consts: Consts, f: jax.Array) -> tuple:
     return A.vscale(f, consts.normal) + (0.0, 0.0, 0.0)
 
 
-def sense(task: Task, consts: Consts, s: LoopState, plant_frames: list[Frame], k: jax.Array,
-          t: jax.Array) -> Sensed:
+def sense(
+    task: Task, consts: Consts, s: LoopState, plant_frames: list[Frame], k: jax.Array, t: jax.Array
+) -> Sensed:
     """Returns the true contact force and tool position, and the force the sensor reports."""
     plant = task.plant if task.plant is not None else task.robot
     f, p, x = wall_contact(task, consts, plant, plant_frames, s.qd, t)
@@ -217,24 +236,45 @@ def outer(task: Task, consts: Consts, s: LoopState, sensed: Sensed, t: jax.Array
     zoh, adapter = consts.zoh, s.adapter
     if adapter is not None:
         depth = sensed.x - task.x_wall
-        k_hat, rls_p = rls_update(adapter.k_hat, adapter.rls_p, depth, sensed.f_meas, task.rls_forgetting,
-                                  (sensed.f_meas > 0) & (depth > 1e-4))
+        k_hat, rls_p = rls_update(
+            adapter.k_hat,
+            adapter.rls_p,
+            depth,
+            sensed.f_meas,
+            task.rls_forgetting,
+            (sensed.f_meas > 0) & (depth > 1e-4),
+        )
         drift = jnp.abs(jnp.log(k_hat / adapter.k_gains)) > jnp.log(task.retune_ratio)
         idx = nearest_index(task.schedule, k_hat)
+        assert consts.zoh_table is not None  # prepared whenever the adapter is on
         zoh = tuple(jnp.where(drift, table[idx], cur) for table, cur in zip(consts.zoh_table, adapter.zoh))
         adapter = AdapterState(k_hat, rls_p, jnp.where(drift, k_hat, adapter.k_gains), zoh)
-    dx = (zoh[0] * s.dx[0] + zoh[1] * s.dx[1] + zoh[4] * err,
-          zoh[2] * s.dx[0] + zoh[3] * s.dx[1] + zoh[5] * err)
+    dx = (
+        zoh[0] * s.dx[0] + zoh[1] * s.dx[1] + zoh[4] * err,
+        zoh[2] * s.dx[0] + zoh[3] * s.dx[1] + zoh[5] * err,
+    )
     return Outer(x_ref, x_ref + dx[0], dx, f_ref, on, ise, adapter)
 
 
-def inner(task: Task, consts: Consts, s: LoopState, frames: list[Frame], x_cmd: jax.Array,
-          f_meas: jax.Array) -> tuple[tuple, tuple, tuple]:
+def inner(
+    task: Task, consts: Consts, s: LoopState, frames: list[Frame], x_cmd: jax.Array, f_meas: jax.Array
+) -> tuple[tuple, tuple, tuple]:
     """Returns (q_d, q̇_d, τ): IK of the commanded pose and the computed torque (eq. 11–15)."""
     robot = task.robot
     p_cmd = A.vadd(consts.p_tangent, A.vscale(x_cmd, consts.normal))
-    q_des = tuple(ik_rp(robot, consts.R0, p_cmd, s.q_des, task.ik_iters, task.ik_damping, task.ik_gain,
-                        consts.q0, task.posture_gain))
+    q_des = tuple(
+        ik_rp(
+            robot,
+            consts.R0,
+            p_cmd,
+            s.q_des,
+            task.ik_iters,
+            task.ik_damping,
+            task.ik_gain,
+            consts.q0,
+            task.posture_gain,
+        )
+    )
     qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
     qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
     qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
@@ -242,8 +282,9 @@ def inner(task: Task, consts: Consts, s: LoopState, frames: list[Frame], x_cmd: 
     return q_des, qd_des, tau
 
 
-def plant(task: Task, consts: Consts, s: LoopState, tau: tuple, t: jax.Array,
-          plant_frames: list[Frame]) -> tuple[tuple, tuple]:
+def plant(
+    task: Task, consts: Consts, s: LoopState, tau: tuple, t: jax.Array, plant_frames: list[Frame]
+) -> tuple[tuple, tuple]:
     """Returns (q, q̇) of the simulated arm after one step under torque τ and the true wall force."""
     arm = task.plant if task.plant is not None else task.robot
 
@@ -266,13 +307,26 @@ def step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopSt
     q_des, qd_des, tau = inner(task, consts, s, frames, out.x_cmd, sensed.f_meas)
     q, qd = plant(task, consts, s, tau, t, plant_frames)
     tangent = A.vsub(A.vsub(sensed.p, A.vscale(sensed.x, consts.normal)), consts.p_tangent)
-    away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | \
-        (jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS)
+    away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | (
+        jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS
+    )
     finite = jnp.isfinite(out.ise)
     for v in q + qd:
         finite = finite & jnp.isfinite(v)
-    new = LoopState(q, qd, q_des, qd_des, out.dx, out.f_ref, out.on, out.ise, s.failed | away | ~finite,
-                    sensed.f_past, out.adapter)
+    new = LoopState(
+        q,
+        qd,
+        q_des,
+        qd_des,
+        out.dx,
+        out.f_ref,
+        out.on,
+        out.ise,
+        s.failed | away | ~finite,
+        sensed.f_past,
+        out.adapter,
+    )
     k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
-    return new, Record(t, s.q, s.qd, sensed.p, sensed.x, out.x_ref, out.x_cmd, sensed.f, out.f_ref, tau,
-                       sensed.f_meas, k_hat)
+    return new, Record(
+        t, s.q, s.qd, sensed.p, sensed.x, out.x_ref, out.x_cmd, sensed.f, out.f_ref, tau, sensed.f_meas, k_hat
+    )

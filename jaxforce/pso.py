@@ -22,7 +22,8 @@ evaluations of the swarm, as a single ``lax.scan`` whose body calls ``fitness_fn
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple, Optional
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,8 +54,7 @@ class PSOConfig(NamedTuple):
     v_max_frac: float  # velocity clamp as a fraction of the search range; inf = none
 
 
-def paper_config(c1: float = 2.1, c2: float = 2.1, w_max: float = 3.0,
-                 w_min: float = 0.6) -> PSOConfig:
+def paper_config(c1: float = 2.1, c2: float = 2.1, w_max: float = 3.0, w_min: float = 0.6) -> PSOConfig:
     """Return the coefficients of the paper's PSO exactly as printed (eq. 20-22, section III).
 
     c1 = c2 = 2.1, r = U(0, 1)/2 (eq. 21) and eq. 22 ``w = iter (w_max - w_min) / iter_max`` with
@@ -63,12 +63,12 @@ def paper_config(c1: float = 2.1, c2: float = 2.1, w_max: float = 3.0,
     decreases from ``w_max`` to ``w_min``); with no velocity clamp the swarm therefore diverges
     towards the end and leans on the position clipping. Reproduced on purpose.
     """
-    return PSOConfig(c1=c1, c2=c2, w_start=0.0, w_end=w_max - w_min, r_scale=0.5,
-                     v_max_frac=float("inf"))
+    return PSOConfig(c1=c1, c2=c2, w_start=0.0, w_end=w_max - w_min, r_scale=0.5, v_max_frac=float("inf"))
 
 
-def standard_config(c1: float = 1.49445, c2: float = 1.49445, w_max: float = 0.9,
-                    w_min: float = 0.4, v_max_frac: float = 0.2) -> PSOConfig:
+def standard_config(
+    c1: float = 1.49445, c2: float = 1.49445, w_max: float = 0.9, w_min: float = 0.4, v_max_frac: float = 0.2
+) -> PSOConfig:
     """Return a conventional PSO: inertia decreasing linearly 0.9 -> 0.4, c1 = c2 = 1.49445.
 
     ``w = w_max - (w_max - w_min) iter / iter_max`` (Shi & Eberhart 1998), ``r ~ U(0, 1)``;
@@ -133,8 +133,9 @@ def _float_dtype(lower: Any, upper: Any) -> Any:
     return jnp.result_type(jnp.asarray(lower).dtype, jnp.asarray(upper).dtype, float)
 
 
-def _search_box(lower: jax.Array, upper: jax.Array, log_space: bool,
-                dtype: Any) -> tuple[jax.Array, jax.Array]:
+def _search_box(
+    lower: jax.Array, upper: jax.Array, log_space: bool, dtype: Any
+) -> tuple[jax.Array, jax.Array]:
     lower = jnp.asarray(lower, dtype)
     upper = jnp.asarray(upper, dtype)
     return to_search_space(lower, log_space), to_search_space(upper, log_space)
@@ -157,6 +158,7 @@ def _constrain_swarm_axis(x: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------------------------------
 # validation (Python side, before tracing)
 
+
 def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
@@ -171,7 +173,7 @@ def _check_int(name: str, value: Any, minimum: int, allow_none: bool = False) ->
         raise ValueError(f"{name} must be an integer >= {minimum}{extra}, got {value!r}")
 
 
-def _concrete(x: Any) -> Optional[np.ndarray]:
+def _concrete(x: Any) -> np.ndarray | None:
     """Return x as a NumPy array, or None if it is a tracer (inside jit/vmap with traced bounds)."""
     try:
         return np.asarray(x, dtype=float)
@@ -183,8 +185,10 @@ def _check_bounds(lower: Any, upper: Any, log_space: bool) -> None:
     """Raise ValueError for bad bounds; traced bounds are only checked for shape."""
     lo_shape, hi_shape = jnp.shape(lower), jnp.shape(upper)
     if len(lo_shape) != 1 or lo_shape[0] < 1 or lo_shape != hi_shape:
-        raise ValueError(f"lower and upper must be 1-D arrays of the same length d >= 1, "
-                         f"got shapes {lo_shape} and {hi_shape}")
+        raise ValueError(
+            f"lower and upper must be 1-D arrays of the same length d >= 1, "
+            f"got shapes {lo_shape} and {hi_shape}"
+        )
     lo, hi = _concrete(lower), _concrete(upper)
     if lo is None or hi is None:
         return
@@ -193,11 +197,10 @@ def _check_bounds(lower: Any, upper: Any, log_space: bool) -> None:
     if not np.all(lo < hi):
         raise ValueError(f"lower must be < upper in every dimension, got lower={lo}, upper={hi}")
     if log_space and not np.all(lo > 0):
-        raise ValueError(f"lower must be > 0 in every dimension when log_space=True, "
-                         f"got lower={lo}")
+        raise ValueError(f"lower must be > 0 in every dimension when log_space=True, got lower={lo}")
 
 
-def _check_options(boundary: str, stall_iters: Optional[int], iters: int) -> None:
+def _check_options(boundary: str, stall_iters: int | None, iters: int) -> None:
     _check_choice("boundary", boundary, BOUNDARIES)
     _check_int("iters", iters, 1)
     _check_int("stall_iters", stall_iters, 1, allow_none=True)
@@ -206,8 +209,10 @@ def _check_options(boundary: str, stall_iters: Optional[int], iters: int) -> Non
 # --------------------------------------------------------------------------------------------
 # init / step
 
-def init(key: jax.Array, lower: jax.Array, upper: jax.Array, n_particles: int, *,
-         log_space: bool = False) -> SwarmState:
+
+def init(
+    key: jax.Array, lower: jax.Array, upper: jax.Array, n_particles: int, *, log_space: bool = False
+) -> SwarmState:
     """Return an unevaluated swarm: positions uniform in the search-space box, velocities zero.
 
     Step 1 of section II.G. Velocities start at zero (the first move is then driven by the
@@ -239,8 +244,9 @@ def init(key: jax.Array, lower: jax.Array, upper: jax.Array, n_particles: int, *
     )
 
 
-def _apply_boundary(x: jax.Array, v: jax.Array, lo: jax.Array, hi: jax.Array, boundary: str,
-                    key: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _apply_boundary(
+    x: jax.Array, v: jax.Array, lo: jax.Array, hi: jax.Array, boundary: str, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Return (x, v) with x brought back into [lo, hi] per component (search space)."""
     outside = (x < lo) | (x > hi)
     if boundary == "clip":
@@ -262,10 +268,20 @@ def _inertia(config: PSOConfig, it: jax.Array, iters: int) -> jax.Array:
     return config.w_start + (config.w_end - config.w_start) * it / iters
 
 
-def step(state: SwarmState, fitness_fn: FitnessFn, args: Any, config: PSOConfig, *,
-         lower: jax.Array, upper: jax.Array, iters: int, log_space: bool = False,
-         boundary: str = "clip", stall_iters: Optional[int] = None,
-         ftol: float = 0.0) -> SwarmState:
+def step(
+    state: SwarmState,
+    fitness_fn: FitnessFn,
+    args: Any,
+    config: PSOConfig,
+    *,
+    lower: jax.Array,
+    upper: jax.Array,
+    iters: int,
+    log_space: bool = False,
+    boundary: str = "clip",
+    stall_iters: int | None = None,
+    ftol: float | jax.Array = 0.0,
+) -> SwarmState:
     """Return the swarm after one iteration: move (eq. 20, 19), evaluate, update pbest/gbest.
 
     The first call on a state from :func:`init` (``iteration == -1``) does not move; it only
@@ -314,8 +330,7 @@ def step(state: SwarmState, fitness_fn: FitnessFn, args: Any, config: PSOConfig,
 
         f = fitness_fn(_params_in_box(x, lower_p, upper_p, log_space), *args)
         if jnp.shape(f) != (n,):
-            raise ValueError(f"fitness_fn must return shape (n_particles,) = ({n},), "
-                             f"got {jnp.shape(f)}")
+            raise ValueError(f"fitness_fn must return shape (n_particles,) = ({n},), got {jnp.shape(f)}")
         f = _sanitize(jnp.asarray(f)).astype(dtype)
 
         improved = f < s.pbest_fitness
@@ -355,24 +370,58 @@ def step(state: SwarmState, fitness_fn: FitnessFn, args: Any, config: PSOConfig,
 # --------------------------------------------------------------------------------------------
 # minimize
 
+
 def _finite_mean(f: jax.Array) -> jax.Array:
     finite = jnp.isfinite(f)
     return jnp.sum(jnp.where(finite, f, 0.0)) / jnp.sum(finite)
 
 
-@functools.partial(jax.jit, static_argnames=("fitness_fn", "n_particles", "iters", "log_space",
-                                             "boundary", "stall_iters", "callback"))
-def _minimize(fitness_fn: FitnessFn, key: jax.Array, lower: jax.Array, upper: jax.Array,
-              args: Any, config: PSOConfig, ftol: jax.Array, *, n_particles: int, iters: int,
-              log_space: bool, boundary: str, stall_iters: Optional[int],
-              callback: Optional[Callback]) -> PSOResult:
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "fitness_fn",
+        "n_particles",
+        "iters",
+        "log_space",
+        "boundary",
+        "stall_iters",
+        "callback",
+    ),
+)
+def _minimize(
+    fitness_fn: FitnessFn,
+    key: jax.Array,
+    lower: jax.Array,
+    upper: jax.Array,
+    args: Any,
+    config: PSOConfig,
+    ftol: jax.Array,
+    *,
+    n_particles: int,
+    iters: int,
+    log_space: bool,
+    boundary: str,
+    stall_iters: int | None,
+    callback: Callback | None,
+) -> PSOResult:
     dtype = _float_dtype(lower, upper)
     lower_p, upper_p = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
     state0 = init(key, lower_p, upper_p, n_particles, log_space=log_space)
 
     def body(state: SwarmState, _: None) -> tuple[SwarmState, tuple[jax.Array, ...]]:
-        state = step(state, fitness_fn, args, config, lower=lower_p, upper=upper_p, iters=iters,
-                     log_space=log_space, boundary=boundary, stall_iters=stall_iters, ftol=ftol)
+        state = step(
+            state,
+            fitness_fn,
+            args,
+            config,
+            lower=lower_p,
+            upper=upper_p,
+            iters=iters,
+            log_space=log_space,
+            boundary=boundary,
+            stall_iters=stall_iters,
+            ftol=ftol,
+        )
         mean = _finite_mean(state.fitness)
         if callback is not None:
             jax.debug.callback(callback, state.iteration, state.gbest_fitness, mean)
@@ -391,11 +440,23 @@ def _minimize(fitness_fn: FitnessFn, key: jax.Array, lower: jax.Array, upper: ja
     )
 
 
-def minimize(fitness_fn: FitnessFn, key: jax.Array, lower: jax.Array, upper: jax.Array,
-             n_particles: int, iters: int, *, args: Any = (), variant: str = "standard",
-             config: Optional[PSOConfig] = None, log_space: bool = False, boundary: str = "clip",
-             stall_iters: Optional[int] = None, ftol: float = 0.0,
-             callback: Optional[Callback] = None) -> PSOResult:
+def minimize(
+    fitness_fn: FitnessFn,
+    key: jax.Array,
+    lower: jax.Array,
+    upper: jax.Array,
+    n_particles: int,
+    iters: int,
+    *,
+    args: Any = (),
+    variant: str = "standard",
+    config: PSOConfig | None = None,
+    log_space: bool = False,
+    boundary: str = "clip",
+    stall_iters: int | None = None,
+    ftol: float = 0.0,
+    callback: Callback | None = None,
+) -> PSOResult:
     """Return the PSO minimum of ``fitness_fn`` over the box ``[lower, upper]`` (eq. 19-23).
 
     Runs :func:`init` then ``iters + 1`` :func:`step` calls (the initial evaluation and ``iters``
@@ -441,7 +502,18 @@ def minimize(fitness_fn: FitnessFn, key: jax.Array, lower: jax.Array, upper: jax
         raise ValueError(f"ftol must be a finite scalar >= 0, got {ftol!r}")
     if config is None:
         config = _CONFIGS[variant]()
-    return _minimize(fitness_fn, key, jnp.asarray(lower), jnp.asarray(upper), args, config,
-                     jnp.asarray(ftol), n_particles=int(n_particles), iters=int(iters),
-                     log_space=bool(log_space), boundary=boundary, stall_iters=stall_iters,
-                     callback=callback)
+    return _minimize(
+        fitness_fn,
+        key,
+        jnp.asarray(lower),
+        jnp.asarray(upper),
+        args,
+        config,
+        jnp.asarray(ftol),
+        n_particles=int(n_particles),
+        iters=int(iters),
+        log_space=bool(log_space),
+        boundary=boundary,
+        stall_iters=stall_iters,
+        callback=callback,
+    )

@@ -10,7 +10,8 @@ is never worse than the start.
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,8 +37,9 @@ def from_log(u: jax.Array, lower: jax.Array, upper: jax.Array) -> jax.Array:
     return jnp.clip(jnp.exp(u), lower, upper)
 
 
-def log_space_loss(loss_fn: LossFn, u: jax.Array, lower: jax.Array, upper: jax.Array,
-                   args: Any = ()) -> jax.Array:
+def log_space_loss(
+    loss_fn: LossFn, u: jax.Array, lower: jax.Array, upper: jax.Array, args: Any = ()
+) -> jax.Array:
     """Return ``loss_fn(from_log(u), *args)``: the objective :func:`refine` differentiates."""
     return loss_fn(from_log(u, lower, upper), *args)
 
@@ -49,15 +51,15 @@ def _check(x0: Any, lower: Any, upper: Any, steps: int, optimizer: str) -> None:
         raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
     shapes = (jnp.shape(x0), jnp.shape(lower), jnp.shape(upper))
     if len(shapes[0]) != 1 or shapes[0][0] < 1 or len(set(shapes)) != 1:
-        raise ValueError(f"x0, lower and upper must be 1-D arrays of the same length d >= 1, "
-                         f"got shapes {shapes}")
+        raise ValueError(
+            f"x0, lower and upper must be 1-D arrays of the same length d >= 1, got shapes {shapes}"
+        )
     try:
         lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         return
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo > 0)):
-        raise ValueError(f"lower and upper must be finite and > 0 (log space), "
-                         f"got lower={lo}, upper={hi}")
+        raise ValueError(f"lower and upper must be finite and > 0 (log space), got lower={lo}, upper={hi}")
     if not np.all(lo < hi):
         raise ValueError(f"lower must be < upper in every dimension, got lower={lo}, upper={hi}")
 
@@ -70,8 +72,17 @@ def _optimizer(name: str, learning_rate: jax.Array) -> optax.GradientTransformat
 
 
 @functools.partial(jax.jit, static_argnames=("loss_fn", "steps", "optimizer"))
-def _refine(loss_fn: LossFn, x0: jax.Array, lower: jax.Array, upper: jax.Array, args: Any,
-            learning_rate: jax.Array, *, steps: int, optimizer: str) -> RefineResult:
+def _refine(
+    loss_fn: LossFn,
+    x0: jax.Array,
+    lower: jax.Array,
+    upper: jax.Array,
+    args: Any,
+    learning_rate: jax.Array,
+    *,
+    steps: int,
+    optimizer: str,
+) -> RefineResult:
     dtype = jnp.result_type(x0.dtype, lower.dtype, upper.dtype, float)
     lo_u = jnp.log(jnp.asarray(lower, dtype))
     hi_u = jnp.log(jnp.asarray(upper, dtype))
@@ -99,8 +110,9 @@ def _refine(loss_fn: LossFn, x0: jax.Array, lower: jax.Array, upper: jax.Array, 
         best_loss = jnp.where(is_best, value, best_loss)
 
         safe_grad = jnp.where(finite, grad, 0.0)
-        updates, new_state = opt.update(safe_grad, opt_state, u, value=value, grad=safe_grad,
-                                        value_fn=objective)
+        updates, new_state = opt.update(
+            safe_grad, opt_state, u, value=value, grad=safe_grad, value_fn=objective
+        )
         new_u = jnp.clip(optax.apply_updates(u, updates), lo_u, hi_u)
         # A non-finite loss or gradient must not poison the run: drop the update and restart
         # the optimiser (fresh state) from the best finite iterate so far.
@@ -113,12 +125,22 @@ def _refine(loss_fn: LossFn, x0: jax.Array, lower: jax.Array, upper: jax.Array, 
     # keeps loss_fn traced once (inside the scan) instead of once more after it.
     carry0 = (u0, opt.init(u0), u0, jnp.asarray(jnp.inf, dtype))
     (_, _, best_u, best_loss), history = jax.lax.scan(body, carry0, None, length=steps + 1)
-    return RefineResult(x=from_log(best_u, lower, upper), loss_before=history[0],
-                        loss_after=best_loss, history=history)
+    return RefineResult(
+        x=from_log(best_u, lower, upper), loss_before=history[0], loss_after=best_loss, history=history
+    )
 
 
-def refine(loss_fn: LossFn, x0: jax.Array, lower: jax.Array, upper: jax.Array, *, args: Any = (),
-           steps: int = 50, optimizer: str = "adam", learning_rate: float = 0.05) -> RefineResult:
+def refine(
+    loss_fn: LossFn,
+    x0: jax.Array,
+    lower: jax.Array,
+    upper: jax.Array,
+    *,
+    args: Any = (),
+    steps: int = 50,
+    optimizer: str = "adam",
+    learning_rate: float = 0.05,
+) -> RefineResult:
     """Return the best point found by ``steps`` optax steps on ``loss_fn`` in log space.
 
     Minimises ``L(u) = loss_fn(clip(exp(u), lower, upper), *args)`` from ``u_0 = log(x0)``
@@ -143,5 +165,13 @@ def refine(loss_fn: LossFn, x0: jax.Array, lower: jax.Array, upper: jax.Array, *
       learning_rate: Adam step size in log space (0.05 ~ 5 % relative change of x per step).
     """
     _check(x0, lower, upper, steps, optimizer)
-    return _refine(loss_fn, jnp.asarray(x0), jnp.asarray(lower), jnp.asarray(upper), args,
-                   jnp.asarray(learning_rate), steps=int(steps), optimizer=optimizer)
+    return _refine(
+        loss_fn,
+        jnp.asarray(x0),
+        jnp.asarray(lower),
+        jnp.asarray(upper),
+        args,
+        jnp.asarray(learning_rate),
+        steps=int(steps),
+        optimizer=optimizer,
+    )

@@ -13,14 +13,14 @@ Like Pinocchio's ``Model``, a ``Robot`` is built once and passed to free functio
 structure stack and vmap (``jax.tree.map(jnp.stack, *robots)``); ``convention`` and ``name`` are
 static (changing them recompiles).
 
-Presets: ``puma560()`` (Corke's classic model, DESIGN.md §1), ``ur5()`` and ``panda()`` (the
+Presets: ``puma560()`` (Corke's classic model, docs/model.md "The robot"), ``ur5()`` and ``panda()`` (the
 toolbox's ``models.DH.UR5`` and ``models.DH.Panda``, release 1.5).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Any
 
 import jax
 import numpy as np
@@ -35,8 +35,14 @@ _GEAR = np.array([-62.6111, 107.815, -53.7063, 76.0364, 71.923, 76.686])
 # toolbox's Puma560.
 _B_MOTOR = np.array([1.48e-3, 0.817e-3, 1.38e-3, 71.2e-6, 82.6e-6, 36.7e-6])
 _TC_MOTOR = np.array(
-    [[0.395, -0.435], [0.126, -0.071], [0.132, -0.105],
-     [11.2e-3, -16.9e-3], [9.26e-3, -14.5e-3], [3.96e-3, -10.5e-3]]
+    [
+        [0.395, -0.435],
+        [0.126, -0.071],
+        [0.132, -0.105],
+        [11.2e-3, -16.9e-3],
+        [9.26e-3, -14.5e-3],
+        [3.96e-3, -10.5e-3],
+    ]
 )
 _DEG = np.pi / 180
 
@@ -90,9 +96,10 @@ class Robot:
 
     def _key(self) -> tuple:
         """Returns the robot's content (static fields, then each table's shape, dtype and bytes)."""
-        tables = tuple((np.shape(v), np.asarray(v).dtype.str, np.asarray(v).tobytes())
-                       for v in (getattr(self, f.name) for f in dataclasses.fields(self)
-                                 if not f.metadata.get("static")))
+        tables = tuple(
+            (np.shape(v), np.asarray(v).dtype.str, np.asarray(v).tobytes())
+            for v in (getattr(self, f.name) for f in dataclasses.fields(self) if not f.metadata.get("static"))
+        )
         return (self.convention, self.name) + tables
 
     def __eq__(self, other: object) -> bool:
@@ -114,7 +121,7 @@ def _translation_z(h: float) -> np.ndarray:
 
 
 def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = False) -> Robot:
-    """Returns the PUMA 560 model of DESIGN.md §1 (Corke's parameters, base at the shoulder).
+    """Returns the PUMA 560 model of docs/model.md, "The robot" (Corke's parameters, base at the shoulder).
 
     ``armature`` adds the reflected motor inertia Jm·G² to the joint-space inertia (the toolbox
     default). ``base_height`` lifts the base frame (``base = Tz(base_height)``; Robotics Toolbox
@@ -132,13 +139,31 @@ def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = Fa
         offset=zeros,
         mass=np.array([0.0, 17.4, 4.8, 0.82, 0.34, 0.09]),
         com=np.array(
-            [[0.0, 0.0, 0.0], [-0.3638, 0.006, 0.2275], [-0.0203, -0.0141, 0.070],
-             [0.0, 0.019, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.032]]
+            [
+                [0.0, 0.0, 0.0],
+                [-0.3638, 0.006, 0.2275],
+                [-0.0203, -0.0141, 0.070],
+                [0.0, 0.019, 0.0],
+                [0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.032],
+            ]
         ),
-        inertia=np.concatenate([np.array(
-            [[0.0, 0.35, 0.0], [0.13, 0.524, 0.539], [0.066, 0.086, 0.0125],
-             [1.8e-3, 1.3e-3, 1.8e-3], [0.3e-3, 0.4e-3, 0.3e-3], [0.15e-3, 0.15e-3, 0.04e-3]]
-        ), np.zeros((6, 3))], axis=1),
+        inertia=np.concatenate(
+            [
+                np.array(
+                    [
+                        [0.0, 0.35, 0.0],
+                        [0.13, 0.524, 0.539],
+                        [0.066, 0.086, 0.0125],
+                        [1.8e-3, 1.3e-3, 1.8e-3],
+                        [0.3e-3, 0.4e-3, 0.3e-3],
+                        [0.15e-3, 0.15e-3, 0.04e-3],
+                    ]
+                ),
+                np.zeros((6, 3)),
+            ],
+            axis=1,
+        ),
         armature=_JM * _GEAR**2 if armature else zeros,
         viscous=_B_MOTOR * _GEAR**2 if friction else zeros,
         coulomb=_TC_MOTOR * np.abs(_GEAR)[:, None] if friction else np.zeros((6, 2)),
@@ -173,8 +198,14 @@ def ur5(armature: bool = True) -> Robot:
         offset=np.zeros(n),
         mass=np.array([3.7000, 8.3930, 2.33, 1.2190, 1.2190, 0.1897]),
         com=np.array(
-            [[0.0, -0.02561, 0.00193], [0.2125, 0.0, 0.11336], [0.15, 0.0, 0.0265],
-             [0.0, -0.0018, 0.01634], [0.0, -0.0018, 0.01634], [0.0, 0.0, -0.001159]]
+            [
+                [0.0, -0.02561, 0.00193],
+                [0.2125, 0.0, 0.11336],
+                [0.15, 0.0, 0.0265],
+                [0.0, -0.0018, 0.01634],
+                [0.0, -0.0018, 0.01634],
+                [0.0, 0.0, -0.001159],
+            ]
         ),
         inertia=np.zeros((n, 6)),
         armature=np.full(n, _ARMATURE_UR5) if armature else np.zeros(n),
@@ -213,27 +244,43 @@ def panda(armature: bool = True) -> Robot:
         offset=np.zeros(n),
         mass=np.array([4.970684, 0.646926, 3.228604, 3.587895, 1.225946, 1.666555, 7.35522e-01]),
         com=np.array(
-            [[3.875e-03, 2.081e-03, 0.0], [-3.141e-03, -2.872e-02, 3.495e-03],
-             [2.7518e-02, 3.9252e-02, -6.6502e-02], [-5.317e-02, 1.04419e-01, 2.7454e-02],
-             [-1.1953e-02, 4.1065e-02, -3.8437e-02], [6.0149e-02, -1.4117e-02, -1.0517e-02],
-             [1.0517e-02, -4.252e-03, -4.5403e-02]]
+            [
+                [3.875e-03, 2.081e-03, 0.0],
+                [-3.141e-03, -2.872e-02, 3.495e-03],
+                [2.7518e-02, 3.9252e-02, -6.6502e-02],
+                [-5.317e-02, 1.04419e-01, 2.7454e-02],
+                [-1.1953e-02, 4.1065e-02, -3.8437e-02],
+                [6.0149e-02, -1.4117e-02, -1.0517e-02],
+                [1.0517e-02, -4.252e-03, -4.5403e-02],
+            ]
         ),
         inertia=np.array(
-            [[7.03370e-01, 7.06610e-01, 9.11700e-03, -1.39000e-04, 1.91690e-02, 6.77200e-03],
-             [7.96200e-03, 2.81100e-02, 2.59950e-02, -3.92500e-03, 7.04000e-04, 1.02540e-02],
-             [3.72420e-02, 3.61550e-02, 1.08300e-02, -4.76100e-03, -1.28050e-02, -1.13960e-02],
-             [2.58530e-02, 1.95520e-02, 2.83230e-02, 7.79600e-03, 8.64100e-03, -1.33200e-03],
-             [3.55490e-02, 2.94740e-02, 8.62700e-03, -2.11700e-03, 2.29000e-04, -4.03700e-03],
-             [1.96400e-03, 4.35400e-03, 5.43300e-03, 1.09000e-04, 3.41000e-04, -1.15800e-03],
-             [1.25160e-02, 1.00270e-02, 4.81500e-03, -4.28000e-04, -7.41000e-04, -1.19600e-03]]
+            [
+                [7.03370e-01, 7.06610e-01, 9.11700e-03, -1.39000e-04, 1.91690e-02, 6.77200e-03],
+                [7.96200e-03, 2.81100e-02, 2.59950e-02, -3.92500e-03, 7.04000e-04, 1.02540e-02],
+                [3.72420e-02, 3.61550e-02, 1.08300e-02, -4.76100e-03, -1.28050e-02, -1.13960e-02],
+                [2.58530e-02, 1.95520e-02, 2.83230e-02, 7.79600e-03, 8.64100e-03, -1.33200e-03],
+                [3.55490e-02, 2.94740e-02, 8.62700e-03, -2.11700e-03, 2.29000e-04, -4.03700e-03],
+                [1.96400e-03, 4.35400e-03, 5.43300e-03, 1.09000e-04, 3.41000e-04, -1.15800e-03],
+                [1.25160e-02, 1.00270e-02, 4.81500e-03, -4.28000e-04, -7.41000e-04, -1.19600e-03],
+            ]
         ),
         armature=np.full(n, _ARMATURE_PANDA) if armature else np.zeros(n),
         viscous=np.zeros(n),
         coulomb=np.zeros((n, 2)),
         base=np.eye(4),
         tool=tool,
-        qlim=np.array([[-2.8973, 2.8973], [-1.7628, 1.7628], [-2.8973, 2.8973], [-3.0718, -0.0698],
-                       [-2.8973, 2.8973], [-0.0175, 3.7525], [-2.8973, 2.8973]]),
+        qlim=np.array(
+            [
+                [-2.8973, 2.8973],
+                [-1.7628, 1.7628],
+                [-2.8973, 2.8973],
+                [-3.0718, -0.0698],
+                [-2.8973, 2.8973],
+                [-0.0175, 3.7525],
+                [-2.8973, 2.8973],
+            ]
+        ),
         q_nominal=np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, np.pi / 4]),
         gravity=np.array([0.0, 0.0, -9.81]),
         convention="modified",
@@ -259,22 +306,29 @@ def _rigid(x: Any, name: str) -> np.ndarray:
     allowed = "a (4, 4) rigid transform (orthonormal rotation with det +1, last row 0 0 0 1)"
     T = _table(np.eye(4) if x is None else x, name, (4, 4), allowed)
     R = T[:3, :3]
-    if (not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0
-            or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])):
+    if (
+        not np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+        or np.linalg.det(R) < 0
+        or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
+    ):
         _fail(name, allowed, x)
     return T
 
 
 def _inertia6(x: Any, n: int) -> np.ndarray:
-    allowed = (f"({n}, 6) [Ixx, Iyy, Izz, Ixy, Iyz, Ixz], ({n}, 3) principal moments or ({n}, 3, 3) "
-               "symmetric positive semidefinite tensors, finite (kg m^2)")
+    allowed = (
+        f"({n}, 6) [Ixx, Iyy, Izz, Ixy, Iyz, Ixz], ({n}, 3) principal moments or ({n}, 3, 3) "
+        "symmetric positive semidefinite tensors, finite (kg m^2)"
+    )
     arr = np.array(x, dtype=float) if np.ndim(x) else None
     if arr is not None and arr.shape == (n, 3):
         arr = np.concatenate([arr, np.zeros((n, 3))], axis=1)
     elif arr is not None and arr.shape == (n, 3, 3):
         if not np.allclose(arr, np.swapaxes(arr, 1, 2), atol=1e-12):
             _fail("inertia", allowed, x)
-        arr = np.stack([arr[:, 0, 0], arr[:, 1, 1], arr[:, 2, 2], arr[:, 0, 1], arr[:, 1, 2], arr[:, 0, 2]], 1)
+        arr = np.stack(
+            [arr[:, 0, 0], arr[:, 1, 1], arr[:, 2, 2], arr[:, 0, 1], arr[:, 1, 2], arr[:, 0, 2]], 1
+        )
     arr = _table(arr if arr is not None else x, "inertia", (n, 6), allowed)
     for I in inertia_tensors(arr):
         if np.linalg.eigvalsh(I).min() < -1e-12 * max(1.0, np.abs(I).max()):
@@ -288,9 +342,26 @@ def inertia_tensors(inertia: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([xx, xy, xz], -1), np.stack([xy, yy, yz], -1), np.stack([xz, yz, zz], -1)], -2)
 
 
-def from_dh(a, d, alpha, mass, com, inertia, *, convention: str = "standard", offset=None,
-            base=None, tool=None, qlim=None, armature=None, viscous=None, coulomb=None,
-            q_nominal=None, gravity=(0.0, 0.0, -9.81), name: str = "robot") -> Robot:
+def from_dh(
+    a,
+    d,
+    alpha,
+    mass,
+    com,
+    inertia,
+    *,
+    convention: str = "standard",
+    offset=None,
+    base=None,
+    tool=None,
+    qlim=None,
+    armature=None,
+    viscous=None,
+    coulomb=None,
+    q_nominal=None,
+    gravity=(0.0, 0.0, -9.81),
+    name: str = "robot",
+) -> Robot:
     """Returns a validated ``Robot`` built from a DH table and inertial parameters (SI units).
 
     ``a, d, alpha`` (n,) are the DH rows in ``convention`` ("standard" or "modified", see the
@@ -307,8 +378,10 @@ def from_dh(a, d, alpha, mass, com, inertia, *, convention: str = "standard", of
     if a_arr is None or a_arr.size < 1:
         _fail("a", "a 1-D sequence of n >= 1 link lengths (m)", a)
     n = a_arr.size
-    vec = lambda x, field, allowed, default=0.0: _table(np.full(n, default) if x is None else x, field, (n,),
-                                                       f"{n} {allowed}")
+
+    def vec(x, field, allowed, default=0.0):
+        return _table(np.full(n, default) if x is None else x, field, (n,), f"{n} {allowed}")
+
     a_arr = vec(a, "a", "finite numbers (m)")
     d_arr = vec(d, "d", "finite numbers (m)")
     alpha_arr = vec(alpha, "alpha", "finite numbers (rad)")
@@ -332,16 +405,27 @@ def from_dh(a, d, alpha, mass, com, inertia, *, convention: str = "standard", of
     if np.any(qlim_arr[:, 0] > qlim_arr[:, 1]):
         _fail("qlim", allowed_q, qlim)
     return Robot(
-        a=a_arr, d=d_arr, alpha=alpha_arr, offset=offset_arr, mass=mass_arr, com=com_arr,
-        inertia=inertia_arr, armature=armature_arr, viscous=viscous_arr, coulomb=coulomb_arr,
-        base=_rigid(base, "base"), tool=_rigid(tool, "tool"), qlim=qlim_arr,
+        a=a_arr,
+        d=d_arr,
+        alpha=alpha_arr,
+        offset=offset_arr,
+        mass=mass_arr,
+        com=com_arr,
+        inertia=inertia_arr,
+        armature=armature_arr,
+        viscous=viscous_arr,
+        coulomb=coulomb_arr,
+        base=_rigid(base, "base"),
+        tool=_rigid(tool, "tool"),
+        qlim=qlim_arr,
         q_nominal=vec(q_nominal, "q_nominal", "finite numbers (rad)"),
         gravity=_table(gravity, "gravity", (3,), "3 finite numbers (m/s^2, world frame)"),
-        convention=convention, name=name,
+        convention=convention,
+        name=name,
     )
 
 
-def from_roboticstoolbox(dh_robot: Any, q_nominal: Optional[Any] = None) -> Robot:
+def from_roboticstoolbox(dh_robot: Any, q_nominal: Any | None = None) -> Robot:
     """Returns the ``Robot`` of a Robotics Toolbox for Python ``DHRobot`` (revolute joints only).
 
     Copies the DH table (standard or modified), masses, COMs, full inertia tensors, base, tool,
@@ -352,8 +436,9 @@ def from_roboticstoolbox(dh_robot: Any, q_nominal: Optional[Any] = None) -> Robo
     try:
         import roboticstoolbox  # noqa: F401  (only to give a clear message when it is missing)
     except ImportError as err:
-        raise ImportError("from_roboticstoolbox needs Robotics Toolbox for Python: "
-                          "pip install roboticstoolbox-python") from err
+        raise ImportError(
+            "from_roboticstoolbox needs Robotics Toolbox for Python: pip install roboticstoolbox-python"
+        ) from err
     links = list(dh_robot.links)
     if any(not L.isrevolute for L in links):
         raise ValueError("dh_robot must have revolute joints only, got a prismatic joint")
@@ -367,16 +452,22 @@ def from_roboticstoolbox(dh_robot: Any, q_nominal: Optional[Any] = None) -> Robo
     if qlim is not None:
         qlim = np.asarray(qlim, dtype=float).T
     return from_dh(
-        [L.a for L in links], [L.d for L in links], [L.alpha for L in links],
-        [L.m for L in links], [np.asarray(L.r, dtype=float).ravel() for L in links],
+        [L.a for L in links],
+        [L.d for L in links],
+        [L.alpha for L in links],
+        [L.m for L in links],
+        [np.asarray(L.r, dtype=float).ravel() for L in links],
         [np.asarray(L.I, dtype=float) for L in links],
         convention="modified" if links[0].mdh else "standard",
         offset=[L.offset for L in links],
-        base=np.asarray(dh_robot.base.A, dtype=float), tool=np.asarray(dh_robot.tool.A, dtype=float),
-        qlim=qlim, armature=[L.Jm * g**2 for L, g in zip(links, G)],
+        base=np.asarray(dh_robot.base.A, dtype=float),
+        tool=np.asarray(dh_robot.tool.A, dtype=float),
+        qlim=qlim,
+        armature=[L.Jm * g**2 for L, g in zip(links, G)],
         viscous=[L.B * g**2 for L, g in zip(links, G)],
         coulomb=[np.asarray(L.Tc, dtype=float).ravel() * abs(g) for L, g in zip(links, G)],
-        q_nominal=q_nominal, gravity=np.asarray(dh_robot.gravity, dtype=float),
+        q_nominal=q_nominal,
+        gravity=np.asarray(dh_robot.gravity, dtype=float),
         name=str(getattr(dh_robot, "name", "robot")),
     )
 

@@ -10,7 +10,8 @@ A swarm is scored with one nested ``jax.vmap`` (particles × environments) per P
 from __future__ import annotations
 
 import math
-from typing import Any, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -26,8 +27,13 @@ from jaxforce.tune import LOWER, UPPER, TuneResult, tune_sweep
 OBJECTIVES = ("mean", "worst", "cvar")
 
 
-def environments(task: Task, k_env_samples: Any, x_wall_offsets: Any = None,
-                 b_env_samples: Any = None, plants: Optional[Sequence[Robot]] = None) -> dict:
+def environments(
+    task: Task,
+    k_env_samples: Any,
+    x_wall_offsets: Any = None,
+    b_env_samples: Any = None,
+    plants: Sequence[Robot] | None = None,
+) -> dict:
     """Returns the environment batch: environment i is (k_env[i], x_wall + offset[i], b_env[i], plant[i]).
 
     Every given sample array has the same length E (a scalar is broadcast); omitted ones keep the
@@ -43,8 +49,13 @@ def environments(task: Task, k_env_samples: Any, x_wall_offsets: Any = None,
     if plants is not None:
         sizes.append(len(plants))
     if any(s not in (1, n) for s in sizes) or n < 1:
-        raise ValueError(f"environment samples must share one length E >= 1 (or be scalars), got sizes {sizes}")
-    full = lambda v: jnp.broadcast_to(jnp.atleast_1d(jnp.asarray(v, dtype)), (n,))
+        raise ValueError(
+            f"environment samples must share one length E >= 1 (or be scalars), got sizes {sizes}"
+        )
+
+    def full(v):
+        return jnp.broadcast_to(jnp.atleast_1d(jnp.asarray(v, dtype)), (n,))
+
     envs = {"k_env": full(k)}
     if x_wall_offsets is not None:
         envs["x_wall"] = task.x_wall + full(x_wall_offsets)
@@ -52,12 +63,14 @@ def environments(task: Task, k_env_samples: Any, x_wall_offsets: Any = None,
         envs["b_env"] = full(b_env_samples)
     if plants is not None:
         plants = list(plants) * (n if len(plants) == 1 else 1)
-        envs["plant"] = jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(x, dtype) for x in leaves]), *plants)
+        envs["plant"] = jax.tree.map(
+            lambda *leaves: jnp.stack([jnp.asarray(x, dtype) for x in leaves]), *plants
+        )
     return envs
 
 
 def env_ise(params: jax.Array, task: Task, envs: dict) -> jax.Array:
-    """Returns the (E,) ISE (N² s, +inf for a failed run) of impedance params (m, b, k) in each environment."""
+    """Returns the (E,) ISE (N² s, +inf for a failed run) of impedance params (m, b, k) per environment."""
     return jax.vmap(lambda env: _ise(params, task.replace(**env)))(envs)
 
 
@@ -82,7 +95,7 @@ def swarm_robust_ise(positions: jax.Array, task: Task, envs: dict, n_worst: jax.
 
 
 def n_worst_of(objective: str, n_envs: int, alpha: float = 0.2) -> int:
-    """Returns how many worst environments the objective averages ("mean": E, "worst": 1, "cvar": ceil(αE))."""
+    """Returns how many worst environments the objective averages (mean: E, worst: 1, cvar: ceil(αE))."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if objective == "mean":
@@ -94,12 +107,25 @@ def n_worst_of(objective: str, n_envs: int, alpha: float = 0.2) -> int:
     return max(1, math.ceil(alpha * n_envs - 1e-9))
 
 
-def tune_robust(task: Task, k_env_samples: Any, key: jax.Array, objective: str = "mean",
-                alpha: float = 0.2, n_particles: int = 10, iters: int = 15, *,
-                x_wall_offsets: Any = None, b_env_samples: Any = None,
-                plants: Optional[Sequence[Robot]] = None, variant: str = "standard",
-                log_space: Optional[bool] = None, boundary: str = "clip", lower: Any = LOWER,
-                upper: Any = UPPER, **pso_options: Any) -> TuneResult:
+def tune_robust(
+    task: Task,
+    k_env_samples: Any,
+    key: jax.Array,
+    objective: str = "mean",
+    alpha: float = 0.2,
+    n_particles: int = 10,
+    iters: int = 15,
+    *,
+    x_wall_offsets: Any = None,
+    b_env_samples: Any = None,
+    plants: Sequence[Robot] | None = None,
+    variant: str = "standard",
+    log_space: bool | None = None,
+    boundary: str = "clip",
+    lower: Any = LOWER,
+    upper: Any = UPPER,
+    **pso_options: Any,
+) -> TuneResult:
     """Returns impedance params (m, b, k) minimising the mean / worst / CVaR_α ISE over environments.
 
     The environments are ``environments(task, k_env_samples, x_wall_offsets, b_env_samples, plants)``;
@@ -114,9 +140,19 @@ def tune_robust(task: Task, k_env_samples: Any, key: jax.Array, objective: str =
     n_worst = jnp.asarray(n_worst_of(objective, n_envs, alpha), jnp.result_type(float))
     dtype = jnp.result_type(float)
     lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
-    swarm = pso.minimize(swarm_robust_ise, key, lower, upper, n_particles, iters,
-                         args=(task, envs, n_worst), variant=variant, log_space=log_space,
-                         boundary=boundary, **pso_options)
+    swarm = pso.minimize(
+        swarm_robust_ise,
+        key,
+        lower,
+        upper,
+        n_particles,
+        iters,
+        args=(task, envs, n_worst),
+        variant=variant,
+        log_space=log_space,
+        boundary=boundary,
+        **pso_options,
+    )
     return TuneResult(swarm.best_position, swarm.best_fitness, swarm.best_fitness, swarm, None)
 
 

@@ -41,8 +41,10 @@ class Trajectory(NamedTuple):
 
 def _cast(tree, dtype):
     """Returns ``tree`` with every floating leaf as ``dtype`` (keys and integers untouched)."""
+
     def cast(x):
         return jnp.asarray(x, dtype) if jnp.issubdtype(jnp.result_type(x), jnp.floating) else x
+
     return jax.tree.map(cast, tree)
 
 
@@ -80,9 +82,24 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
     final, rec = rollout(params, task)
     q, qd, tool, tau = (jnp.stack(v, axis=-1) for v in (rec.q, rec.qd, rec.tool, rec.tau))
     f = rec.f
-    return Trajectory(rec.t, q, qd, tool, rec.x, rec.x_ref, rec.x_cmd, f, rec.f_ref, tau, rec.f_measured,
-                      rec.k_hat, jnp.asarray(task.f_desired, f.dtype), jnp.asarray(task.x_wall, f.dtype),
-                      jnp.asarray(task.wall.normal, f.dtype), final.failed)
+    return Trajectory(
+        rec.t,
+        q,
+        qd,
+        tool,
+        rec.x,
+        rec.x_ref,
+        rec.x_cmd,
+        f,
+        rec.f_ref,
+        tau,
+        rec.f_measured,
+        rec.k_hat,
+        jnp.asarray(task.f_desired, f.dtype),
+        jnp.asarray(task.x_wall, f.dtype),
+        jnp.asarray(task.wall.normal, f.dtype),
+        final.failed,
+    )
 
 
 def ise(params: jax.Array, task: Task) -> jax.Array:
@@ -92,14 +109,18 @@ def ise(params: jax.Array, task: Task) -> jax.Array:
     Works under ``jit``, ``vmap`` (over params: one call for a swarm; over Task leaves such as
     k_env) and ``grad``. Only the final state is kept, so memory does not grow with the horizon.
     """
-    return _ise(check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer)
-                else _shape3(params), task)
+    return _ise(
+        check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer) else _shape3(params),
+        task,
+    )
 
 
 def simulate(params: jax.Array, task: Task) -> Trajectory:
     """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k)."""
-    return _simulate(check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer)
-                     else _shape3(params), task)
+    return _simulate(
+        check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer) else _shape3(params),
+        task,
+    )
 
 
 def _shape3(params: jax.Array) -> jax.Array:
@@ -130,8 +151,7 @@ def metrics(traj: Trajectory) -> dict[str, jax.Array]:
     last_out = jnp.max(jnp.where(outside, idx, -1))
     switched = f_ref > 0
     t_on = jnp.where(jnp.any(switched), t[jnp.argmax(switched)], jnp.inf)
-    settle = jnp.where(outside[-1] | traj.failed, jnp.inf,
-                       jnp.maximum(0.0, (last_out + 1) * dt - t_on))
+    settle = jnp.where(outside[-1] | traj.failed, jnp.inf, jnp.maximum(0.0, (last_out + 1) * dt - t_on))
     touching = f > 0
     peak = jnp.max(f)
     return {

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Optional
+from typing import Any
 
 import jax
 import numpy as np
@@ -67,7 +67,7 @@ def _fail(name: str, allowed: str, value: Any) -> None:
     raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
 
 
-def _check_number(name: str, v: Any, low: Optional[float], strict: bool, allowed: str) -> None:
+def _check_number(name: str, v: Any, low: float | None, strict: bool, allowed: str) -> None:
     """Checks a concrete scalar: finite and above ``low`` (``strict``: > low, else >=)."""
     if v is None or not is_concrete(v):
         return
@@ -144,7 +144,9 @@ class Adapter:
     """Online re-tuning: an RLS estimate of k_env picks gains from a schedule when it drifts."""
 
     schedule: Any = None  # an adapt.GainSchedule
-    forgetting: Any = 0.95  # () RLS forgetting factor; memory ~20 steps (0.995 took > 0.9 s to follow 500 -> 2000 N/m)
+    forgetting: Any = (
+        0.95  # () RLS forgetting factor; memory ~20 steps (0.995 took > 0.9 s to follow 500 -> 2000 N/m)
+    )
     retune_ratio: Any = 1.1  # () re-tune when k̂ drifts by more than this factor
 
     def __post_init__(self) -> None:
@@ -158,13 +160,18 @@ class Adapter:
 
 # Flat names of sub-config fields: flat name -> (sub-config field, its field).
 FLAT = {
-    "k_env": ("wall", "k_env"), "b_env": ("wall", "b_env"), "x_wall": ("wall", "offset"),
+    "k_env": ("wall", "k_env"),
+    "b_env": ("wall", "b_env"),
+    "x_wall": ("wall", "offset"),
     "wall_normal": ("wall", "normal"),
-    "force_noise_std": ("sensor", "noise_std"), "noise_key": ("sensor", "noise_key"),
+    "force_noise_std": ("sensor", "noise_std"),
+    "noise_key": ("sensor", "noise_key"),
     "sensor_delay": ("sensor", "delay"),
-    "switch_time": ("switch", "time"), "k_env_after": ("switch", "k_env_after"),
+    "switch_time": ("switch", "time"),
+    "k_env_after": ("switch", "k_env_after"),
     "x_wall_after": ("switch", "x_wall_after"),
-    "schedule": ("adapter", "schedule"), "rls_forgetting": ("adapter", "forgetting"),
+    "schedule": ("adapter", "schedule"),
+    "rls_forgetting": ("adapter", "forgetting"),
     "retune_ratio": ("adapter", "retune_ratio"),
 }
 _SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adapter}
@@ -179,21 +186,27 @@ _SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adap
 # off the wrist centre swings by millimetres.
 WALL_GAP = 0.1  # m
 ROBOT_DEFAULTS = {
-    "Puma560": dict(start=(0.5, -0.1501, 0.0), wall_normal=(1.0, 0.0, 0.0),
-                    K1=(1000.0, 100.0, 100.0, 10.0, 10.0, 10.0), K2=(50.0, 20.0, 20.0, 1.0, 1.0, 1.0)),
+    "Puma560": dict(
+        start=(0.5, -0.1501, 0.0),
+        wall_normal=(1.0, 0.0, 0.0),
+        K1=(1000.0, 100.0, 100.0, 10.0, 10.0, 10.0),
+        K2=(50.0, 20.0, 20.0, 1.0, 1.0, 1.0),
+    ),
     "UR5": dict(start=(0.487, 0.109, 0.432), wall_normal=(0.0, 0.0, -1.0), K1=(400.0,) * 6, K2=(40.0,) * 6),
     "Panda": dict(start=(0.484, 0.0, 0.413), wall_normal=(0.0, 0.0, -1.0), K1=(400.0,) * 7, K2=(40.0,) * 7),
 }
 
 
 def robot_defaults(robot: Robot) -> dict:
-    """Returns the default start, wall normal and joint gains of ``Task(robot=robot)`` (``ROBOT_DEFAULTS``)."""
+    """Returns the default start, wall normal and joint gains of ``Task(robot=robot)``."""
     try:
         return ROBOT_DEFAULTS[robot.name]
     except KeyError:
-        raise ValueError(f"Task.robot: no default start point, wall and gains for robot {robot.name!r}; "
-                         f"give start, wall_normal, K1 and K2 "
-                         f"(known robots: {sorted(ROBOT_DEFAULTS)})") from None
+        raise ValueError(
+            f"Task.robot: no default start point, wall and gains for robot {robot.name!r}; "
+            f"give start, wall_normal, K1 and K2 "
+            f"(known robots: {sorted(ROBOT_DEFAULTS)})"
+        ) from None
 
 
 @_pytree
@@ -236,10 +249,10 @@ class Task:
     posture_gain: Any = 0.1
     integrator: str = static("euler")
     robot: Robot = static(None)  # the controller's model: compiled in, its tables fold as constants
-    plant: Optional[Robot] = None  # a leaf: a batch of plants can be vmapped
-    sensor: Optional[Sensor] = None
-    switch: Optional[Switch] = None
-    adapter: Optional[Adapter] = None
+    plant: Robot | None = None  # a leaf: a batch of plants can be vmapped
+    sensor: Sensor | None = None
+    switch: Switch | None = None
+    adapter: Adapter | None = None
 
     def __init__(self, **kwargs: Any) -> None:
         names = {f.name for f in dataclasses.fields(Task)}
@@ -255,11 +268,21 @@ class Task:
         normal = kwargs.get("wall_normal", defaults["wall_normal"])
         start = kwargs.get("start", defaults["start"])
         x_wall = kwargs.get("x_wall")
-        if x_wall is None and all(is_concrete(v) for v in (normal, start)) and np.shape(normal) == (3,) \
-                and np.shape(start) == (3,):
+        if (
+            x_wall is None
+            and all(is_concrete(v) for v in (normal, start))
+            and np.shape(normal) == (3,)
+            and np.shape(start) == (3,)
+        ):
             x_wall = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float))) + WALL_GAP
-        values.update(robot=robot, start=defaults["start"], x_goal=x_wall, K1=defaults["K1"], K2=defaults["K2"],
-                      wall=Wall(normal=defaults["wall_normal"], offset=0.0 if x_wall is None else x_wall))
+        values.update(
+            robot=robot,
+            start=defaults["start"],
+            x_goal=x_wall,
+            K1=defaults["K1"],
+            K2=defaults["K2"],
+            wall=Wall(normal=defaults["wall_normal"], offset=0.0 if x_wall is None else x_wall),
+        )
         _set_all(values, kwargs)
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -290,7 +313,7 @@ class Task:
     rls_forgetting = property(lambda self: self.adapter.forgetting if self.adapter else Adapter.forgetting)
     retune_ratio = property(lambda self: self.adapter.retune_ratio if self.adapter else Adapter.retune_ratio)
 
-    def replace(self, **changes: Any) -> "Task":
+    def replace(self, **changes: Any) -> Task:
         """Returns a copy with ``changes`` (fields or flat names) applied; validated, tracers allowed."""
         names = {f.name for f in dataclasses.fields(Task)}
         unknown = set(changes) - names - set(FLAT)
@@ -329,11 +352,21 @@ def _set_all(values: dict, changes: dict) -> None:
             continue
         candidate = cls(**fields) if sub != "adapter" or "schedule" in fields else None
         if sub == "adapter" and candidate is None:
-            _fail("rls_forgetting" if "forgetting" in fields else "retune_ratio",
-                  "given together with a schedule (the adapter is off without one)", None)
-        off = (sub == "switch" and candidate.k_env_after is None and candidate.x_wall_after is None) or \
-              (sub == "sensor" and candidate.noise_key is None and candidate.delay == 0)
-        values[sub] = None if off else candidate
+            _fail(
+                "rls_forgetting" if "forgetting" in fields else "retune_ratio",
+                "given together with a schedule (the adapter is off without one)",
+                None,
+            )
+        values[sub] = None if _is_off(sub, candidate) else candidate
+
+
+def _is_off(sub: str, candidate: Any) -> bool:
+    """Returns whether a sub-config built from flat names leaves its feature off."""
+    if sub == "switch":
+        return candidate.k_env_after is None and candidate.x_wall_after is None
+    if sub == "sensor":
+        return candidate.noise_key is None and candidate.delay == 0
+    return False
 
 
 def _validate(task: Task) -> None:
@@ -352,7 +385,9 @@ def _validate(task: Task) -> None:
     if not isinstance(task.robot, Robot):
         _fail("robot", "a Robot (e.g. puma560())", type(task.robot).__name__)
     if task.plant is not None and (not isinstance(task.plant, Robot) or task.plant.n != task.robot.n):
-        _fail("plant", f"None or a Robot with {task.robot.n} joints like Task.robot", type(task.plant).__name__)
+        _fail(
+            "plant", f"None or a Robot with {task.robot.n} joints like Task.robot", type(task.plant).__name__
+        )
     for name, cls in _SUBCONFIGS.items():
         sub = getattr(task, name)
         if (name == "wall" and not isinstance(sub, Wall)) or (sub is not None and not isinstance(sub, cls)):
@@ -371,7 +406,9 @@ def _validate(task: Task) -> None:
     n = task.robot.n
     for name in ("K1", "K2"):
         v = getattr(task, name)
-        if is_concrete(v) and (np.shape(v) != (n,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0)):
+        if is_concrete(v) and (
+            np.shape(v) != (n,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0)
+        ):
             _fail(name, f"{n} finite numbers > 0 (one per joint)", v)
     if is_concrete(task.start):
         if np.shape(task.start) != (3,) or not np.all(np.isfinite(task.start)):
@@ -381,8 +418,12 @@ def _validate(task: Task) -> None:
     if all(is_concrete(v) for v in (task.x_goal, task.start, task.wall.normal)):
         x_start = float(np.dot(task.wall.normal, task.start))
         if float(task.x_goal) < x_start:
-            _fail("x_goal", f">= the start point's x along the wall normal = {x_start:g} "
-                  "(the ramp moves towards the wall)", task.x_goal)
+            _fail(
+                "x_goal",
+                f">= the start point's x along the wall normal = {x_start:g} "
+                "(the ramp moves towards the wall)",
+                task.x_goal,
+            )
 
 
 def _reach_text(robot: Robot) -> str:

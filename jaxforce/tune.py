@@ -10,7 +10,8 @@ swarm size (10 particles × 15 iterations); ``variant="paper"`` runs eq. 19–22
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple, Optional
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +31,7 @@ class TuneResult(NamedTuple):
     fitness: jax.Array  # () ISE of ``params``, N² s
     pso_fitness: jax.Array  # () ISE after PSO, before refinement
     swarm: pso.PSOResult  # per-iteration PSO history
-    refine_history: Optional[jax.Array]  # (refine_steps + 1,) ISE during refinement, or None
+    refine_history: jax.Array | None  # (refine_steps + 1,) ISE during refinement, or None
 
 
 def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
@@ -38,25 +39,59 @@ def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
     return jax.vmap(_ise, in_axes=(0, None))(positions, task)
 
 
-def _tune(task: Task, key: jax.Array, n_particles: int, iters: int, variant: str, log_space: bool,
-          boundary: str, refine_steps: int, lower, upper, callback: Optional[Callable],
-          learning_rate: float) -> TuneResult:
+def _tune(
+    task: Task,
+    key: jax.Array,
+    n_particles: int,
+    iters: int,
+    variant: str,
+    log_space: bool,
+    boundary: str,
+    refine_steps: int,
+    lower,
+    upper,
+    callback: Callable | None,
+    learning_rate: float,
+) -> TuneResult:
     lower = jnp.asarray(lower, dtype=jnp.result_type(float))
     upper = jnp.asarray(upper, dtype=jnp.result_type(float))
-    swarm = pso.minimize(swarm_ise, key, lower, upper, n_particles, iters, args=(task,),
-                         variant=variant, log_space=log_space, boundary=boundary, callback=callback)
+    swarm = pso.minimize(
+        swarm_ise,
+        key,
+        lower,
+        upper,
+        n_particles,
+        iters,
+        args=(task,),
+        variant=variant,
+        log_space=log_space,
+        boundary=boundary,
+        callback=callback,
+    )
     params, fitness, history = swarm.best_position, swarm.best_fitness, None
     if refine_steps > 0:
-        r = refine.refine(_ise, params, lower, upper, args=(task,), steps=refine_steps,
-                          learning_rate=learning_rate)
+        r = refine.refine(
+            _ise, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
+        )
         params, fitness, history = r.x, r.loss_after, r.history
     return TuneResult(params, fitness, swarm.best_fitness, swarm, history)
 
 
-def tune(task: Task, key: jax.Array, n_particles: int = 10, iters: int = 15, *,
-         variant: str = "standard", log_space: Optional[bool] = None, boundary: str = "clip",
-         refine_steps: int = 0, lower: Any = LOWER, upper: Any = UPPER,
-         callback: Optional[Callable] = None, learning_rate: float = 0.05) -> TuneResult:
+def tune(
+    task: Task,
+    key: jax.Array,
+    n_particles: int = 10,
+    iters: int = 15,
+    *,
+    variant: str = "standard",
+    log_space: bool | None = None,
+    boundary: str = "clip",
+    refine_steps: int = 0,
+    lower: Any = LOWER,
+    upper: Any = UPPER,
+    callback: Callable | None = None,
+    learning_rate: float = 0.05,
+) -> TuneResult:
     """Returns impedance parameters (m, b, k) minimising the ISE of ``task`` (eq. 23).
 
     PSO (``pso.minimize``) over the box [lower, upper]; ``log_space`` defaults to True for the
@@ -69,12 +104,25 @@ def tune(task: Task, key: jax.Array, n_particles: int = 10, iters: int = 15, *,
         log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
         raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
-    return _tune(task, key, n_particles, iters, variant, log_space, boundary, refine_steps,
-                 lower, upper, callback, learning_rate)
+    return _tune(
+        task,
+        key,
+        n_particles,
+        iters,
+        variant,
+        log_space,
+        boundary,
+        refine_steps,
+        lower,
+        upper,
+        callback,
+        learning_rate,
+    )
 
 
-def tune_sweep(task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int = 10,
-               iters: int = 15, **options: Any) -> TuneResult:
+def tune_sweep(
+    task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int = 10, iters: int = 15, **options: Any
+) -> TuneResult:
     """Returns ``tune`` results for every stiffness in ``k_envs`` (leading axis), in one vmapped call.
 
     The same key is used for every stiffness (common random numbers), so differences between
@@ -85,6 +133,7 @@ def tune_sweep(task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int =
 
 
 @functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))
-def _sweep(task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int, iters: int,
-           options: tuple) -> TuneResult:
+def _sweep(
+    task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int, iters: int, options: tuple
+) -> TuneResult:
     return jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **dict(options)))(k_envs)

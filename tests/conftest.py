@@ -9,12 +9,17 @@ Compiles dominate the suite's time; the README runs it on two pytest-xdist worke
 import os
 
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
+    ).strip()
 # One persistent compilation cache for the run, shared by xdist workers and subprocesses; it
 # lives in the checkout's .pytest_cache, so a fresh clone starts empty.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
-                      os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                   ".pytest_cache", "jax-compilation-cache"))
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR",
+    os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "jax-compilation-cache"
+    ),
+)
 
 import json  # noqa: E402
 from pathlib import Path  # noqa: E402

@@ -12,8 +12,16 @@ from jaxforce.adapt import GainSchedule, nearest_index, rls_update
 DT = 1e-3
 GRID = jnp.array([250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0])
 # gains a full PSO (10 × 15, key 0, 2 s horizon) found per grid stiffness (robust.gain_schedule)
-TUNED = jnp.array([[0.1, 7.19, 0.173], [0.1, 13.16, 0.793], [0.1, 27.92, 0.184],
-                   [0.1, 37.57, 29.56], [0.1, 50.49, 2.23], [0.1, 70.06, 31.72]])
+TUNED = jnp.array(
+    [
+        [0.1, 7.19, 0.173],
+        [0.1, 13.16, 0.793],
+        [0.1, 27.92, 0.184],
+        [0.1, 37.57, 29.56],
+        [0.1, 50.49, 2.23],
+        [0.1, 70.06, 31.72],
+    ]
+)
 SCHEDULE = GainSchedule(GRID, TUNED)
 # one task structure (schedule on, a switch) for every closed loop here: one compile
 SWITCH = jf.Task(duration=1.0, k_env=500.0, switch_time=0.5, k_env_after=2000.0, schedule=SCHEDULE)
@@ -23,6 +31,7 @@ def _run_rls(phi, f, k0, forgetting):
     def body(carry, x):
         k, p = rls_update(*carry, x[0], x[1], forgetting, (x[1] > 0) & (x[0] > 1e-4))
         return (k, p), k
+
     return np.asarray(jax.lax.scan(body, (jnp.asarray(k0), jnp.asarray(1e6)), (phi, f))[1])
 
 

@@ -78,24 +78,31 @@ def test_unwritable_out_dir_exits_2_naming_out(tmp_path, capsys):
 def test_unwritable_plot_file_exits_2_naming_plot(tmp_path, capsys):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    status, _, err = run_main(["simulate", "--m", "1", "--b", "1", "--k", "1",
-                               "--plot", str(blocker / "f.png")], capsys)
+    status, _, err = run_main(
+        ["simulate", "--m", "1", "--b", "1", "--k", "1", "--plot", str(blocker / "f.png")], capsys
+    )
     assert status == 2 and err.count("\n") == 1 and "--plot" in err
 
 
 def test_python_m_jaxforce_reports_bad_argument_without_traceback():
-    proc = subprocess.run([sys.executable, "-m", "jaxforce", "tune", "--particles", "0"],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxforce", "tune", "--particles", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "jaxforce tune: error: argument --particles: must be an integer >= 1, got '0'"]
+        "jaxforce tune: error: argument --particles: must be an integer >= 1, got '0'"
+    ]
 
 
 def run_cli(argv):
     """Returns (exit status, stdout, stderr) of `python -m jaxforce argv` in a subprocess, which
     inherits conftest's persistent compilation cache: the notebooks run the same reduced shapes."""
-    proc = subprocess.run([sys.executable, "-m", "jaxforce", *argv], capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxforce", *argv], capture_output=True, text=True, timeout=600
+    )
     return proc.returncode, proc.stdout, proc.stderr
 
 
@@ -105,8 +112,24 @@ QUICK_TUNE = ["--particles", "4", "--iters", "2", "--duration", "0.5"]
 
 def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
     plot = tmp_path / "response.png"
-    status, out, err = run_cli(["simulate", "--k-env", "1000", "--m", "0.1", "--b", "13", "--k", "0.8",
-                                "--duration", "0.5", "--json", "--plot", str(plot)])
+    status, out, err = run_cli(
+        [
+            "simulate",
+            "--k-env",
+            "1000",
+            "--m",
+            "0.1",
+            "--b",
+            "13",
+            "--k",
+            "0.8",
+            "--duration",
+            "0.5",
+            "--json",
+            "--plot",
+            str(plot),
+        ]
+    )
     assert status == 0, err
     data = json.loads(out)
     assert data["k_env"] == 1000.0 and data["params"] == {"m": 0.1, "b": 13.0, "k": 0.8}
@@ -117,8 +140,7 @@ def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
 
 
 def test_tune_json_reports_params_fitness_and_timing():
-    status, out, err = run_cli(["tune", "--k-env", "800", "--seed", "2", "--quiet", "--json",
-                                *QUICK_TUNE])
+    status, out, err = run_cli(["tune", "--k-env", "800", "--seed", "2", "--quiet", "--json", *QUICK_TUNE])
     assert status == 0, err
     assert err == ""  # --quiet
     data = json.loads(out)
@@ -156,7 +178,9 @@ def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, m
     monkeypatch.setattr(E, "reproduce", reproduce)
     monkeypatch.setattr(E, "sweep_table", lambda results: "")
     monkeypatch.setattr(E, "reproduce_extended", reproduce_extended)
-    status, out, _ = run_main(["reproduce", "--quick", "--extended", "--quiet", "--out", str(tmp_path)], capsys)
+    status, out, _ = run_main(
+        ["reproduce", "--quick", "--extended", "--quiet", "--out", str(tmp_path)], capsys
+    )
     assert status == 0 and calls["extended"] is True and str(calls["out"]) == str(tmp_path)
     assert calls["config"] == E.Config.quick() and calls["paper"] is paper and calls["same_config"]
     assert "extended.md" in out

@@ -19,8 +19,11 @@ def test_dynamics_match_robotics_toolbox(x64, rtb_reference):
     robot, bare = jf.puma560(), jf.puma560(armature=False)
     s = {k: np.stack([st[k] for st in rtb_reference["states"]]) for k in rtb_reference["states"][0]}
     q, qd, qdd, w = s["q"], s["qd"], s["qdd"], s["w_base"]
+
     # eager vmap: one dispatch per operation for all states, no compile
-    check = lambda f, want, *args: np.testing.assert_allclose(jax.vmap(f)(*args), want, atol=1e-9)
+    def check(f, want, *args):
+        return np.testing.assert_allclose(jax.vmap(f)(*args), want, atol=1e-9)
+
     check(lambda q: jf.mass_matrix(robot, q), s["inertia"], q)
     check(lambda q: jf.mass_matrix(bare, q), s["inertia_noarm"], q)
     check(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd), s["rne"], q, qd, qdd)
@@ -32,18 +35,28 @@ def test_dynamics_match_robotics_toolbox(x64, rtb_reference):
 
 @pytest.mark.parametrize("name", ["UR5", "Panda"])
 def test_dynamics_of_other_arms_match_robotics_toolbox(x64, name):
-    """The toolbox's own models: no armature, no friction (the UR5's M is singular: compared, not inverted)."""
+    """The toolbox's own models: no armature, no friction (the UR5's M is singular: compared only)."""
     robot = {"UR5": jf.ur5, "Panda": jf.panda}[name](armature=False)
     states = ARMS[name]["states"]
     s = {k: np.asarray([st[k] for st in states]) for k in states[0]}
+
     # eager vmap: one dispatch per operation for all states, no compile
-    check = lambda f, want, *args: np.testing.assert_allclose(jax.vmap(f)(*args), want, atol=1e-9)
+    def check(f, want, *args):
+        return np.testing.assert_allclose(jax.vmap(f)(*args), want, atol=1e-9)
+
     check(lambda q: jf.mass_matrix(robot, q), s["inertia"], s["q"])
     check(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd), s["rne"], s["q"], s["qd"], s["qdd"])
     check(lambda q: jf.gravity_torque(robot, q), s["gravload"], s["q"])
     check(lambda q, qd: jf.coriolis_torque(robot, q, qd), s["coriolis_qd"], s["q"], s["qd"])
     # the toolbox's fext (frame n, moment about its origin) converted to f_tip by the generator
-    check(lambda q, qd, qdd, w: jf.rnea(robot, q, qd, qdd, w), s["rne_wrench"], s["q"], s["qd"], s["qdd"], s["f_tip"])
+    check(
+        lambda q, qd, qdd, w: jf.rnea(robot, q, qd, qdd, w),
+        s["rne_wrench"],
+        s["q"],
+        s["qd"],
+        s["qdd"],
+        s["f_tip"],
+    )
 
 
 def _com_positions(robot, q):
@@ -53,13 +66,18 @@ def _com_positions(robot, q):
 
 def _lagrangian(robot, q, qd):
     """Kinetic minus potential energy from link velocities (no RNEA, no CRBA)."""
-    (coms, R), (vc, Rdot) = jax.jvp(lambda q: (_com_positions(robot, q), jf.fk_links(robot, q)[:, :3, :3]), (q,), (qd,))
+    (coms, R), (vc, Rdot) = jax.jvp(
+        lambda q: (_com_positions(robot, q), jf.fk_links(robot, q)[:, :3, :3]), (q,), (qd,)
+    )
     # body angular velocity: skew(w_body) = R^T Rdot
     W = jnp.einsum("kji,kjl->kil", R, Rdot)
     w_body = jnp.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=-1)
     I = jnp.asarray(inertia_tensors(robot.inertia))
-    kinetic = 0.5 * jnp.sum(robot.mass * jnp.sum(vc**2, -1)) + 0.5 * jnp.einsum("ki,kij,kj->", w_body, I, w_body) \
+    kinetic = (
+        0.5 * jnp.sum(robot.mass * jnp.sum(vc**2, -1))
+        + 0.5 * jnp.einsum("ki,kij,kj->", w_body, I, w_body)
         + 0.5 * jnp.sum(robot.armature * qd**2)
+    )
     potential = -jnp.sum(robot.mass * (coms @ jnp.asarray(robot.gravity)))
     return kinetic - potential
 
@@ -71,14 +89,17 @@ def test_rnea_equals_euler_lagrange(x64, name):
     Q, QD, QDD = (jnp.asarray(rng.uniform(-2, 2, (2, robot.n))) for _ in range(3))
 
     def lagrange(q, qd, qdd):
-        dL_dqd = lambda q, qd: jax.grad(_lagrangian, 2)(robot, q, qd)
+        def dL_dqd(q, qd):
+            return jax.grad(_lagrangian, 2)(robot, q, qd)
+
         H = jax.jacfwd(dL_dqd, 1)(q, qd)
         mixed = jax.jacfwd(dL_dqd, 0)(q, qd)
         return H @ qdd + mixed @ qd - jax.grad(_lagrangian, 1)(robot, q, qd), H
 
     tau, H = jax.vmap(lagrange)(Q, QD, QDD)  # eager vmap: both states in one pass
-    np.testing.assert_allclose(jax.vmap(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd))(Q, QD, QDD), tau,
-                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        jax.vmap(lambda q, qd, qdd: jf.rnea(robot, q, qd, qdd))(Q, QD, QDD), tau, rtol=1e-9, atol=1e-9
+    )
     np.testing.assert_allclose(jax.vmap(lambda q: jf.mass_matrix(robot, q))(Q), H, atol=1e-9)
 
 
@@ -102,15 +123,18 @@ def test_wrench_and_forward_dynamics_identities(x64, name):
     rng = np.random.default_rng(3)
     q, qd, qdd = (jnp.asarray(rng.uniform(-2, 2, robot.n)) for _ in range(3))
     w = jnp.asarray(rng.uniform(-2, 2, 6))
-    np.testing.assert_allclose(jf.rnea(robot, q, qd, qdd, w),
-                               jf.rnea(robot, q, qd, qdd) + jf.jacobian(robot, q).T @ w, atol=1e-12)
+    np.testing.assert_allclose(
+        jf.rnea(robot, q, qd, qdd, w), jf.rnea(robot, q, qd, qdd) + jf.jacobian(robot, q).T @ w, atol=1e-12
+    )
     tau = jf.rnea(robot, q, qd, qdd, w)
     np.testing.assert_allclose(jf.forward_dynamics(robot, q, qd, tau, w), qdd, atol=1e-10)
     np.testing.assert_allclose(jf.rnea(robot, q, 0 * qd, 0 * qdd), jf.gravity_torque(robot, q), atol=1e-12)
 
 
 def _energy(robot, q, qd):
-    return 0.5 * qd @ jf.mass_matrix(robot, q) @ qd - jnp.sum(robot.mass * (_com_positions(robot, q) @ jnp.asarray(robot.gravity)))
+    return 0.5 * qd @ jf.mass_matrix(robot, q) @ qd - jnp.sum(
+        robot.mass * (_com_positions(robot, q) @ jnp.asarray(robot.gravity))
+    )
 
 
 _RK4 = (0.0, 0.5, 0.5, 1.0), (1.0, 2.0, 2.0, 1.0)  # stage offsets and weights
@@ -188,9 +212,14 @@ def test_off_axis_payload_keeps_the_full_inertia_tensor(x64):
     q = jnp.asarray(np.random.default_rng(5).uniform(-1, 1, 7))
     # the separate point mass: M_extra = m J_cᵀ J_c, G_extra = J_cᵀ (−m g) with J_c its position Jacobian
     J_c = jax.jacfwd(lambda q: (jf.fk_links(panda, q)[-1] @ jnp.append(c, 1.0))[:3])(q)
-    np.testing.assert_allclose(jf.mass_matrix(heavy, q), jf.mass_matrix(panda, q) + m * J_c.T @ J_c, atol=1e-12)
-    np.testing.assert_allclose(jf.gravity_torque(heavy, q),
-                               jf.gravity_torque(panda, q) - m * J_c.T @ jnp.asarray(panda.gravity), atol=1e-12)
+    np.testing.assert_allclose(
+        jf.mass_matrix(heavy, q), jf.mass_matrix(panda, q) + m * J_c.T @ J_c, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        jf.gravity_torque(heavy, q),
+        jf.gravity_torque(panda, q) - m * J_c.T @ jnp.asarray(panda.gravity),
+        atol=1e-12,
+    )
 
 
 def test_ur5_armature_makes_its_mass_matrix_invertible(x64):
@@ -201,18 +230,21 @@ def test_ur5_armature_makes_its_mass_matrix_invertible(x64):
     np.testing.assert_allclose(jnp.diag(M - jf.mass_matrix(jf.ur5(armature=False), q)), 0.1, atol=1e-12)
 
 
-@pytest.mark.parametrize("call, name", [
-    (lambda r: jf.rnea(r, np.zeros(6), np.zeros(5), np.zeros(6)), "qd"),
-    (lambda r: jf.rnea(r, np.zeros(6), np.zeros(6), np.full(6, np.nan)), "qdd"),
-    (lambda r: jf.rnea(r, np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(3)), "f_tip"),
-    (lambda r: jf.mass_matrix(r, np.zeros(7)), "q"),
-    (lambda r: jf.forward_dynamics(r, np.zeros(6), np.zeros(6), np.zeros(2)), "tau"),
-    (lambda r: jf.with_payload(r, -1.0), "payload mass"),
-    (lambda r: jf.puma560(base_height=np.nan), "base_height"),
-    (lambda r: jf.rnea(jf.panda(), np.zeros(7), np.zeros(6), np.zeros(7)), "qd"),
-    (lambda r: jf.mass_matrix(jf.ur5(), np.zeros(7)), "q"),
-    (lambda r: jf.forward_dynamics(jf.panda(), np.zeros(7), np.zeros(7), np.zeros(6)), "tau"),
-])
+@pytest.mark.parametrize(
+    "call, name",
+    [
+        (lambda r: jf.rnea(r, np.zeros(6), np.zeros(5), np.zeros(6)), "qd"),
+        (lambda r: jf.rnea(r, np.zeros(6), np.zeros(6), np.full(6, np.nan)), "qdd"),
+        (lambda r: jf.rnea(r, np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(3)), "f_tip"),
+        (lambda r: jf.mass_matrix(r, np.zeros(7)), "q"),
+        (lambda r: jf.forward_dynamics(r, np.zeros(6), np.zeros(6), np.zeros(2)), "tau"),
+        (lambda r: jf.with_payload(r, -1.0), "payload mass"),
+        (lambda r: jf.puma560(base_height=np.nan), "base_height"),
+        (lambda r: jf.rnea(jf.panda(), np.zeros(7), np.zeros(6), np.zeros(7)), "qd"),
+        (lambda r: jf.mass_matrix(jf.ur5(), np.zeros(7)), "q"),
+        (lambda r: jf.forward_dynamics(jf.panda(), np.zeros(7), np.zeros(7), np.zeros(6)), "tau"),
+    ],
+)
 def test_bad_input_names_the_argument(call, name):
     with pytest.raises(ValueError, match=name):
         call(jf.puma560())

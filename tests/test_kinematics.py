@@ -35,16 +35,24 @@ def test_fk_hand_values(x64):
 def test_base_height_lifts_the_tool(x64):
     q = np.array([0.3, -0.2, 0.5, 0.1, 0.4, -0.3])
     lifted = jf.fk(jf.puma560(base_height=0.6718), q)
-    np.testing.assert_allclose(lifted[:3, 3], np.asarray(jf.fk(jf.puma560(), q)[:3, 3]) + [0, 0, 0.6718], atol=1e-12)
+    np.testing.assert_allclose(
+        lifted[:3, 3], np.asarray(jf.fk(jf.puma560(), q)[:3, 3]) + [0, 0, 0.6718], atol=1e-12
+    )
 
 
 def test_fk_and_jacobian_match_robotics_toolbox(x64, rtb_reference):
     robot = jf.puma560()
     Q = np.stack([s["q"] for s in rtb_reference["states"]])
-    np.testing.assert_allclose(jax.vmap(lambda q: jf.fk(robot, q))(Q),
-                               np.stack([s["fk"] for s in rtb_reference["states"]]), atol=1e-9)
-    np.testing.assert_allclose(jax.vmap(lambda q: jf.jacobian(robot, q))(Q),
-                               np.stack([s["jacob0"] for s in rtb_reference["states"]]), atol=1e-9)
+    np.testing.assert_allclose(
+        jax.vmap(lambda q: jf.fk(robot, q))(Q),
+        np.stack([s["fk"] for s in rtb_reference["states"]]),
+        atol=1e-9,
+    )
+    np.testing.assert_allclose(
+        jax.vmap(lambda q: jf.jacobian(robot, q))(Q),
+        np.stack([s["jacob0"] for s in rtb_reference["states"]]),
+        atol=1e-9,
+    )
     np.testing.assert_allclose(jf.fk(robot, np.zeros(6)), rtb_reference["fk_qz"], atol=1e-9)
 
 
@@ -82,8 +90,14 @@ def test_jacobian_matches_autodiff_and_finite_differences(x64, name):
     h = 1e-6
     R = jf.fk(robot, q)[:3, :3]
     E = h * jnp.eye(robot.n)
-    W = (jax.vmap(lambda e: jf.fk(robot, q + e)[:3, :3])(E) - jax.vmap(lambda e: jf.fk(robot, q - e)[:3, :3])(E)) \
-        @ R.T / (2 * h)
+    W = (
+        (
+            jax.vmap(lambda e: jf.fk(robot, q + e)[:3, :3])(E)
+            - jax.vmap(lambda e: jf.fk(robot, q - e)[:3, :3])(E)
+        )
+        @ R.T
+        / (2 * h)
+    )
     np.testing.assert_allclose(jnp.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]]), J[3:], atol=1e-8)
 
 
@@ -133,6 +147,7 @@ def test_null_space_posture_keeps_the_panda_elbow_while_the_tool_moves(x64):
             p_t = (p0[0], p0[1] + 0.1 * (k + 1) / steps, p0[2])
             q = tuple(ik_rp(robot, R0, p_t, q, 1, 1e-3, 1.0, q0, posture_gain))
             return q, jnp.stack(q)
+
         q, qs = jax.lax.scan(step, tuple(q0[i] for i in range(robot.n)), jnp.arange(steps, dtype=q0.dtype))
         return jnp.stack(q), qs
 
@@ -167,41 +182,59 @@ def test_ik_is_differentiable_and_float32_works():
     assert np.isfinite(float(g))
 
 
-@pytest.mark.parametrize("call, name", [
-    (lambda r: jf.fk(r, np.zeros(5)), "q"),
-    (lambda r: jf.fk(r, np.array([0, 0, np.nan, 0, 0, 0])), "q"),
-    (lambda r: jf.jacobian(r, np.zeros((6, 1))), "q"),
-    (lambda r: jf.pose_error(np.eye(3), np.eye(4)), "T"),
-    (lambda r: jf.ik(r, np.eye(4), np.zeros(6), iters=0), "iters"),
-    (lambda r: jf.ik(r, np.eye(4), np.full(6, np.inf)), "q_init"),
-])
+@pytest.mark.parametrize(
+    "call, name",
+    [
+        (lambda r: jf.fk(r, np.zeros(5)), "q"),
+        (lambda r: jf.fk(r, np.array([0, 0, np.nan, 0, 0, 0])), "q"),
+        (lambda r: jf.jacobian(r, np.zeros((6, 1))), "q"),
+        (lambda r: jf.pose_error(np.eye(3), np.eye(4)), "T"),
+        (lambda r: jf.ik(r, np.eye(4), np.zeros(6), iters=0), "iters"),
+        (lambda r: jf.ik(r, np.eye(4), np.full(6, np.inf)), "q_init"),
+    ],
+)
 def test_bad_input_names_the_argument(call, name):
     with pytest.raises(ValueError, match=name):
         call(jf.puma560())
 
 
-@pytest.mark.parametrize("call, name", [
-    (lambda r: jf.fk(r, np.zeros(6)), "q"),
-    (lambda r: jf.jacobian(r, np.zeros(8)), "q"),
-    (lambda r: jf.ik(r, np.eye(4), np.zeros(6)), "q_init"),
-    (lambda r: jf.ik(r, np.eye(4), np.zeros(7), q_posture=np.zeros(6)), "q_posture"),
-])
+@pytest.mark.parametrize(
+    "call, name",
+    [
+        (lambda r: jf.fk(r, np.zeros(6)), "q"),
+        (lambda r: jf.jacobian(r, np.zeros(8)), "q"),
+        (lambda r: jf.ik(r, np.eye(4), np.zeros(6)), "q_init"),
+        (lambda r: jf.ik(r, np.eye(4), np.zeros(7), q_posture=np.zeros(6)), "q_posture"),
+    ],
+)
 def test_shapes_are_checked_against_the_number_of_joints(call, name):
     with pytest.raises(ValueError, match=name):
         call(jf.panda())
 
 
 def _dh_args(robot):
-    return dict(a=robot.a, d=robot.d, alpha=robot.alpha, mass=robot.mass, com=robot.com, inertia=robot.inertia)
+    return dict(
+        a=robot.a, d=robot.d, alpha=robot.alpha, mass=robot.mass, com=robot.com, inertia=robot.inertia
+    )
 
 
 def test_from_dh_rebuilds_the_presets():
     for make in ROBOTS.values():
         robot = make()
-        rebuilt = jf.from_dh(**_dh_args(robot), convention=robot.convention, offset=robot.offset,
-                             base=robot.base, tool=robot.tool, qlim=robot.qlim, armature=robot.armature,
-                             viscous=robot.viscous, coulomb=robot.coulomb, q_nominal=robot.q_nominal,
-                             gravity=robot.gravity, name=robot.name)
+        rebuilt = jf.from_dh(
+            **_dh_args(robot),
+            convention=robot.convention,
+            offset=robot.offset,
+            base=robot.base,
+            tool=robot.tool,
+            qlim=robot.qlim,
+            armature=robot.armature,
+            viscous=robot.viscous,
+            coulomb=robot.coulomb,
+            q_nominal=robot.q_nominal,
+            gravity=robot.gravity,
+            name=robot.name,
+        )
         assert jax.tree.structure(rebuilt) == jax.tree.structure(robot)
         for x, y in zip(jax.tree.leaves(rebuilt), jax.tree.leaves(robot)):
             np.testing.assert_array_equal(x, y)
@@ -213,22 +246,25 @@ def test_from_dh_rebuilds_the_presets():
     np.testing.assert_array_equal(jf.from_dh(**{**_dh_args(panda), "inertia": I[:, :3]}).inertia[:, 3:], 0.0)
 
 
-@pytest.mark.parametrize("change, name", [
-    (dict(a=[]), "a"),
-    (dict(d=np.zeros(5)), "d"),
-    (dict(alpha=np.full(7, np.nan)), "alpha"),
-    (dict(mass=-np.ones(7)), "mass"),
-    (dict(com=np.zeros((7, 2))), "com"),
-    (dict(inertia=np.tile([1.0, 1.0, 1.0, 5.0, 0.0, 0.0], (7, 1))), "inertia"),
-    (dict(convention="distal"), "convention"),
-    (dict(base=2 * np.eye(4)), "base"),
-    (dict(tool=np.eye(3)), "tool"),
-    (dict(qlim=np.tile([1.0, -1.0], (7, 1))), "qlim"),
-    (dict(armature=-np.ones(7)), "armature"),
-    (dict(coulomb=np.tile([-1.0, 1.0], (7, 1))), "coulomb"),
-    (dict(q_nominal=np.zeros(6)), "q_nominal"),
-    (dict(gravity=[0.0, 9.81]), "gravity"),
-])
+@pytest.mark.parametrize(
+    "change, name",
+    [
+        (dict(a=[]), "a"),
+        (dict(d=np.zeros(5)), "d"),
+        (dict(alpha=np.full(7, np.nan)), "alpha"),
+        (dict(mass=-np.ones(7)), "mass"),
+        (dict(com=np.zeros((7, 2))), "com"),
+        (dict(inertia=np.tile([1.0, 1.0, 1.0, 5.0, 0.0, 0.0], (7, 1))), "inertia"),
+        (dict(convention="distal"), "convention"),
+        (dict(base=2 * np.eye(4)), "base"),
+        (dict(tool=np.eye(3)), "tool"),
+        (dict(qlim=np.tile([1.0, -1.0], (7, 1))), "qlim"),
+        (dict(armature=-np.ones(7)), "armature"),
+        (dict(coulomb=np.tile([-1.0, 1.0], (7, 1))), "coulomb"),
+        (dict(q_nominal=np.zeros(6)), "q_nominal"),
+        (dict(gravity=[0.0, 9.81]), "gravity"),
+    ],
+)
 def test_from_dh_rejects_bad_tables_naming_the_field(change, name):
     with pytest.raises(ValueError, match=name):
         jf.from_dh(**{**_dh_args(jf.panda()), **change})
@@ -252,14 +288,33 @@ class _Link(types.SimpleNamespace):
 def _fake_toolbox_robot(robot):
     """A stand-in for a toolbox DHRobot with the attributes the converter reads."""
     I = np.asarray(robot.inertia)
-    links = [_Link(a=robot.a[i], d=robot.d[i], alpha=robot.alpha[i], offset=robot.offset[i], m=robot.mass[i],
-                   r=robot.com[i], I=[[I[i, 0], I[i, 3], I[i, 5]], [I[i, 3], I[i, 1], I[i, 4]],
-                                      [I[i, 5], I[i, 4], I[i, 2]]],
-                   Jm=0.0, G=1.0, B=0.0, Tc=np.zeros(2), mdh=robot.convention == "modified", isrevolute=True)
-             for i in range(robot.n)]
-    return types.SimpleNamespace(links=links, base=types.SimpleNamespace(A=robot.base),
-                                 tool=types.SimpleNamespace(A=robot.tool), qlim=np.asarray(robot.qlim).T,
-                                 gravity=robot.gravity, name=robot.name, configs={"qr": robot.q_nominal})
+    links = [
+        _Link(
+            a=robot.a[i],
+            d=robot.d[i],
+            alpha=robot.alpha[i],
+            offset=robot.offset[i],
+            m=robot.mass[i],
+            r=robot.com[i],
+            I=[[I[i, 0], I[i, 3], I[i, 5]], [I[i, 3], I[i, 1], I[i, 4]], [I[i, 5], I[i, 4], I[i, 2]]],
+            Jm=0.0,
+            G=1.0,
+            B=0.0,
+            Tc=np.zeros(2),
+            mdh=robot.convention == "modified",
+            isrevolute=True,
+        )
+        for i in range(robot.n)
+    ]
+    return types.SimpleNamespace(
+        links=links,
+        base=types.SimpleNamespace(A=robot.base),
+        tool=types.SimpleNamespace(A=robot.tool),
+        qlim=np.asarray(robot.qlim).T,
+        gravity=robot.gravity,
+        name=robot.name,
+        configs={"qr": robot.q_nominal},
+    )
 
 
 def test_from_roboticstoolbox_converts_and_explains_a_missing_toolbox(monkeypatch):

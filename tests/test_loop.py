@@ -31,7 +31,10 @@ def _pressed(task, consts, state, depth):
 
 def test_semi_implicit_euler_and_rk4_on_a_harmonic_oscillator():
     w, dt = 3.0, 0.01
-    accel = lambda q, qd, t: (-w * w * q[0],)
+
+    def accel(q, qd, t):
+        return (-w * w * q[0],)
+
     q, qd = (1.0,), (0.0,)
     q1, qd1 = integrators.semi_implicit_euler(accel, q, qd, 0.0, dt, accel(q, qd, 0.0))
     assert qd1[0] == pytest.approx(-w * w * dt) and q1[0] == pytest.approx(1.0 - w * w * dt * dt)
@@ -43,8 +46,9 @@ def test_semi_implicit_euler_and_rk4_on_a_harmonic_oscillator():
 
 def test_sense_gives_k_env_times_depth_along_a_tilted_normal_and_delays_the_measurement(x64):
     n = np.array([np.cos(0.3), np.sin(0.3), 0.0])
-    task = jf.Task(wall_normal=tuple(n), x_wall=float(n @ np.array([0.6, -0.1501, 0.0])), k_env=800.0,
-                   sensor_delay=2)
+    task = jf.Task(
+        wall_normal=tuple(n), x_wall=float(n @ np.array([0.6, -0.1501, 0.0])), k_env=800.0, sensor_delay=2
+    )
     params, task, consts, state = _setup(task)
     pressed = _pressed(task, consts, state, 2e-3)
     frames = jf.kinematics.link_frames(task.robot, jnp.stack(pressed.q))
@@ -112,8 +116,9 @@ def test_plant_of_the_controllers_own_model_realises_the_computed_acceleration(x
     q, qd = loop.plant(task, consts, pressed, tau, jnp.asarray(0.0), frames)
     qdd = (np.stack(qd) - np.stack(pressed.qd)) / task.dt
     qdd_des = (np.stack(qd_des) - np.stack(pressed.qd_des)) / task.dt
-    qdd_ref = jf.control.joint_acceleration_ref(pressed.q, pressed.qd, q_des, qd_des, tuple(qdd_des),
-                                                 task.K1, task.K2, task.feedforward)
+    qdd_ref = jf.control.joint_acceleration_ref(
+        pressed.q, pressed.qd, q_des, qd_des, tuple(qdd_des), task.K1, task.K2, task.feedforward
+    )
     np.testing.assert_allclose(qdd, np.stack(qdd_ref), rtol=1e-9, atol=1e-9)
 
 

@@ -48,19 +48,20 @@ def small_run(key, **kwargs):
 
 
 # step() with the problem options static and the config traced: one compile per swarm shape.
-jit_step = jax.jit(pso.step, static_argnums=(1,), static_argnames=("iters", "log_space",
-                                                                    "boundary", "stall_iters"))
+jit_step = jax.jit(
+    pso.step, static_argnums=(1,), static_argnames=("iters", "log_space", "boundary", "stall_iters")
+)
 
 
 # ----------------------------------------------------------------------------- finds minima
+
 
 def test_standard_finds_shifted_sphere_minimum():
     res = pso.minimize(sphere, KEY, LO3, HI3, 20, 100, args=(CENTRE,))
     assert float(res.best_fitness) < 1e-8
     np.testing.assert_allclose(res.best_position, CENTRE, atol=1e-3)
     # best_fitness is the fitness of best_position (not a stale number).
-    np.testing.assert_allclose(sphere(res.best_position[None], CENTRE)[0], res.best_fitness,
-                               atol=1e-7)
+    np.testing.assert_allclose(sphere(res.best_position[None], CENTRE)[0], res.best_fitness, atol=1e-7)
     # last_improved is the last iteration at which the gbest history went down.
     h = np.asarray(res.history_gbest)
     assert int(res.last_improved) == int(np.flatnonzero(np.diff(h) < 0)[-1] + 1)
@@ -85,7 +86,7 @@ def test_log_space_finds_minimum_of_positive_domain_function():
     assert float(res.best_fitness) < 1e-6
     np.testing.assert_allclose(res.best_position, centre, rtol=5e-3)
     # The state is in log10 space, the result in parameter space.
-    np.testing.assert_allclose(10.0 ** res.state.gbest, res.best_position, rtol=1e-5)
+    np.testing.assert_allclose(10.0**res.state.gbest, res.best_position, rtol=1e-5)
 
 
 def test_init_is_uniform_in_the_search_space():
@@ -104,35 +105,44 @@ def test_init_is_uniform_in_the_search_space():
 
 # ----------------------------------------------------------------------------- eq. 20-22
 
+
 def _state_for_one_move(n, d, velocity, gbest, iteration):
     """A hand-made evaluated swarm: pbest = position, given velocity and gbest."""
     position = jax.random.uniform(jax.random.key(1), (n, d), minval=-1.0, maxval=1.0)
     ones = jnp.ones(n)
-    return pso.SwarmState(position=position, velocity=velocity, fitness=ones, pbest=position,
-                          pbest_fitness=ones, gbest=gbest, gbest_fitness=jnp.asarray(0.5),
-                          iteration=jnp.asarray(iteration, jnp.int32),
-                          last_improved=jnp.asarray(0, jnp.int32),
-                          improved_fitness=jnp.asarray(0.5), key=jax.random.key(2))
+    return pso.SwarmState(
+        position=position,
+        velocity=velocity,
+        fitness=ones,
+        pbest=position,
+        pbest_fitness=ones,
+        gbest=gbest,
+        gbest_fitness=jnp.asarray(0.5),
+        iteration=jnp.asarray(iteration, jnp.int32),
+        last_improved=jnp.asarray(0, jnp.int32),
+        improved_fitness=jnp.asarray(0.5),
+        key=jax.random.key(2),
+    )
 
 
-@pytest.mark.parametrize("config, it, w_expected", [
-    (pso.paper_config(), 1, 2.4 / 15),  # eq. 22: w = iter (3 - 0.6) / 15
-    (pso.paper_config(), 15, 2.4),  # ... grows to 2.4 > 1
-    (pso.standard_config(), 1, 0.9 - 0.5 / 15),  # 0.9 - 0.5 iter / iter_max
-    (pso.standard_config(), 15, 0.4),
-])
+@pytest.mark.parametrize(
+    "config, it, w_expected",
+    [
+        (pso.paper_config(), 1, 2.4 / 15),  # eq. 22: w = iter (3 - 0.6) / 15
+        (pso.paper_config(), 15, 2.4),  # ... grows to 2.4 > 1
+        (pso.standard_config(), 1, 0.9 - 0.5 / 15),  # 0.9 - 0.5 iter / iter_max
+        (pso.standard_config(), 15, 0.4),
+    ],
+)
 def test_inertia_follows_eq_22_and_the_standard_schedule(config, it, w_expected):
     n, d = 4, 3
     v0 = jnp.full((n, d), 0.01)
     # gbest at pbest = position would cancel attraction for one particle only; put the swarm's
     # gbest where it has zero weight by giving it infinite fitness (the social term is dropped).
-    state = _state_for_one_move(n, d, v0, jnp.zeros(d), it - 1)._replace(
-        gbest_fitness=jnp.asarray(jnp.inf))
-    new = jit_step(state, constant, (), config, lower=-10 * jnp.ones(d), upper=10 * jnp.ones(d),
-                   iters=15)
+    state = _state_for_one_move(n, d, v0, jnp.zeros(d), it - 1)._replace(gbest_fitness=jnp.asarray(jnp.inf))
+    new = jit_step(state, constant, (), config, lower=-10 * jnp.ones(d), upper=10 * jnp.ones(d), iters=15)
     np.testing.assert_allclose(new.velocity, w_expected * v0, rtol=1e-5)
-    np.testing.assert_allclose(new.position, state.position + w_expected * v0, rtol=1e-5,
-                               atol=1e-6)
+    np.testing.assert_allclose(new.position, state.position + w_expected * v0, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("config, r_max", [(pso.paper_config(), 0.5), (pso.standard_config(), 1.0)])
@@ -141,8 +151,7 @@ def test_random_factor_follows_eq_21(config, r_max):
     n, d = 300, 3
     gbest = jnp.full(d, 2.0)  # |gbest - x| <= 3 < clamp 0.2 * 40 = 8 of the standard variant
     state = _state_for_one_move(n, d, jnp.zeros((n, d)), gbest, 0)
-    new = jit_step(state, constant, (), config, lower=-20 * jnp.ones(d), upper=20 * jnp.ones(d),
-                   iters=15)
+    new = jit_step(state, constant, (), config, lower=-20 * jnp.ones(d), upper=20 * jnp.ones(d), iters=15)
     r2 = np.asarray(new.velocity / (config.c2 * (gbest - state.position)))
     assert r2.min() >= 0.0 and r2.max() <= r_max + 1e-6
     assert r2.max() > 0.97 * r_max and r2.min() < 0.03 * r_max
@@ -152,8 +161,9 @@ def test_random_factor_follows_eq_21(config, r_max):
 
 def test_paper_variant_runs_with_monotone_gbest_history():
     lower, upper = jnp.full(3, 0.1), jnp.full(3, 1000.0)
-    res = pso.minimize(sphere, KEY, lower, upper, 10, 15, args=(jnp.array([1.0, 50.0, 300.0]),),
-                       variant="paper")
+    res = pso.minimize(
+        sphere, KEY, lower, upper, 10, 15, args=(jnp.array([1.0, 50.0, 300.0]),), variant="paper"
+    )
     chex.assert_shape(res.history_gbest, (16,))
     chex.assert_shape(res.history_mean, (16,))
     chex.assert_shape(res.history_positions, (16, 10, 3))
@@ -161,13 +171,15 @@ def test_paper_variant_runs_with_monotone_gbest_history():
     assert np.all(np.isfinite(h)) and np.all(np.diff(h) <= 0.0)
     assert h[-1] == float(res.best_fitness) and h[-1] < h[0]
     # Each history entry is the best of all evaluated positions so far.
-    f_all = np.asarray(jax.vmap(sphere, in_axes=(0, None))(res.history_positions,
-                                                           jnp.array([1.0, 50.0, 300.0])))
+    f_all = np.asarray(
+        jax.vmap(sphere, in_axes=(0, None))(res.history_positions, jnp.array([1.0, 50.0, 300.0]))
+    )
     np.testing.assert_allclose(h, np.minimum.accumulate(f_all.min(axis=1)), rtol=1e-5)
     np.testing.assert_allclose(res.history_mean, f_all.mean(axis=1), rtol=1e-5)
 
 
 # ----------------------------------------------------------------------------- the contract
+
 
 def test_fitness_is_traced_once_on_the_whole_swarm():
     shapes = []
@@ -228,10 +240,10 @@ def test_vmap_over_keys_matches_unbatched_calls():
     chex.assert_shape(batched.best_position, (4, 3))
     for i in range(4):
         single = small_run(keys[i])
-        np.testing.assert_allclose(batched.best_fitness[i], single.best_fitness, rtol=1e-5,
-                                   atol=1e-8)
-        np.testing.assert_allclose(batched.history_positions[i], single.history_positions,
-                                   rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(batched.best_fitness[i], single.best_fitness, rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(
+            batched.history_positions[i], single.history_positions, rtol=1e-5, atol=1e-6
+        )
 
 
 def test_vmap_over_args_and_outer_jit_match_unbatched_calls():
@@ -245,19 +257,29 @@ def test_vmap_over_args_and_outer_jit_match_unbatched_calls():
     for i in range(3):
         single = pso.minimize(sphere, KEY, LO3, HI3, 16, 40, args=(centres[i],), stall_iters=20)
         np.testing.assert_allclose(batched.best_position[i], single.best_position, atol=1e-5)
-        np.testing.assert_allclose(batched.history_gbest[i], single.history_gbest, rtol=1e-5,
-                                   atol=1e-8)
+        np.testing.assert_allclose(batched.history_gbest[i], single.history_gbest, rtol=1e-5, atol=1e-8)
         np.testing.assert_allclose(batched.best_position[i], centres[i], atol=0.05)
 
 
-@pytest.mark.parametrize("boundary, log_space", [
-    ("clip", False), ("clip", True), ("reflect", True), ("reinit", False)])
+@pytest.mark.parametrize(
+    "boundary, log_space", [("clip", False), ("clip", True), ("reflect", True), ("reinit", False)]
+)
 def test_boundary_modes_keep_positions_inside_bounds(boundary, log_space):
     # The paper variant's inertia grows to 2.4 with no clamp, so particles fly off constantly;
     # the minimum lies outside the box, at the corner (upper[0], lower[1]).
     lower, upper = jnp.array([0.1, 0.1]), jnp.array([10.0, 1000.0])
-    res = pso.minimize(sphere, KEY, lower, upper, 10, 15, args=(jnp.array([50.0, -5.0]),),
-                       variant="paper", log_space=log_space, boundary=boundary)
+    res = pso.minimize(
+        sphere,
+        KEY,
+        lower,
+        upper,
+        10,
+        15,
+        args=(jnp.array([50.0, -5.0]),),
+        variant="paper",
+        log_space=log_space,
+        boundary=boundary,
+    )
     x = np.asarray(res.history_positions)
     assert np.all(x >= np.asarray(lower)) and np.all(x <= np.asarray(upper))
     lo_s = np.asarray(pso.to_search_space(lower, log_space))
@@ -315,18 +337,21 @@ def test_callback_reports_every_iteration():
     np.testing.assert_allclose([s[2] for s in seen], res.history_mean, rtol=1e-6)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(variant="turbo"), "variant"),
-    (dict(boundary="wrap"), "boundary"),
-    (dict(n_particles=0), "n_particles"),
-    (dict(iters=0), "iters"),
-    (dict(stall_iters=0), "stall_iters"),
-    (dict(ftol=-1.0), "ftol"),
-    (dict(lower=jnp.array([0.0, 1.0]), upper=jnp.array([1.0, 1.0])), "lower must be < upper"),
-    (dict(lower=jnp.array([0.0, -jnp.inf])), "finite"),
-    (dict(lower=jnp.array([0.0, 0.1]), log_space=True), "log_space"),
-    (dict(lower=jnp.zeros(3)), "same length"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(variant="turbo"), "variant"),
+        (dict(boundary="wrap"), "boundary"),
+        (dict(n_particles=0), "n_particles"),
+        (dict(iters=0), "iters"),
+        (dict(stall_iters=0), "stall_iters"),
+        (dict(ftol=-1.0), "ftol"),
+        (dict(lower=jnp.array([0.0, 1.0]), upper=jnp.array([1.0, 1.0])), "lower must be < upper"),
+        (dict(lower=jnp.array([0.0, -jnp.inf])), "finite"),
+        (dict(lower=jnp.array([0.0, 0.1]), log_space=True), "log_space"),
+        (dict(lower=jnp.zeros(3)), "same length"),
+    ],
+)
 def test_invalid_arguments_raise_value_error(kwargs, field):
     call = dict(lower=jnp.array([0.1, 0.1]), upper=jnp.array([1.0, 2.0]), n_particles=4, iters=3)
     call.update(kwargs)
@@ -354,15 +379,20 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent("""
 
 
 def test_two_host_devices_shard_the_swarm_and_match_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run([sys.executable, "-c", _TWO_DEVICE_SCRIPT], env=env, cwd=repo,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICE_SCRIPT],
+        env=env,
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")][-1]
-    out = json.loads(line[len("RESULT"):])
+    out = json.loads(line[len("RESULT") :])
     assert out["devices"] == 2
     assert out["sharded_over"] == 2
 

@@ -24,8 +24,9 @@ def test_single_environment_robust_tune_equals_plain_tune(objective):
 
 
 def test_worst_is_at_least_cvar_is_at_least_mean_for_the_same_params():
-    envs = robust.environments(TASK, [250.0, 1000.0, 4000.0], x_wall_offsets=[0.0, 0.005, -0.005],
-                               b_env_samples=[0.0, 5.0, 0.0])
+    envs = robust.environments(
+        TASK, [250.0, 1000.0, 4000.0], x_wall_offsets=[0.0, 0.005, -0.005], b_env_samples=[0.0, 5.0, 0.0]
+    )
     positions = jnp.array([[0.1, 13.0, 0.8], [1.0, 30.0, 5.0]])
     per_env = np.asarray(jax.jit(robust.swarm_env_ise)(positions, TASK, envs))
     assert per_env.shape == (2, 3) and np.all(np.isfinite(per_env))

@@ -59,7 +59,7 @@ def test_orientation_is_held_with_full_feedforward_and_swings_with_the_paper_wri
 
 def test_steady_state_force_and_position_are_analytic(paper_run):
     t, k, k_env, f_d = paper_run, 50.0, 500.0, 30.0
-    f_ss = k_env * f_d / (k_env + k)  # DESIGN.md §2 with x_goal = x_wall
+    f_ss = k_env * f_d / (k_env + k)  # impedance and wall springs in series, x_goal = x_wall (docs/model.md)
     np.testing.assert_allclose(t.f[-1], f_ss, rtol=2e-3)
     np.testing.assert_allclose(t.tool[-1, 0], 0.6 + t.f[-1] / k_env, atol=1e-6)
 
@@ -76,7 +76,9 @@ def test_stiff_inner_loop_matches_the_closed_form_second_order_response(x64):
     aug[:3, :3], aug[:3, 3] = A, B
     ts = np.asarray(traj.t)
     after = ts >= t0 + 0.02
-    ideal = np.array([k_env * np.asarray(jax.scipy.linalg.expm(jnp.asarray(aug * (tt - t0))))[0, 3] for tt in ts[after]])
+    ideal = np.array(
+        [k_env * np.asarray(jax.scipy.linalg.expm(jnp.asarray(aug * (tt - t0))))[0, 3] for tt in ts[after]]
+    )
     assert np.max(np.abs(np.asarray(traj.f)[after] - ideal)) < 0.02 * f_d
 
 
@@ -122,8 +124,11 @@ def test_nan_producing_params_give_inf_not_nan():
 def test_numeric_task_changes_do_not_recompile():
     jf.ise(GOOD, SHORT)
     size = _ise._cache_size()
-    for task in (SHORT.replace(k_env=1234.0), SHORT.replace(x_wall=0.61, f_desired=20.0),
-                 SHORT.replace(K1=(900.0, 100, 100, 10, 10, 10))):
+    for task in (
+        SHORT.replace(k_env=1234.0),
+        SHORT.replace(x_wall=0.61, f_desired=20.0),
+        SHORT.replace(K1=(900.0, 100, 100, 10, 10, 10)),
+    ):
         jf.ise(GOOD, task)
     assert _ise._cache_size() == size
     jf.ise(GOOD, SHORT.replace(duration=0.3))
@@ -136,10 +141,24 @@ def test_metrics_of_a_hand_made_trajectory():
     f_ref = np.where(t >= 0.1, 30.0, 0.0)
     f = np.where(t >= 0.2, 30.0, 0.0)
     f[300] = 36.0  # one 20 % spike, after which it stays put
-    traj = jf.Trajectory(t=jnp.asarray(t), q=None, qd=None, tool=jnp.zeros((n, 3)) + 0.61, x=jnp.zeros(n) + 0.61,
-                         x_ref=None, x_cmd=None, f=jnp.asarray(f), f_ref=jnp.asarray(f_ref), tau=None, f_measured=None,
-                         k_hat=None, f_desired=jnp.asarray(30.0), x_wall=jnp.asarray(0.6),
-                         wall_normal=jnp.array([1.0, 0.0, 0.0]), failed=jnp.asarray(False))
+    traj = jf.Trajectory(
+        t=jnp.asarray(t),
+        q=None,
+        qd=None,
+        tool=jnp.zeros((n, 3)) + 0.61,
+        x=jnp.zeros(n) + 0.61,
+        x_ref=None,
+        x_cmd=None,
+        f=jnp.asarray(f),
+        f_ref=jnp.asarray(f_ref),
+        tau=None,
+        f_measured=None,
+        k_hat=None,
+        f_desired=jnp.asarray(30.0),
+        x_wall=jnp.asarray(0.6),
+        wall_normal=jnp.array([1.0, 0.0, 0.0]),
+        failed=jnp.asarray(False),
+    )
     m = jf.metrics(traj)
     np.testing.assert_allclose(float(m["ise"]), 900.0 * 0.1 + 36.0 * dt, rtol=1e-5)
     np.testing.assert_allclose(float(m["overshoot_pct"]), 20.0, rtol=1e-5)

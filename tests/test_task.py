@@ -7,15 +7,35 @@ import pytest
 import jaxforce as jf
 
 BAD = [
-    ("dt", 0.0), ("dt", -1e-3), ("dt", float("nan")), ("duration", 0.0), ("duration", float("inf")),
+    ("dt", 0.0),
+    ("dt", -1e-3),
+    ("dt", float("nan")),
+    ("duration", 0.0),
+    ("duration", float("inf")),
     ("duration", 1e-5),
-    ("k_env", -1.0), ("k_env", float("nan")), ("b_env", -0.5), ("x_wall", float("inf")),
-    ("start", (0.5, 0.0)), ("start", (5.0, 0.0, 0.0)), ("start", (0.0, 0.0, 0.0)),
-    ("ramp_slope", 0.0), ("x_goal", 0.3), ("x_goal", float("nan")), ("f_desired", -1.0),
-    ("ref_time_constant", 0.0), ("K1", (1.0,) * 5), ("K1", (1.0, 1, 1, 1, 1, -1)),
-    ("K2", (1.0, 1, 1, 1, 1, float("nan"))), ("feedforward", "acceleration"), ("ik_iters", 0),
-    ("ik_iters", 1.5), ("ik_damping", -1.0), ("ik_gain", 0.0), ("integrator", "rk45"),
-    ("robot", "puma"), ("plant", 3),
+    ("k_env", -1.0),
+    ("k_env", float("nan")),
+    ("b_env", -0.5),
+    ("x_wall", float("inf")),
+    ("start", (0.5, 0.0)),
+    ("start", (5.0, 0.0, 0.0)),
+    ("start", (0.0, 0.0, 0.0)),
+    ("ramp_slope", 0.0),
+    ("x_goal", 0.3),
+    ("x_goal", float("nan")),
+    ("f_desired", -1.0),
+    ("ref_time_constant", 0.0),
+    ("K1", (1.0,) * 5),
+    ("K1", (1.0, 1, 1, 1, 1, -1)),
+    ("K2", (1.0, 1, 1, 1, 1, float("nan"))),
+    ("feedforward", "acceleration"),
+    ("ik_iters", 0),
+    ("ik_iters", 1.5),
+    ("ik_damping", -1.0),
+    ("ik_gain", 0.0),
+    ("integrator", "rk45"),
+    ("robot", "puma"),
+    ("plant", 3),
 ]
 
 
@@ -45,8 +65,15 @@ def test_task_is_a_pytree_with_static_structure():
 
 def test_flat_names_build_and_read_the_sub_configs():
     key = jax.random.key(0)
-    t = jf.Task(k_env=1000.0, x_wall=0.61, switch_time=1.0, k_env_after=2000.0, sensor_delay=2,
-                force_noise_std=0.5, noise_key=key)
+    t = jf.Task(
+        k_env=1000.0,
+        x_wall=0.61,
+        switch_time=1.0,
+        k_env_after=2000.0,
+        sensor_delay=2,
+        force_noise_std=0.5,
+        noise_key=key,
+    )
     assert isinstance(t.wall, jf.task.Wall) and (t.k_env, t.x_wall) == (1000.0, 0.61)
     assert (t.switch.time, t.switch.k_env_after, t.switch_time) == (1.0, 2000.0, 1.0)
     assert (t.sensor.delay, t.sensor_delay, t.force_noise_std) == (2, 2, 0.5)
@@ -61,6 +88,7 @@ def test_flat_names_build_and_read_the_sub_configs():
 
 def test_static_fields_are_marked_on_the_fields_and_each_sub_config_validates_itself():
     import dataclasses
+
     static = {f.name for f in dataclasses.fields(jf.Task) if f.metadata.get("static")}
     assert static == {"dt", "duration", "feedforward", "ik_iters", "integrator", "robot"}
     assert [f.name for f in dataclasses.fields(jf.task.Sensor) if f.metadata.get("static")] == ["delay"]

@@ -53,7 +53,7 @@ def _finish(ax: Axes, title: str = "", loc: str = "best") -> None:
     if title:
         ax.set_title(title, fontsize=TITLE_SIZE)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=LEGEND_SIZE, loc=loc)
+    ax.legend(fontsize=LEGEND_SIZE, loc=loc)  # type: ignore[call-overload]
 
 
 def params_label(p: Sequence[float]) -> str:

@@ -19,8 +19,9 @@ PARAMS = [[1.0, 60.0, 10.0], [0.1, 13.0, 0.8], [0.5, 30.0, 50.0]]
 
 def variants():
     short = dict(duration=0.5)
-    sched = GainSchedule(jnp.array([250.0, 500.0, 2000.0]),
-                         jnp.array([[0.1, 7.0, 0.2], [0.1, 13.0, 0.8], [0.1, 37.0, 30.0]]))
+    sched = GainSchedule(
+        jnp.array([250.0, 500.0, 2000.0]), jnp.array([[0.1, 7.0, 0.2], [0.1, 13.0, 0.8], [0.1, 37.0, 30.0]])
+    )
     return {
         "paper": {},
         "rk4": dict(short, integrator="rk4"),
@@ -37,19 +38,20 @@ def variants():
 
 def main() -> None:
     import sys
+
     path = Path(__file__).with_name("loop_regression.json")
     if "--check" in sys.argv:  # compare the current loop with the pinned values
         pinned = json.loads(path.read_text())["ise"]
         for name, options in variants().items():
             task = jf.Task(**options)
-            ise = jax.vmap(lambda p: jf.ise(p, task))(jnp.array(PARAMS))
+            ise = jax.vmap(jf.ise, (0, None))(jnp.array(PARAMS), task)
             rel = max(abs(a - b) / abs(b) for a, b in zip(map(float, ise), pinned[name]))
             print(f"{name}: max relative difference {rel:.2e}", flush=True)
         return
     out = {}
     for name, options in variants().items():
         task = jf.Task(**options)
-        ise = jax.vmap(lambda p: jf.ise(p, task))(jnp.array(PARAMS))
+        ise = jax.vmap(jf.ise, (0, None))(jnp.array(PARAMS), task)
         out[name] = [float(v) for v in ise]
         print(name, out[name])
     path.write_text(json.dumps({"params": PARAMS, "ise": out}, indent=1) + "\n")

@@ -38,11 +38,22 @@ MODEL = dict(
     alpha=[pi / 2, 0, -pi / 2, pi / 2, -pi / 2, 0],
     offset=[0, 0, 0, 0, 0, 0],
     m=[0, 17.4, 4.8, 0.82, 0.34, 0.09],
-    r=[[0, 0, 0], [-0.3638, 0.006, 0.2275], [-0.0203, -0.0141, 0.070],
-       [0, 0.019, 0], [0, 0, 0], [0, 0, 0.032]],
-    I=[[0, 0.35, 0], [0.13, 0.524, 0.539], [0.066, 0.086, 0.0125],
-       [1.8e-3, 1.3e-3, 1.8e-3], [0.3e-3, 0.4e-3, 0.3e-3],
-       [0.15e-3, 0.15e-3, 0.04e-3]],
+    r=[
+        [0, 0, 0],
+        [-0.3638, 0.006, 0.2275],
+        [-0.0203, -0.0141, 0.070],
+        [0, 0.019, 0],
+        [0, 0, 0],
+        [0, 0, 0.032],
+    ],
+    I=[
+        [0, 0.35, 0],
+        [0.13, 0.524, 0.539],
+        [0.066, 0.086, 0.0125],
+        [1.8e-3, 1.3e-3, 1.8e-3],
+        [0.3e-3, 0.4e-3, 0.3e-3],
+        [0.15e-3, 0.15e-3, 0.04e-3],
+    ],
     Jm=[200e-6, 200e-6, 200e-6, 33e-6, 33e-6, 33e-6],
     G=[-62.6111, 107.815, -53.7063, 76.0364, 71.923, 76.686],
     gravity=[0, 0, -9.81],
@@ -104,10 +115,9 @@ def compare_params(robot):
 # Independent numpy implementation (docs/model.md parameters), for cross-checks.
 def dh(theta, d, a, alpha):
     ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-    return np.array([[ct, -st * ca, st * sa, a * ct],
-                     [st, ct * ca, -ct * sa, a * st],
-                     [0, sa, ca, d],
-                     [0, 0, 0, 1.0]])
+    return np.array(
+        [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1.0]]
+    )
 
 
 def frames(q):
@@ -208,11 +218,13 @@ def main():
 
         # --- RTB self-consistency and C vs pure-Python rne
         track("rne C vs rne_python", tau, robot.rne_python(q, qd, qdd))
-        track("rne_wrench C vs rne_python",
-              tau_w, robot.rne_python(q, qd, qdd, fext=w))
+        track("rne_wrench C vs rne_python", tau_w, robot.rne_python(q, qd, qdd, fext=w))
         track("rne vs M qdd + C qd + g", tau, M @ qdd + cqd + g)
-        track("rne_noarm vs rne - JmG^2 qdd", tau0,
-              tau - np.asarray(MODEL["Jm"]) * np.asarray(MODEL["G"]) ** 2 * qdd)
+        track(
+            "rne_noarm vs rne - JmG^2 qdd",
+            tau0,
+            tau - np.asarray(MODEL["Jm"]) * np.asarray(MODEL["G"]) ** 2 * qdd,
+        )
         # --- fext convention
         track("rne_wrench - rne vs jacobe.T @ w", tau_w - tau, Je.T @ w)
         track("rne_wrench - rne vs jacob0.T @ w_base", tau_w - tau, J0.T @ w_base)
@@ -225,17 +237,27 @@ def main():
         track("gravload vs dV/dq (num)", g, num_grad(my_potential, q))
         track("coriolis_qd vs Christoffel(num dM)", cqd, my_coriolis_qd(q, qd))
 
-        states.append(dict(
-            q=q.tolist(), qd=qd.tolist(), qdd=qdd.tolist(), w=w.tolist(),
-            w_base=w_base.tolist(),
-            fk=fk.tolist(), jacob0=J0.tolist(), jacobe=Je.tolist(),
-            inertia=M.tolist(), rne=tau.tolist(), gravload=g.tolist(),
-            coriolis_qd=cqd.tolist(), rne_wrench=tau_w.tolist(),
-            inertia_noarm=M0.tolist(), rne_noarm=tau0.tolist(),
-        ))
+        states.append(
+            dict(
+                q=q.tolist(),
+                qd=qd.tolist(),
+                qdd=qdd.tolist(),
+                w=w.tolist(),
+                w_base=w_base.tolist(),
+                fk=fk.tolist(),
+                jacob0=J0.tolist(),
+                jacobe=Je.tolist(),
+                inertia=M.tolist(),
+                rne=tau.tolist(),
+                gravload=g.tolist(),
+                coriolis_qd=cqd.tolist(),
+                rne_wrench=tau_w.tolist(),
+                inertia_noarm=M0.tolist(),
+                rne_noarm=tau0.tolist(),
+            )
+        )
 
-    tol = {"gravload vs dV/dq (num)": 1e-7,
-           "coriolis_qd vs Christoffel(num dM)": 1e-5}
+    tol = {"gravload vs dV/dq (num)": 1e-7, "coriolis_qd vs Christoffel(num dM)": 1e-5}
     for k, e in maxerr.items():
         print(f"{k:45s} max abs err {e:.3e}")
         assert e < tol.get(k, 1e-10), (k, e)
@@ -250,38 +272,36 @@ def main():
 
     notes = {
         "frames": "All quantities in the base frame = shoulder frame (RTB Puma560 with "
-                  "links[0].d set from %.5f to 0). Standard DH, tool = base = identity; "
-                  "fk is the pose of frame 6 (wrist centre, no tool offset)." % stock_d1,
-        "jacob0": "Geometric Jacobian in the base frame, rows [v; omega], v of the "
-                  "frame-6 origin.",
+        f"links[0].d set from {stock_d1:.5f} to 0). Standard DH, tool = base = identity; "
+        "fk is the pose of frame 6 (wrist centre, no tool offset).",
+        "jacob0": "Geometric Jacobian in the base frame, rows [v; omega], v of the frame-6 origin.",
         "jacobe": "Geometric Jacobian in the end-effector (frame 6) frame, rows [v; omega]: "
-                  "jacobe = blkdiag(R^T, R^T) @ jacob0 with R = fk[:3,:3].",
+        "jacobe = blkdiag(R^T, R^T) @ jacob0 with R = fk[:3,:3].",
         "gravity": "robot.gravity = [0, 0, -9.81] (acceleration of gravity, base frame, z up). "
-                   "rne/gravload return the joint torques the ACTUATORS must supply, i.e. "
-                   "tau = M qdd + C qd + g(q) with g(q) = dV/dq, V = -sum m_i gravity.p_ci. "
-                   "gravload(qz) = %s (joint 2 positive: it holds the horizontal upper arm up)."
-                   % np.round(g_qz, 6).tolist(),
+        "rne/gravload return the joint torques the ACTUATORS must supply, i.e. "
+        "tau = M qdd + C qd + g(q) with g(q) = dV/dq, V = -sum m_i gravity.p_ci. "
+        f"gravload(qz) = {np.round(g_qz, 6).tolist()} (joint 2 > 0: it holds the upper arm up).",
         "armature": "inertia and rne include Jm*G^2 on the diagonal / Jm*G^2*qdd "
-                    "(rne_python adds link.G**2 * link.Jm * qdd). The *_noarm fields use a copy "
-                    "with every link's Jm = 0.",
+        "(rne_python adds link.G**2 * link.Jm * qdd). The *_noarm fields use a copy "
+        "with every link's Jm = 0.",
         "friction": "Removed: nofriction(coulomb=True, viscous=True); B = Tc = 0 on every link "
-                    "(checked). coriolis() strips friction itself as well.",
+        "(checked). coriolis() strips friction itself as well.",
         "coriolis_qd": "robot.coriolis(q, qd) @ qd, equal to rne(q, qd, 0) with gravity 0.",
         "fext": "rne(q, qd, qdd, fext=w): w = [f; n] is expressed in the END-EFFECTOR frame "
-                "(frame 6, moment about the frame-6 origin) and is the wrench the robot EXERTS "
-                "ON the environment (it seeds the backward recursion as f_{n+1}, n_{n+1}, the "
-                "force of link n on the 'next link'). Hence rne_wrench = rne + jacobe(q).T @ w "
-                "= rne + jacob0(q).T @ w_base with w_base = [R f; R n], R = fk[:3,:3] "
-                "(verified numerically to ~1e-14). Sign: a positive w raises the actuator torque "
-                "by J^T w, i.e. the torque needed to push on the environment with w. If the "
-                "environment exerts F_env (base frame) ON the tool, then w_base = -F_env and "
-                "tau = rne - J0^T F_env; jaxforce's 'tau = RNEA + J^T F_ext' therefore matches "
-                "RTB's fext when F_ext is the wrench the robot applies to the wall (= -F_env). "
-                "The same convention holds in RTB's C frne and in rne_python (checked).",
+        "(frame 6, moment about the frame-6 origin) and is the wrench the robot EXERTS "
+        "ON the environment (it seeds the backward recursion as f_{n+1}, n_{n+1}, the "
+        "force of link n on the 'next link'). Hence rne_wrench = rne + jacobe(q).T @ w "
+        "= rne + jacob0(q).T @ w_base with w_base = [R f; R n], R = fk[:3,:3] "
+        "(verified numerically to ~1e-14). Sign: a positive w raises the actuator torque "
+        "by J^T w, i.e. the torque needed to push on the environment with w. If the "
+        "environment exerts F_env (base frame) ON the tool, then w_base = -F_env and "
+        "tau = rne - J0^T F_env; jaxforce's 'tau = RNEA + J^T F_ext' therefore matches "
+        "RTB's fext when F_ext is the wrench the robot applies to the wall (= -F_env). "
+        "The same convention holds in RTB's C frne and in rne_python (checked).",
         "qn": "RTB 1.5.0 defines qn = [0, pi/4, -pi, 0, pi/4, 0] (q3 = -pi, docs/model.md writes "
-              "+pi); identical pose since joints are revolute. fk_qn below uses RTB's qn.",
+        "+pi); identical pose since joints are revolute. fk_qn below uses RTB's qn.",
         "random_states": "numpy.random.default_rng(0); per state, in this order: "
-                         "q = U(-pi,pi,6), qd = U(-2,2,6), qdd = U(-2,2,6), w = U(-20,20,6).",
+        "q = U(-pi,pi,6), qd = U(-2,2,6), qdd = U(-2,2,6), w = U(-20,20,6).",
         "cross_checks_max_abs_err": maxerr,
         "param_differences_vs_design": diffs or ["none (besides qn's q3 sign noted above)"],
     }
@@ -291,9 +311,9 @@ def main():
             package="roboticstoolbox-python",
             version=rtb.__version__,
             numpy=np.__version__,
-            model="rtb.models.DH.Puma560(); links[0].d = 0 (stock %.5f); "
-                  "robot = robot.nofriction(coulomb=True, viscous=True); "
-                  "noarm = copy with all links Jm = 0" % stock_d1,
+            model=f"rtb.models.DH.Puma560(); links[0].d = 0 (stock {stock_d1:.5f}); "
+            "robot = robot.nofriction(coulomb=True, viscous=True); "
+            "noarm = copy with all links Jm = 0",
             generator="tests/data/make_rtb_reference.py",
         ),
         notes=notes,

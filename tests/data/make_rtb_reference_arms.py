@@ -20,7 +20,6 @@ establishes the frame of ``fext`` (see the notes written into the file).
 
 import json
 import os
-from math import pi
 
 import numpy as np
 import roboticstoolbox as rtb
@@ -42,14 +41,22 @@ def check_model(robot):
 def link_transform(L, theta):
     ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(L.alpha), np.sin(L.alpha)
     if L.mdh:  # Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i) Tz(d_i)
-        return np.array([[ct, -st, 0, L.a],
-                         [ca * st, ca * ct, -sa, -sa * L.d],
-                         [sa * st, sa * ct, ca, ca * L.d],
-                         [0, 0, 0, 1.0]])
-    return np.array([[ct, -st * ca, st * sa, L.a * ct],
-                     [st, ct * ca, -ct * sa, L.a * st],
-                     [0, sa, ca, L.d],
-                     [0, 0, 0, 1.0]])
+        return np.array(
+            [
+                [ct, -st, 0, L.a],
+                [ca * st, ca * ct, -sa, -sa * L.d],
+                [sa * st, sa * ct, ca, ca * L.d],
+                [0, 0, 0, 1.0],
+            ]
+        )
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, L.a * ct],
+            [st, ct * ca, -ct * sa, L.a * st],
+            [0, sa, ca, L.d],
+            [0, 0, 0, 1.0],
+        ]
+    )
 
 
 def frames(robot, q):
@@ -94,8 +101,10 @@ def my_inertia(robot, q):
 def my_potential(robot, q):
     T = frames(robot, q)
     g = np.asarray(robot.gravity, float)
-    return -sum(L.m * g @ (T[i + 1][:3, 3] + T[i + 1][:3, :3] @ np.asarray(L.r, float))
-                for i, L in enumerate(robot.links))
+    return -sum(
+        L.m * g @ (T[i + 1][:3, 3] + T[i + 1][:3, :3] @ np.asarray(L.r, float))
+        for i, L in enumerate(robot.links)
+    )
 
 
 def num_grad(f, q, h=1e-6):
@@ -143,28 +152,52 @@ def make(robot, rng, maxerr):
         track("rne C vs rne_python", tau, robot.rne_python(q, qd, qdd))
         track("rne_wrench C vs rne_python", tau_w, robot.rne_python(q, qd, qdd, fext=w))
         track("rne vs M qdd + C qd + g", tau, M @ qdd + cqd + g)
-        track("rne_wrench - rne vs J0(frame n origin).T @ [Rn f; Rn m]", tau_w - tau,
-              my_jacobian(robot, q, lambda T: T[n][:3, 3]).T @ np.r_[Rn @ w[:3], Rn @ w[3:]])
+        track(
+            "rne_wrench - rne vs J0(frame n origin).T @ [Rn f; Rn m]",
+            tau_w - tau,
+            my_jacobian(robot, q, lambda T: T[n][:3, 3]).T @ np.r_[Rn @ w[:3], Rn @ w[3:]],
+        )
         track("rne_wrench - rne vs jacob0.T @ f_tip", tau_w - tau, J0.T @ f_tip)
         track("fk vs numpy DH with tool", fk, T[n] @ robot.tool.A)
-        track("jacob0 vs numpy (tool point)", J0, my_jacobian(robot, q, lambda T: (T[n] @ robot.tool.A)[:3, 3]))
+        track(
+            "jacob0 vs numpy (tool point)", J0, my_jacobian(robot, q, lambda T: (T[n] @ robot.tool.A)[:3, 3])
+        )
         track("inertia vs numpy COM Jacobians", M, my_inertia(robot, q))
         track("gravload vs dV/dq (num)", g, num_grad(lambda q: my_potential(robot, q), q))
 
-        states.append(dict(
-            q=q.tolist(), qd=qd.tolist(), qdd=qdd.tolist(), w=w.tolist(), f_tip=f_tip.tolist(),
-            fk=fk.tolist(), jacob0=J0.tolist(), inertia=M.tolist(), rne=tau.tolist(),
-            gravload=g.tolist(), coriolis_qd=cqd.tolist(), rne_wrench=tau_w.tolist(),
-        ))
-    return dict(model=f"rtb.models.DH.{robot.name}()", n=n, mdh=bool(robot.links[0].mdh),
-                tool=robot.tool.A.tolist(), qr=np.asarray(robot.qr, float).tolist(), states=states)
+        states.append(
+            dict(
+                q=q.tolist(),
+                qd=qd.tolist(),
+                qdd=qdd.tolist(),
+                w=w.tolist(),
+                f_tip=f_tip.tolist(),
+                fk=fk.tolist(),
+                jacob0=J0.tolist(),
+                inertia=M.tolist(),
+                rne=tau.tolist(),
+                gravload=g.tolist(),
+                coriolis_qd=cqd.tolist(),
+                rne_wrench=tau_w.tolist(),
+            )
+        )
+    return dict(
+        model=f"rtb.models.DH.{robot.name}()",
+        n=n,
+        mdh=bool(robot.links[0].mdh),
+        tool=robot.tool.A.tolist(),
+        qr=np.asarray(robot.qr, float).tolist(),
+        states=states,
+    )
 
 
 def main():
     rng = np.random.default_rng(0)
     maxerr = {}
-    robots = {"UR5": make(rtb.models.DH.UR5(), rng, maxerr),
-              "Panda": make(rtb.models.DH.Panda(), rng, maxerr)}
+    robots = {
+        "UR5": make(rtb.models.DH.UR5(), rng, maxerr),
+        "Panda": make(rtb.models.DH.Panda(), rng, maxerr),
+    }
     tol = {k: 1e-7 for k in maxerr if "dV/dq" in k}
     for k, e in maxerr.items():
         print(f"{k:70s} max abs err {e:.3e}")
@@ -172,26 +205,31 @@ def main():
 
     notes = {
         "frames": "All quantities in the world frame (base = identity for both). fk is the tool "
-                  "pose (frame n composed with robot.tool; the Panda's tool is Tz(0.103) Rz(-pi/4)), "
-                  "jacob0 the geometric Jacobian [v; omega] of the tool point.",
+        "pose (frame n composed with robot.tool; the Panda's tool is Tz(0.103) Rz(-pi/4)), "
+        "jacob0 the geometric Jacobian [v; omega] of the tool point.",
         "dynamics": "Toolbox models as shipped: Jm = 0 (no armature), no friction. rne/gravload "
-                    "are the actuator torques, tau = M qdd + C qd + g(q), gravity [0, 0, -9.81]. "
-                    "coriolis_qd = coriolis(q, qd) @ qd. The UR5 has point-mass links, so its "
-                    "inertia matrix is singular.",
+        "are the actuator torques, tau = M qdd + C qd + g(q), gravity [0, 0, -9.81]. "
+        "coriolis_qd = coriolis(q, qd) @ qd. The UR5 has point-mass links, so its "
+        "inertia matrix is singular.",
         "fext": "rne(q, qd, qdd, fext=w): w = [f; m] is expressed in frame n (the last link frame, "
-                "WITHOUT the tool transform), the moment about the frame-n origin, and is the wrench "
-                "the robot exerts on the environment: rne_wrench - rne = J_n^T [Rn f; Rn m] with J_n "
-                "the world-frame Jacobian of the frame-n origin (verified). f_tip is the same wrench "
-                "in jaxforce's convention (world frame, moment about the TOOL point): "
-                "f_tip = [Rn f; Rn m - (p_tool - p_n) x Rn f], so rne_wrench = rne + jacob0^T f_tip.",
+        "WITHOUT the tool transform), the moment about the frame-n origin, and is the wrench "
+        "the robot exerts on the environment: rne_wrench - rne = J_n^T [Rn f; Rn m] with J_n "
+        "the world-frame Jacobian of the frame-n origin (verified). f_tip is the same wrench "
+        "in jaxforce's convention (world frame, moment about the TOOL point): "
+        "f_tip = [Rn f; Rn m - (p_tool - p_n) x Rn f], so rne_wrench = rne + jacob0^T f_tip.",
         "random_states": "numpy.random.default_rng(0); UR5 first, then Panda; per state, in this "
-                         "order: q = U(qlim), qd = U(-2,2,n), qdd = U(-2,2,n), w = U(-20,20,6).",
+        "order: q = U(qlim), qd = U(-2,2,n), qdd = U(-2,2,n), w = U(-20,20,6).",
         "cross_checks_max_abs_err": maxerr,
     }
     data = dict(
-        source=dict(package="roboticstoolbox-python", version=rtb.__version__, numpy=np.__version__,
-                    generator="tests/data/make_rtb_reference_arms.py"),
-        notes=notes, robots=robots,
+        source=dict(
+            package="roboticstoolbox-python",
+            version=rtb.__version__,
+            numpy=np.__version__,
+            generator="tests/data/make_rtb_reference_arms.py",
+        ),
+        notes=notes,
+        robots=robots,
     )
     with open(OUT, "w") as fh:
         json.dump(data, fh, indent=1)
