@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxforce._barrier import cut
+
 Scalar = Any  # a jax/numpy scalar or a Python number (a constant)
 Vec3 = tuple[Scalar, Scalar, Scalar]
 Mat3 = tuple[Vec3, Vec3, Vec3]  # rows
@@ -151,10 +153,14 @@ def cholesky_solve(A: Sequence[Sequence[Scalar]], b: Sequence[Scalar]) -> list[S
         inv_diag[j] = 1.0 / L[j][j]
         for i in range(j + 1, n):
             L[i][j] = mul(sub(A[i][j], dot(L[i][:j], L[j][:j])), inv_diag[j])
+        col = cut([L[i][j] for i in range(j, n)] + [inv_diag[j]])
+        for i in range(j, n):
+            L[i][j] = col[i - j]
+        inv_diag[j] = col[-1]
     y: list[Scalar] = [0.0] * n
     for i in range(n):
-        y[i] = mul(sub(b[i], dot(L[i][:i], y[:i])), inv_diag[i])
+        y[i] = cut(mul(sub(b[i], dot(L[i][:i], y[:i])), inv_diag[i]))
     x: list[Scalar] = [0.0] * n
     for i in reversed(range(n)):
-        x[i] = mul(sub(y[i], dot([L[k][i] for k in range(i + 1, n)], x[i + 1 :])), inv_diag[i])
+        x[i] = cut(mul(sub(y[i], dot([L[k][i] for k in range(i + 1, n)], x[i + 1 :])), inv_diag[i]))
     return x

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxforce import _algebra as A
+from jaxforce._barrier import cut
 from jaxforce._checks import check_array
 from jaxforce.kinematics import Frame, joint_axes, link_frames, tool_point
 from jaxforce.robot import Robot
@@ -85,12 +86,14 @@ def rnea_frames(
             acc = A.vadd(acc, A.vadd(A.cross(wd, dp), A.cross(w, A.cross(w, dp))))
         c, rc = _com(robot, k, R, p)
         acc_c = A.vadd(acc, A.vadd(A.cross(wd, rc), A.cross(w, A.cross(w, rc))))
+        w, wd, acc = cut((w, wd, acc))
         forces.append(A.vscale(A.entry(robot.mass, k), acc_c))
         diag, prod = _inertia(robot, k)
         w_l, wd_l = A.matTvec(R, w), A.matTvec(R, wd)
         n_l = A.vadd(_inertia_times(diag, prod, wd_l), A.cross(w_l, _inertia_times(diag, prod, w_l)))
         moments.append(A.matvec(R, n_l))
         coms.append(c)
+    forces, moments = cut((forces, moments))
 
     f: A.Vec3 = tuple(f_tip[:3])
     n: A.Vec3 = tuple(f_tip[3:])
@@ -103,6 +106,7 @@ def rnea_frames(
             A.vadd(A.cross(A.vsub(coms[k], o), forces[k]), moments[k]),
         )
         f = A.vadd(f, forces[k])
+        n, f = cut((n, f))
         o_next = o
         t = A.dot(n, z)
         if armature:
@@ -119,7 +123,7 @@ def rnea_frames(
             )
             t = A.add(t, A.add(A.mul(A.entry(robot.viscous, k), qd[k]), coulomb))
         tau[k] = t
-    return tau
+    return cut(tau)
 
 
 def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
@@ -157,6 +161,7 @@ def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
                 shift = A.mul(m, A.sub(cc if a_ == b_ else 0.0, A.mul(c[a_], c[b_])))
                 Io[a_][b_] = A.add(Io[a_][b_], A.add(rot, shift))
                 Io[b_][a_] = Io[a_][b_]
+        mc, s, Io = cut((mc, s, Io))
         z, mj = axes[j], moms[j]
         L = A.vadd(A.matvec(tuple(tuple(r) for r in Io), z), A.cross(s, mj))
         h = A.vadd(A.cross(z, s), A.vscale(mc, mj))
@@ -164,7 +169,7 @@ def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
             M[i][j] = A.add(A.dot(axes[i], L), A.dot(h, moms[i]))
             M[j][i] = M[i][j]
         M[j][j] = A.add(M[j][j], A.entry(robot.armature, j))
-    return M
+    return cut(M)
 
 
 def _vec(x: jax.Array | None, name: str, n: int) -> list[A.Scalar]:
@@ -226,7 +231,7 @@ def forward_dynamics_frames(
     f_tip: Sequence[A.Scalar] = _ZERO6,
 ) -> list[A.Scalar]:
     """Returns q̈ solving eq. (10), M q̈ = τ − C q̇ − G − Jᵀ f_tip (− friction), by Cholesky."""
-    bias = rnea_frames(robot, frames, qd, [0.0] * robot.n, True, f_tip)
+    bias = cut(rnea_frames(robot, frames, qd, [0.0] * robot.n, True, f_tip))
     return A.cholesky_solve(crba_frames(robot, frames), [A.sub(t, b) for t, b in zip(tau, bias)])
 
 

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxforce import _algebra as A
+from jaxforce._barrier import cut
 from jaxforce._checks import check_array
 from jaxforce.robot import Robot
 
@@ -62,7 +63,7 @@ def link_frames(robot: Robot, q: jax.Array | Sequence[A.Scalar]) -> list[Frame]:
     for i in range(robot.n):
         Ri, pi = _link_transform(robot, i, q[i])
         R, p = frames[-1]
-        frames.append((A.matmul(R, Ri), A.vadd(p, A.matvec(R, pi))))
+        frames.append(cut((A.matmul(R, Ri), A.vadd(p, A.matvec(R, pi)))))
     return frames
 
 
@@ -93,7 +94,7 @@ def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scala
     """Returns the 6 x n geometric Jacobian [v; ω] of the tool point (world frame) as nested rows."""
     p_tool = tool_point(robot, frames)
     cols = [A.cross(z, A.vsub(p_tool, o)) + z for z, o in joint_axes(robot, frames)]
-    return [[col[r] for col in cols] for r in range(6)]
+    return cut([[col[r] for col in cols] for r in range(6)])
 
 
 def pose_error_rp(R: A.Mat3, p: A.Vec3, R_t: A.Mat3, p_t: A.Vec3) -> list[A.Scalar]:
@@ -108,11 +109,11 @@ def _damped_solve(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar)
     """Returns Jᵀ (J Jᵀ + λ² I)⁻¹ e, the damped pseudo-inverse J⁺ applied to a task-space e."""
     lam2 = damping * damping
     m = len(J)
-    JJt = [[A.dot(J[r], J[c]) for c in range(m)] for r in range(m)]
+    JJt = cut([[A.dot(J[r], J[c]) for c in range(m)] for r in range(m)])
     for r in range(m):
         JJt[r][r] = JJt[r][r] + lam2
-    y = A.cholesky_solve(JJt, e)
-    return [A.dot([J[r][j] for r in range(m)], y) for j in range(len(J[0]))]
+    y = A.cholesky_solve(JJt, cut(e))
+    return cut([A.dot([J[r][j] for r in range(m)], y) for j in range(len(J[0]))])
 
 
 def dls_step(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> list[A.Scalar]:
@@ -166,7 +167,7 @@ def ik_rp(
             dq = dls_posture_step(J, e, damping, [k * (qp - qi) for k, qp, qi in zip(k_post, q_post, q)])
         else:
             dq = dls_step(J, e, damping)
-        return [qi + gain * dqi for qi, dqi in zip(q, dq)]
+        return cut([qi + gain * dqi for qi, dqi in zip(q, dq)])
 
     if iters <= 4:
         # Unrolled: inside the closed-loop scan it fuses with the rest of the step. Scalars stay

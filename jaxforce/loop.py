@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxforce import _algebra as A
+from jaxforce._barrier import cut, cuts, opaque_one
 from jaxforce.adapt import nearest_index, rls_update
 from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_ref, ramp, reference_gain
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
@@ -278,7 +279,7 @@ def inner(
     qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
     qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
     qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
-    tau = tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas)))
+    tau = cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas))))
     return q_des, qd_des, tau
 
 
@@ -291,14 +292,23 @@ def plant(
     def accel(q, qd, t, frames=None):
         frames = link_frames(arm, q) if frames is None else frames
         f, _, _ = wall_contact(task, consts, arm, frames, qd, t)
-        return tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f)))
+        return cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f))))
 
     qdd0 = accel(s.q, s.qd, t, plant_frames)
     return INTEGRATORS[task.integrator](accel, s.q, s.qd, t, task.dt, qdd0)
 
 
 def step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
-    """Returns (next state, this step's record) of the closed loop at t = k·dt."""
+    """Returns (next state, this step's record) of the closed loop at t = k·dt.
+
+    The stages' shared values are cut into separate fusions (``_barrier``): exact, and what
+    keeps the compile time of the step's derivatives (``jax.grad``, ``jax.jvp``) short.
+    """
+    with cuts(opaque_one(k, k.dtype)):
+        return _step(task, consts, s, k)
+
+
+def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
     t = k * task.dt
     frames = link_frames(task.robot, s.q)
     plant_frames = frames if task.plant is None else link_frames(task.plant, s.q)

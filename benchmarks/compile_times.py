@@ -1,0 +1,273 @@
+"""Cold compile and first-call times of jaxforce's entry points, each in a fresh process.
+
+Cases (one fresh subprocess each, so nothing is shared: no in-process jit cache, the persistent
+compilation cache switched off, x64 set before anything is traced):
+
+- ``simulate``: ``jaxforce.simulate(p, task)`` (the recorded trajectory);
+- ``ise``: ``jaxforce.ise(p, task)``;
+- ``ise_vmap``: ``jax.vmap(jaxforce.ise, (0, None))`` over ``--batch`` parameter sets;
+- ``jvp``: ``jax.jvp`` of ``ise`` in one direction;
+- ``jacfwd``: ``jax.jacfwd`` of ``ise`` (three directions);
+- ``grad``: ``jax.grad`` of ``ise`` (reverse mode through the scan);
+- ``grad_vmap``: ``jax.vmap(jax.grad(ise))`` over ``--batch`` parameter sets;
+- ``tune``: ``jaxforce.tune`` with a small swarm (4 particles x 2 iterations);
+- ``tune_refine``: the same with ``refine_steps=2`` (forward-mode gradients inside a scan).
+
+For the jitted cases the times are split into ``lower_s`` (trace + lower to StableHLO),
+``compile_s`` (XLA) and ``run_s`` (the first execution); ``first_call_s`` is their sum, what a
+user waits for on the first call. ``tune`` cases are timed as one first call, and
+``second_call_s`` (same arguments, cached) gives the run time alone. ``cpu_s`` is the CPU time
+of the worker for the first call (all threads): on a shared machine it moves less than wall time.
+
+XLA_FLAGS is removed from the workers' environment (XLA CPU's default fusion emitters), or set to
+the classic emitters with ``--emitters classic`` (``--xla_cpu_use_fusion_emitters=false``).
+
+Examples::
+
+    python benchmarks/compile_times.py                  # all cases, float64 and float32
+    python benchmarks/compile_times.py --emitters classic --cases ise grad
+    python benchmarks/compile_times.py --tiny --out /tmp/ct.json   # what the test runs (< 60 s)
+
+Writes JSON (default ``benchmarks/results/compile_times.json``) and prints a Markdown table.
+Exit status: 0 when every case finished, 1 otherwise (the failed ones are in the JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+CASES = ("simulate", "ise", "ise_vmap", "jvp", "jacfwd", "grad", "grad_vmap", "tune", "tune_refine")
+TINY_CASES = ("ise", "ise_vmap")
+DTYPES = ("float64", "float32")
+CLASSIC = "--xla_cpu_use_fusion_emitters=false"
+PARAMS = (0.1, 13.0, 0.8)  # a run that touches the wall (non-zero gradient) at duration >= 0.3
+SCHEMA = 1
+RESULT_KEYS = (
+    "case",
+    "dtype",
+    "emitters",
+    "duration",
+    "ok",
+    "lower_s",
+    "compile_s",
+    "run_s",
+    "first_call_s",
+    "second_call_s",
+    "cpu_s",
+    "value",
+    "error",
+)
+
+
+# ----------------------------------------------------------------------------------------------
+# worker (runs in the fresh subprocess)
+
+
+def _worker(spec: dict) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    jax.config.update("jax_enable_x64", spec["dtype"] == "float64")
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxforce as jf
+
+    dtype = jnp.float64 if spec["dtype"] == "float64" else jnp.float32
+    task = jf.Task(duration=spec["duration"])
+    p = jnp.asarray(PARAMS, dtype)
+    batch = jnp.asarray(10.0 ** np.random.default_rng(0).uniform(-1, 3, (spec["batch"], 3)), dtype)
+    batch = batch.at[0].set(p)
+    case = spec["case"]
+    out = {"lower_s": None, "compile_s": None, "run_s": None, "second_call_s": None}
+
+    def ise(q):
+        return jf.ise(q, task)
+
+    jitted = {
+        "simulate": (lambda q: jf.simulate(q, task), p),
+        "ise": (ise, p),
+        "ise_vmap": (jax.vmap(ise), batch),
+        "jvp": (lambda q: jax.jvp(ise, (q,), (jnp.ones_like(q),)), p),
+        "jacfwd": (jax.jacfwd(ise), p),
+        "grad": (jax.grad(ise), p),
+        "grad_vmap": (jax.vmap(jax.grad(ise)), batch),
+    }
+    c0, t0 = time.process_time(), time.perf_counter()
+    if case in jitted:
+        fn, arg = jitted[case]
+        lowered = jax.jit(fn).lower(arg)
+        t1 = time.perf_counter()
+        compiled = lowered.compile()
+        t2 = time.perf_counter()
+        value = jax.block_until_ready(compiled(arg))
+        t3 = time.perf_counter()
+        out.update(lower_s=t1 - t0, compile_s=t2 - t1, run_s=t3 - t2, first_call_s=t3 - t0)
+        t4 = time.perf_counter()
+        jax.block_until_ready(compiled(arg))
+        out["second_call_s"] = time.perf_counter() - t4
+    elif case in ("tune", "tune_refine"):
+        key = jax.random.PRNGKey(0)
+        kwargs = {"refine_steps": 2} if case == "tune_refine" else {}
+        res = jf.tune(task, key, 4, 2, **kwargs)
+        jax.block_until_ready(res)
+        t3 = time.perf_counter()
+        out["first_call_s"] = t3 - t0
+        res2 = jf.tune(task, key, 4, 2, **kwargs)
+        jax.block_until_ready(res2)
+        out["second_call_s"] = time.perf_counter() - t3
+        value = res.fitness
+    else:
+        raise ValueError(f"unknown case {case!r}")
+    out["cpu_s"] = time.process_time() - c0
+    leaves = jax.tree.leaves(value)
+    first = np.asarray(leaves[0]).ravel()
+    out["value"] = float(first[0]) if first.size else None
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# driver
+
+
+def _env(emitters: str) -> dict:
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if emitters == "classic":
+        env["XLA_FLAGS"] = CLASSIC
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("JAX_PLATFORMS", "cpu")
+    return env
+
+
+def run_case(case: str, dtype: str, emitters: str, duration: float, batch: int, timeout: float) -> dict:
+    spec = {"case": case, "dtype": dtype, "duration": duration, "batch": batch}
+    rec = {k: None for k in RESULT_KEYS}
+    rec.update(case=case, dtype=dtype, emitters=emitters, duration=duration, ok=False)
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=_env(emitters),
+            cwd=str(ROOT),
+        )
+    except subprocess.TimeoutExpired:
+        rec["error"] = f"timeout after {timeout:.0f} s"
+        rec["first_call_s"] = None
+        return rec
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        rec["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1][:500]
+        return rec
+    rec.update(json.loads(lines[-1][len("RESULT ") :]))
+    rec["ok"] = True
+    rec["process_s"] = time.perf_counter() - t0
+    return rec
+
+
+def _fmt(x) -> str:
+    return "–" if x is None else f"{x:.1f}"
+
+
+def markdown(record: dict) -> str:
+    rows = [
+        "| case | dtype | emitters | lower s | compile s | first run s | first call s | "
+        "second call s | CPU s |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in record["results"]:
+        if not r["ok"]:
+            rows.append(f"| {r['case']} | {r['dtype']} | {r['emitters']} | failed: {r['error']} | | | | | |")
+            continue
+        rows.append(
+            f"| {r['case']} | {r['dtype']} | {r['emitters']} | {_fmt(r['lower_s'])} | "
+            f"{_fmt(r['compile_s'])} | {_fmt(r['run_s'])} | {_fmt(r['first_call_s'])} | "
+            f"{_fmt(r['second_call_s'])} | {_fmt(r['cpu_s'])} |"
+        )
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--cases", nargs="+", choices=CASES, default=None)
+    ap.add_argument("--dtypes", nargs="+", choices=DTYPES, default=None)
+    ap.add_argument("--emitters", choices=("default", "classic"), default="default")
+    ap.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="horizon in s (compile time does not depend on it; default 0.3, tiny 0.02)",
+    )
+    ap.add_argument("--batch", type=int, default=8, help="parameter sets of the vmapped cases")
+    ap.add_argument("--timeout", type=float, default=1200.0, help="per case, s")
+    ap.add_argument("--tiny", action="store_true", help=f"only {TINY_CASES}, float32, short horizon")
+    ap.add_argument("--out", default=str(HERE / "results" / "compile_times.json"))
+    args = ap.parse_args(argv)
+
+    if args.worker:
+        res = _worker(json.loads(args.worker))
+        print("RESULT " + json.dumps(res), flush=True)
+        return 0
+
+    cases = args.cases or (TINY_CASES if args.tiny else CASES)
+    dtypes = args.dtypes or (("float32",) if args.tiny else DTYPES)
+    duration = args.duration if args.duration is not None else (0.02 if args.tiny else 0.3)
+    record = {
+        "schema": SCHEMA,
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "host": platform.node(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "emitters": args.emitters,
+        "xla_flags": CLASSIC if args.emitters == "classic" else None,
+        "duration": duration,
+        "batch": args.batch,
+        "tiny": args.tiny,
+        "params": list(PARAMS),
+        "results": [],
+    }
+    try:
+        import jax
+        import jaxlib
+
+        record["jax"], record["jaxlib"] = jax.__version__, jaxlib.__version__
+    except ImportError:
+        pass
+    for dtype in dtypes:
+        for case in cases:
+            rec = run_case(case, dtype, args.emitters, duration, args.batch, args.timeout)
+            record["results"].append(rec)
+            print(
+                f"{case:12s} {dtype:8s} first call {_fmt(rec['first_call_s'])} s "
+                f"(compile {_fmt(rec['compile_s'])} s)"
+                + ("" if rec["ok"] else "  FAILED: " + str(rec["error"])),
+                file=sys.stderr,
+                flush=True,
+            )
+    record["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=1))
+    print(markdown(record))
+    print(f"\nwrote {out}", file=sys.stderr)
+    return 0 if all(r["ok"] for r in record["results"]) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

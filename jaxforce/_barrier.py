@@ -1,0 +1,90 @@
+"""Fusion cuts for the scalar (structure-of-arrays) physics, so that its derivatives compile fast.
+
+XLA CPU's default (MLIR) fusion emitters take time that grows much faster than linearly with the
+size of a fusion (the emitter's inliner rescans a function's calls for every call it inlines),
+and the scalar programs of ``_algebra`` fuse into very large ones: every cheap elementwise
+producer with several users is duplicated into each consumer fusion, so one closed-loop step
+becomes a handful of fusions of ~8,000 scalar ops, and its JVP / VJP far larger ones.
+
+``lax.optimization_barrier`` does not help on CPU: the CPU pipeline removes barriers
+(``OptimizationBarrierExpander``) before fusion. What XLA's fusion does respect is that an
+*expensive* op with several users is never duplicated, so it ends a fusion. ``cut`` divides
+every traced scalar by a run-time 1.0 that the compiler cannot see through (``opaque_one``):
+exact in IEEE arithmetic (x / 1 == x for every x, ±0, ±inf and NaN included), one division per
+value, and it carries over to the derivative programs by itself — the tangent of x / 1 is
+t / 1 and its transpose ct / 1, so the JVP and the VJP are cut at the same places.
+
+Usage: a stage marks its cut points with ``cut(values)``; the caller enables them for the
+code it traces with ``with cuts(opaque_one(k, dtype)):`` (k any traced scalar that the
+compiler cannot constant-fold, e.g. the step index of the scan). Outside a ``cuts`` block
+``cut`` is the identity, so the public kinematics / dynamics functions are unchanged.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Iterator
+from typing import Any, TypeVar
+
+import jax
+import jax.numpy as jnp
+
+T = TypeVar("T")
+
+_STATE = threading.local()  # per-thread stack of the active run-time ones (trace time only)
+
+
+def _ones() -> list:
+    if not hasattr(_STATE, "ones"):
+        _STATE.ones = []
+    return _STATE.ones
+
+
+def opaque_one(token: Any, dtype: Any) -> jax.Array:
+    """Returns 1 (as ``dtype``) computed from the traced ``token``, so XLA cannot fold it away.
+
+    ``(bits(token) | 1) & 1`` is 1 for every value of ``token``; XLA's simplifier folds
+    comparisons such as ``|t| >= 0`` but not this bit arithmetic. ``token`` is any traced scalar
+    (float, int or bool), e.g. the scan's step index; it gets no gradient.
+    """
+    t = jax.lax.stop_gradient(jnp.asarray(token))
+    if jnp.issubdtype(t.dtype, jnp.floating):
+        t = jax.lax.bitcast_convert_type(t, jnp.dtype(f"uint{8 * t.dtype.itemsize}"))
+    elif t.dtype == jnp.bool_:
+        t = t.astype(jnp.uint8)
+    return ((t | 1) & 1).astype(dtype)
+
+
+@contextlib.contextmanager
+def cuts(one: jax.Array) -> Iterator[None]:
+    """Enables ``cut`` (dividing by ``one``) for the code traced inside the block."""
+    _ones().append(one)
+    try:
+        yield
+    finally:
+        _ones().pop()
+
+
+def _is_traced(x: Any) -> bool:
+    return (
+        not isinstance(x, (bool, int, float, complex))
+        and x is not None
+        and jnp.issubdtype(jnp.result_type(x), jnp.floating)
+    )
+
+
+def cut(tree: T) -> T:
+    """Returns ``tree`` with every traced floating leaf divided by the active run-time one.
+
+    The identity (no operation) outside a ``cuts`` block; Python numbers always pass through.
+    """
+    ones = _ones()
+    if not ones:
+        return tree
+    one = ones[-1]
+
+    def leaf(x):
+        return x / one.astype(jnp.result_type(x)) if _is_traced(x) else x
+
+    return jax.tree.map(leaf, tree)

@@ -1,0 +1,55 @@
+"""Reverse mode through the closed loop compiles with XLA CPU's default fusion emitters.
+
+The test suite runs with the classic emitters (conftest sets XLA_FLAGS); this test removes
+XLA_FLAGS in a fresh process, so it checks the program as users get it by default. Without the
+fusion cuts of ``jaxforce._barrier`` this compile took more than 15 minutes. No timing is
+asserted (the machine may be shared); the gradient is checked against central differences.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+WORKER = textwrap.dedent("""
+    import json, time
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_enable_compilation_cache", False)
+    import jax.numpy as jnp
+    import jaxforce as jf
+
+    task = jf.Task(duration=0.3)
+    p = jnp.array([0.1, 13.0, 0.8])
+    t0 = time.perf_counter()
+    g = jax.grad(lambda q: jf.ise(q, task))(p)
+    g.block_until_ready()
+    t_grad = time.perf_counter() - t0
+    h = 1e-6 * p
+    pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h)])
+    vals = jax.vmap(lambda q: jf.ise(q, task))(pts)
+    fd = (vals[:3] - vals[3:]) / (2 * h)
+    print("RESULT " + json.dumps({"grad": [float(v) for v in g], "fd": [float(v) for v in fd],
+                                  "ise": float(jf.ise(p, task)), "grad_first_call_s": t_grad}))
+""")
+
+
+def test_grad_matches_central_differences_with_default_emitters():
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    proc = subprocess.run(
+        [sys.executable, "-c", WORKER], capture_output=True, text=True, timeout=1800, env=env, cwd=str(ROOT)
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    res = json.loads(line[len("RESULT ") :])
+    assert res["ise"] > 0.0  # the run touches the wall: a non-trivial gradient
+    for g, fd in zip(res["grad"], res["fd"]):
+        assert abs(g - fd) <= 1e-4 * max(abs(fd), 1e-8), (res["grad"], res["fd"])
+    assert any(abs(g) > 1e-6 for g in res["grad"]), res["grad"]
