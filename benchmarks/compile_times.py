@@ -28,7 +28,7 @@ Examples::
     python benchmarks/compile_times.py --emitters classic --cases ise grad
     python benchmarks/compile_times.py --tiny --out /tmp/ct.json   # what the test runs (< 60 s)
 
-Writes JSON (default ``benchmarks/results/compile_times.json``) and prints a Markdown table.
+Writes JSON (default ``benchmarks/results/compile/compile_times.json``) and prints a Markdown table.
 Exit status: 0 when every case finished, 1 otherwise (the failed ones are in the JSON).
 """
 
@@ -216,7 +216,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=8, help="parameter sets of the vmapped cases")
     ap.add_argument("--timeout", type=float, default=1200.0, help="per case, s")
     ap.add_argument("--tiny", action="store_true", help=f"only {TINY_CASES}, float32, short horizon")
-    ap.add_argument("--out", default=str(HERE / "results" / "compile_times.json"))
+    ap.add_argument("--out", default=str(HERE / "results" / "compile" / "compile_times.json"))
     args = ap.parse_args(argv)
 
     if args.worker:

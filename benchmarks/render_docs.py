@@ -2,6 +2,9 @@
 
 - README.md: ``<!-- results:NAME -->`` blocks from docs/results/results.json and extended.json
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
+  ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
+  docs/results``); ``<!-- compile:table -->`` from benchmarks/results/compile/compile_times.json
+  (``python benchmarks/compile_times.py --cases ise jvp grad``);
 - benchmarks/RESULTS.md: the ``<!-- bench:record -->`` block, the tables of the newest record in
   benchmarks/results/ (written by ``benchmarks/particles_per_second.py``), and
   ``<!-- bench:records -->``, the list of committed records.
@@ -21,10 +24,12 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import particles_per_second  # noqa: E402
+from benchmarks import compile_times, particles_per_second  # noqa: E402
+from jaxforce.experiments import arms  # noqa: E402
 from jaxforce.experiments.render import render_readme, replace_blocks, reports  # noqa: E402
 
 BENCH_RESULTS = ROOT / "benchmarks" / "results"
+COMPILE_JSON = Path("benchmarks") / "results" / "compile" / "compile_times.json"
 
 
 def records(results_dir: Path = BENCH_RESULTS) -> list[tuple[Path, dict]]:
@@ -54,7 +59,12 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     readme, results_md = root / "README.md", root / "benchmarks" / "RESULTS.md"
     out = {}
     text = readme.read_text(encoding="utf-8")
-    out[readme] = (text, render_readme(text, root / "docs" / "results"))
+    new = render_readme(text, root / "docs" / "results")
+    arms_record = json.loads((root / "docs" / "results" / arms.JSON_NAME).read_text(encoding="utf-8"))
+    new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
+    compile_record = json.loads((root / COMPILE_JSON).read_text(encoding="utf-8"))
+    new = replace_blocks(new, {"table": compile_times.markdown(compile_record) + "\n"}, tag="compile")
+    out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
     out[results_md] = (text, render_results_md(text, root / "benchmarks" / "results"))
     for path, new in reports(root / "docs" / "results").items():

@@ -50,5 +50,5 @@ def test_tangential_position_is_held(arm_run):
 
 def test_gradient_through_the_panda_loop_is_finite(x64):
     task = jf.Task(robot=jf.panda(), duration=0.3)
-    g = jax.grad(jf.ise)(jnp.array(PARAMS), task)
+    g = jax.jacfwd(jf.ise)(jnp.array(PARAMS), task)  # forward mode: 3 parameters
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)

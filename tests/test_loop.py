@@ -127,3 +127,18 @@ def test_step_flags_a_tool_that_leaves_the_workspace(x64):
     far = _pressed(task, consts, state, -0.31)  # 0.31 m in front of the wall
     new, _ = loop.step(task, consts, far, jnp.asarray(0.0))
     assert bool(new.failed) and not bool(state.failed)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [dict(integrator="rk4"), dict(feedforward="none"), dict(sensor_delay=3), dict(b_env=20.0)],
+    ids=["rk4", "no-feedforward", "sensor-delay", "damped-wall"],
+)
+def test_every_step_option_settles_at_the_series_spring_force(options):
+    # A stiff impedance and a fast reference: every option must reach f = k_env f_d / (k_env + k)
+    # (the analytic rest point of impedance and wall springs in series; delay and wall damping
+    # change the transient only).
+    task = jf.Task(duration=0.8, ref_time_constant=0.05, **options)
+    traj = jf.simulate(jnp.array([0.2, 20.0, 100.0]), task)
+    assert not bool(traj.failed)
+    np.testing.assert_allclose(float(traj.f[-1]), 500.0 * 30.0 / 600.0, rtol=0.02)
