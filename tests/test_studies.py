@@ -49,19 +49,21 @@ def test_plant_mismatch_changes_the_plant_only():
     heavy = jax.tree.map(np.asarray, jf.simulate(GOOD, heavy_task))
     same = jax.tree.map(np.asarray, jf.simulate(GOOD, SHORT.replace(plant=jf.puma560())))
     # the controller's model is untouched ...
-    for a, b in zip(heavy_task.robot, jf.puma560()):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert heavy_task.robot == jf.puma560() and heavy_task.plant != jf.puma560()
     # ... so from the same start state it computes the same torque; only the arm then moves differently
     np.testing.assert_array_equal(heavy.tau[0], nominal.tau[0])
     assert np.max(np.abs(heavy.q[-1] - nominal.q[-1])) > 1e-4
-    # a plant identical to the robot is the plant=None loop
+    # a plant identical to the robot is the plant=None loop, to float32 rounding: the controller's
+    # tables are compiled-in constants (cos(π/2) folded to 0), the plant's are float32 leaves
     for a, b in zip(same, nominal):
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
 def test_post_switch_ise_sums_only_after_the_switch():
     t = np.arange(0.0, 1.0, 0.01)
-    traj = jf.Trajectory(*([None] * 14))._replace(t=t, f=np.zeros_like(t), f_ref=np.where(t >= 0.5, 2.0, 1.0))
+    traj = jf.Trajectory(*([None] * len(jf.Trajectory._fields)))._replace(
+        t=t, f=np.zeros_like(t), f_ref=np.where(t >= 0.5, 2.0, 1.0)
+    )
     assert studies.post_switch_ise(traj, 0.5) == pytest.approx(50 * 4.0 * 0.01)
     assert studies.post_switch_ise(traj, 0.0) == pytest.approx((50 * 1.0 + 50 * 4.0) * 0.01)
 
