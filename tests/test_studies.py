@@ -43,20 +43,21 @@ SCHEDULE = GainSchedule(
 )
 
 
-def test_plant_mismatch_changes_the_plant_only():
-    nominal = jax.tree.map(np.asarray, jf.simulate(GOOD, SHORT))
+def test_plant_mismatch_changes_the_plant_only(x64):
+    good = np.asarray(GOOD, dtype=np.float64)
+    nominal = jax.tree.map(np.asarray, jf.simulate(good, SHORT))
     heavy_task = SHORT.replace(plant=jf.with_payload(jf.puma560(), 2.0))
-    heavy = jax.tree.map(np.asarray, jf.simulate(GOOD, heavy_task))
-    same = jax.tree.map(np.asarray, jf.simulate(GOOD, SHORT.replace(plant=jf.puma560())))
+    heavy = jax.tree.map(np.asarray, jf.simulate(good, heavy_task))
+    same = jax.tree.map(np.asarray, jf.simulate(good, SHORT.replace(plant=jf.puma560())))
     # the controller's model is untouched ...
     assert heavy_task.robot == jf.puma560() and heavy_task.plant != jf.puma560()
     # ... so from the same start state it computes the same torque; only the arm then moves differently
     np.testing.assert_array_equal(heavy.tau[0], nominal.tau[0])
     assert np.max(np.abs(heavy.q[-1] - nominal.q[-1])) > 1e-4
-    # a plant identical to the robot is the plant=None loop, to float32 rounding: the controller's
-    # tables are compiled-in constants (cos(π/2) folded to 0), the plant's are float32 leaves
+    # a plant identical to the robot is the plant=None loop, to rounding (float64: the controller's
+    # tables are compiled-in constants with cos(π/2) folded to 0, the plant's are traced leaves)
     for a, b in zip(same, nominal):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
 
 
 def test_post_switch_ise_sums_only_after_the_switch():
