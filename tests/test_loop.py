@@ -131,8 +131,15 @@ def test_step_flags_a_tool_that_leaves_the_workspace(x64):
 
 @pytest.mark.parametrize(
     "options",
-    [dict(integrator="rk4"), dict(feedforward="full"), dict(sensor_delay=3), dict(b_env=20.0)],
-    ids=["rk4", "full-feedforward", "sensor-delay", "damped-wall"],
+    [
+        dict(integrator="rk4"),
+        dict(feedforward="full"),
+        # without feedforward the servo lags by K2 q̇_d / K1: stiff joint gains keep that small
+        dict(feedforward="none", K1=(4e4,) * 6, K2=(400.0,) * 6),
+        dict(sensor_delay=3),
+        dict(b_env=20.0),
+    ],
+    ids=["rk4", "full-feedforward", "no-feedforward-stiff-servo", "sensor-delay", "damped-wall"],
 )
 def test_every_step_option_settles_at_the_series_spring_force(options):
     # A stiff impedance and a fast reference: every option must reach f = k_env f_d / (k_env + k)
