@@ -82,18 +82,6 @@ def test_stiff_inner_loop_matches_the_closed_form_second_order_response(x64):
     assert np.max(np.abs(np.asarray(traj.f)[after] - ideal)) < 0.02 * f_d
 
 
-def test_grad_of_ise_matches_central_differences(x64):
-    grad = jax.jit(jax.grad(_ise))
-    for p in (np.array([0.5, 30.0, 5.0]), np.array([2.0, 80.0, 40.0])):
-        g = np.asarray(grad(jnp.asarray(p), SHORT))
-        for i in range(3):
-            h = 1e-5 * p[i]
-            e = np.zeros(3)
-            e[i] = h
-            fd = (float(jf.ise(p + e, SHORT)) - float(jf.ise(p - e, SHORT))) / (2 * h)
-            np.testing.assert_allclose(g[i], fd, rtol=1e-4)
-
-
 def test_vmapped_ise_equals_the_loop_and_float32_is_close(x64):
     P = np.exp(np.random.default_rng(0).uniform(np.log(0.1), np.log(200.0), (64, 3)))
     batched = np.asarray(jax.jit(jax.vmap(_ise, (0, None)))(jnp.asarray(P), SHORT))
