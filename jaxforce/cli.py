@@ -106,8 +106,8 @@ def _check_plot_file(path: str | None, flag: str = "--plot") -> Path | None:
 
 def _prefer_classic_cpu_emitters() -> None:
     """Asks XLA CPU for its classic emitters, for this process only and unless XLA_FLAGS already
-    chooses: the closed loop compiles faster with them, and its derivative (``--refine-steps``)
-    in about a minute instead of more than ten; run time is the same (as the test suite does)."""
+    chooses: the closed loop and its derivative (``--refine-steps``) compile faster with them;
+    run time is the same (as the test suite does)."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()

@@ -1,8 +1,8 @@
 """Shared fixtures. x64 is switched on per test (never at import), as the library leaves it alone.
 
-The test run (like the CLI) asks XLA CPU for its classic fusion emitters: the derivative of the
-closed-loop step compiles in about a minute with them and does not finish in ten without
-(run time is the same). Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
+The test run (like the CLI) asks XLA CPU for its classic fusion emitters: the closed loop and its
+derivatives compile faster with them (run time is the same); the default emitters work too
+(``test_grad_default_emitters.py`` checks them in a process of its own). Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers.
 """
 

@@ -33,11 +33,17 @@ def test_readme_images_exist_and_no_doc_points_outside_the_repo():
     readme = (ROOT / "README.md").read_text()
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", readme)
     assert images and all((ROOT / p).is_file() and p.startswith("docs/results/") for p in images)
+    # every markdown file a doc, the reporting code or a notebook names is one of the repo's own
+    own = {p.name for p in ROOT.rglob("*.md") if ".venv" not in p.parts}
     for path in [
         ROOT / "README.md",
         *ROOT.glob("docs/*.md"),
-        *ROOT.glob("jaxforce/experiments/*.py"),
+        *ROOT.glob("jaxforce/**/*.py"),
         *ROOT.glob("benchmarks/*.py"),
         *ROOT.glob("notebooks/*.ipynb"),
     ]:
-        assert "DESIGN.md" not in path.read_text(), path
+        text = path.read_text()
+        named = set(re.findall(r"[\w.-]+\.md\b", text))
+        assert named <= own, (path, sorted(named - own))
+        links = re.findall(r"\]\(([^)]*)\)", text)
+        assert not [link for link in links if link.startswith("..")], path
