@@ -284,17 +284,29 @@ def inner(
 
 
 def plant(
-    task: Task, consts: Consts, s: LoopState, tau: tuple, t: jax.Array, plant_frames: list[Frame]
+    task: Task,
+    consts: Consts,
+    s: LoopState,
+    tau: tuple,
+    t: jax.Array,
+    plant_frames: list[Frame],
+    f: jax.Array,
 ) -> tuple[tuple, tuple]:
-    """Returns (q, q̇) of the simulated arm after one step under torque τ and the true wall force."""
+    """Returns (q, q̇) of the simulated arm after one step under torque τ and the true wall force.
+
+    ``plant_frames`` and ``f`` are the kinematics and the wall force at (q, q̇, t) that ``sense``
+    already computed; later integrator stages evaluate their own.
+    """
     arm = task.plant if task.plant is not None else task.robot
 
-    def accel(q, qd, t, frames=None):
-        frames = link_frames(arm, q) if frames is None else frames
-        f, _, _ = wall_contact(task, consts, arm, frames, qd, t)
+    def qdd(frames, qd, f):
         return cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f))))
 
-    qdd0 = accel(s.q, s.qd, t, plant_frames)
+    def accel(q, qd, t):
+        frames = link_frames(arm, q)
+        return qdd(frames, qd, wall_contact(task, consts, arm, frames, qd, t)[0])
+
+    qdd0 = qdd(plant_frames, s.qd, f)
     return INTEGRATORS[task.integrator](accel, s.q, s.qd, t, task.dt, qdd0)
 
 
@@ -315,7 +327,7 @@ def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopS
     sensed = sense(task, consts, s, plant_frames, k, t)
     out = outer(task, consts, s, sensed, t)
     q_des, qd_des, tau = inner(task, consts, s, frames, out.x_cmd, sensed.f_meas)
-    q, qd = plant(task, consts, s, tau, t, plant_frames)
+    q, qd = plant(task, consts, s, tau, t, plant_frames, sensed.f)
     tangent = A.vsub(A.vsub(sensed.p, A.vscale(sensed.x, consts.normal)), consts.p_tangent)
     away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | (
         jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS

@@ -2,7 +2,8 @@
 
 The test run (like the CLI) asks XLA CPU for its classic fusion emitters: the closed loop and its
 derivatives compile faster with them (run time is the same); the default emitters work too
-(``test_grad_default_emitters.py`` checks them in a process of its own). Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
+(``test_grad_default_emitters.py`` checks them in a process of its own). Set before JAX starts,
+so subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers.
 """
 

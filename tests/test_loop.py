@@ -113,7 +113,7 @@ def test_plant_of_the_controllers_own_model_realises_the_computed_acceleration(x
     sensed = loop.sense(task, consts, pressed, frames, jnp.asarray(0.0), jnp.asarray(0.0))
     x_cmd = sensed.x + 1e-3
     q_des, qd_des, tau = loop.inner(task, consts, pressed, frames, x_cmd, sensed.f)
-    q, qd = loop.plant(task, consts, pressed, tau, jnp.asarray(0.0), frames)
+    q, qd = loop.plant(task, consts, pressed, tau, jnp.asarray(0.0), frames, sensed.f)
     qdd = (np.stack(qd) - np.stack(pressed.qd)) / task.dt
     qdd_des = (np.stack(qd_des) - np.stack(pressed.qd_des)) / task.dt
     qdd_ref = jf.control.joint_acceleration_ref(
