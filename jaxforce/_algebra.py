@@ -13,6 +13,7 @@ nothing.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from functools import reduce
 from typing import Any
@@ -60,13 +61,38 @@ def _is(x: Scalar, c: float) -> bool:
     return isinstance(x, (int, float)) and x == c
 
 
+def _strong_scalar(x: Scalar) -> Any:
+    # The dtype of a traced, strongly typed scalar (the physics' working values), else None.
+    if isinstance(x, jax.core.Tracer):
+        aval = x.aval
+        if aval.shape == () and not getattr(aval, "weak_type", False):
+            return aval.dtype
+    return None
+
+
+def _binary(prim: Any, fallback: Any, a: Scalar, b: Scalar) -> Scalar:
+    # The lax primitive itself for the common case (two traced scalars of one dtype, or one and
+    # a Python constant): a jnp operator adds a promotion layer and a nested jit per call, and
+    # the physics makes thousands of calls, so tracing (and with it every derivative transform)
+    # is several times faster this way. The result is the same operation in the same dtype;
+    # anything else (weak types, mixed dtypes, arrays) goes through the jnp operator.
+    da, db = _strong_scalar(a), _strong_scalar(b)
+    if da is not None and db is not None and da == db:
+        return prim(a, b)
+    if da is not None and db is None and isinstance(b, (int, float)):
+        return prim(a, np.asarray(b, da))
+    if db is not None and da is None and isinstance(a, (int, float)):
+        return prim(np.asarray(a, db), b)
+    return fallback(a, b)
+
+
 def add(a: Scalar, b: Scalar) -> Scalar:
     """Returns a + b, folding Python zeros."""
     if _is(a, 0.0):
         return b
     if _is(b, 0.0):
         return a
-    return a + b
+    return _binary(jax.lax.add, operator.add, a, b)
 
 
 def sub(a: Scalar, b: Scalar) -> Scalar:
@@ -75,7 +101,7 @@ def sub(a: Scalar, b: Scalar) -> Scalar:
         return a
     if _is(a, 0.0):
         return -b
-    return a - b
+    return _binary(jax.lax.sub, operator.sub, a, b)
 
 
 def mul(a: Scalar, b: Scalar) -> Scalar:
@@ -86,7 +112,7 @@ def mul(a: Scalar, b: Scalar) -> Scalar:
         return b
     if _is(b, 1.0):
         return a
-    return a * b
+    return _binary(jax.lax.mul, operator.mul, a, b)
 
 
 def dot(u: Sequence[Scalar], v: Sequence[Scalar]) -> Scalar:

@@ -85,6 +85,12 @@ def cut(tree: T) -> T:
     one = ones[-1]
 
     def leaf(x):
-        return x / one.astype(jnp.result_type(x)) if _is_traced(x) else x
+        if not _is_traced(x):
+            return x
+        dtype = jnp.result_type(x)
+        o = one if one.dtype == dtype else one.astype(dtype)
+        if isinstance(x, jax.core.Tracer) and x.aval.shape == () and not x.aval.weak_type:
+            return jax.lax.div(x, o)  # the primitive: the jnp operator costs far more to trace
+        return x / o
 
     return jax.tree.map(leaf, tree)

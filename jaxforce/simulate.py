@@ -8,10 +8,13 @@ of the workspace box; ``loop``) scores ISE = +inf, decided in exactly one place 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from jaxforce import loop
 from jaxforce._checks import check_array
@@ -72,9 +75,46 @@ def _fitness(final: loop.LoopState) -> jax.Array:
     return jnp.where(final.failed | ~jnp.isfinite(final.ise), jnp.inf, final.ise)
 
 
+def _plain_ise(params: jax.Array, task: Task) -> jax.Array:
+    return _fitness(rollout(params, task, records=False)[0])
+
+
+@jax.custom_jvp
+def _ise_value(params: jax.Array, task: Task) -> jax.Array:
+    return _plain_ise(params, task)
+
+
+def _zeros_for(t: Any) -> Any:
+    return np.zeros(t.aval.shape, t.aval.dtype) if isinstance(t, SymbolicZero) else t
+
+
+@functools.partial(_ise_value.defjvp, symbolic_zeros=True)
+def _ise_value_jvp(primals: tuple, tangents: tuple) -> tuple[jax.Array, jax.Array]:
+    # Forward sensitivities: the ISE and its derivative along all three parameter directions come
+    # from one scan that carries three tangents (jvp, vmapped over the unit vectors), and the
+    # output tangent is that Jacobian row times the input tangent. That product is the only
+    # linear part, so reverse mode (jax.grad) transposes a dot product instead of the whole
+    # closed loop: grad, jvp and jacfwd all compile and run as this one forward scan.
+    # Derivatives along Task leaves (k_env, f_desired, ...) take a plain jvp of the scan.
+    params, task = primals
+    d_params, d_task = tangents
+    is_zero = lambda t: isinstance(t, SymbolicZero)  # noqa: E731
+    task_leaves = jax.tree.leaves(d_task, is_leaf=is_zero)
+    if not all(is_zero(t) for t in task_leaves):
+        d_task = jax.tree.map(_zeros_for, d_task, is_leaf=is_zero)
+        return jax.jvp(_plain_ise, (params, task), (_zeros_for(d_params), d_task))
+    basis = jnp.eye(params.shape[0], dtype=params.dtype)
+    value, row = jax.vmap(
+        lambda e: jax.jvp(lambda p: _plain_ise(p, task), (params,), (e,)), out_axes=(None, 0)
+    )(basis)
+    if is_zero(d_params):
+        return value, jnp.zeros_like(value)
+    return value, row @ d_params
+
+
 @jax.jit
 def _ise(params: jax.Array, task: Task) -> jax.Array:
-    return _fitness(rollout(params, task, records=False)[0])
+    return _ise_value(params, task)
 
 
 @jax.jit
