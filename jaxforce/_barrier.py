@@ -89,7 +89,8 @@ def cut(tree: T) -> T:
             return x
         dtype = jnp.result_type(x)
         o = one if one.dtype == dtype else one.astype(dtype)
-        if isinstance(x, jax.core.Tracer) and x.aval.shape == () and not x.aval.weak_type:
+        aval: Any = getattr(x, "aval", None)
+        if isinstance(x, jax.core.Tracer) and aval.shape == () and not aval.weak_type:
             return jax.lax.div(x, o)  # the primitive: the jnp operator costs far more to trace
         return x / o
 

@@ -85,7 +85,10 @@ def _ise_value(params: jax.Array, task: Task) -> jax.Array:
 
 
 def _zeros_for(t: Any) -> Any:
-    return np.zeros(t.aval.shape, t.aval.dtype) if isinstance(t, SymbolicZero) else t
+    if not isinstance(t, SymbolicZero):
+        return t
+    aval: Any = t.aval
+    return np.zeros(aval.shape, aval.dtype)
 
 
 @functools.partial(_ise_value.defjvp, symbolic_zeros=True)
