@@ -5,6 +5,7 @@ Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX confi
 """
 
 from jaxforce import integrators, loop, pso, refine
+from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
 from jaxforce.robot import Robot, from_dh, from_roboticstoolbox, panda, puma560, ur5, with_payload
@@ -21,6 +22,7 @@ __all__ = [
     "Trajectory",
     "TuneResult",
     "Wall",
+    "checked",
     "coriolis_torque",
     "fk",
     "fk_links",
@@ -45,5 +47,6 @@ __all__ = [
     "tune",
     "tune_sweep",
     "ur5",
+    "validate",
     "with_payload",
 ]

@@ -41,9 +41,8 @@ from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_re
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
 from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
-from jaxforce.task import Task
+from jaxforce.task import WORKSPACE_RADIUS, Task
 
-WORKSPACE_RADIUS = 0.3  # m: the failure box around the wall plane and the start line
 START_IK_ITERS = 50
 
 

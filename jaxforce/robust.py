@@ -18,11 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxforce import pso
+from jaxforce._checks import check_samples
 from jaxforce.adapt import GainSchedule
 from jaxforce.robot import Robot
 from jaxforce.simulate import _ise
-from jaxforce.task import Task
-from jaxforce.tune import LOWER, UPPER, TuneResult, tune_sweep
+from jaxforce.task import WORKSPACE_RADIUS, Task, check_dtype
+from jaxforce.tune import LOWER, UPPER, TuneResult, tune_sweep, warn_if_all_failed
 
 OBJECTIVES = ("mean", "worst", "cvar")
 
@@ -38,9 +39,16 @@ def environments(
 
     Every given sample array has the same length E (a scalar is broadcast); omitted ones keep the
     task's value. ``plants`` (E robots of one structure, e.g. ``with_payload(puma560(friction=True), m)``)
-    replaces the simulated arm only; the controller keeps ``task.robot``.
+    replaces the simulated arm only; the controller keeps ``task.robot``. Concrete samples must be
+    finite, stiffness and damping >= 0 and offsets within the failure box (ValueError naming them).
     """
     dtype = jnp.result_type(float)
+    k_env_samples = check_samples(k_env_samples, "k_env_samples", 0.0, "N/m", dtype)
+    if b_env_samples is not None:
+        b_env_samples = check_samples(b_env_samples, "b_env_samples", 0.0, "N s/m", dtype)
+    if x_wall_offsets is not None:
+        x_wall_offsets = check_samples(x_wall_offsets, "x_wall_offsets", None, "m", dtype)
+        _check_offsets(task, x_wall_offsets)
     k = jnp.atleast_1d(jnp.asarray(k_env_samples, dtype))
     n = k.shape[0]
     if plants is not None:
@@ -67,6 +75,21 @@ def environments(
             lambda *leaves: jnp.stack([jnp.asarray(x, dtype) for x in leaves]), *plants
         )
     return envs
+
+
+def _check_offsets(task: Task, offsets: Any) -> None:
+    """Raises ValueError when a concrete wall offset puts the wall outside the failure box."""
+    values = (offsets, task.x_wall, task.start, task.wall.normal)
+    if any(isinstance(v, jax.core.Tracer) for v in values):
+        return
+    x_start = float(np.asarray(task.wall.normal, float) @ np.asarray(task.start, float))
+    gap = float(task.x_wall) + np.atleast_1d(np.asarray(offsets, float)) - x_start
+    if np.any(np.abs(gap) >= WORKSPACE_RADIUS):
+        raise ValueError(
+            f"x_wall_offsets must keep the wall within {WORKSPACE_RADIUS} m of the start point along "
+            f"the wall normal (x_wall = {float(task.x_wall):g} m, start at {x_start:g} m): a run fails "
+            f"beyond, got {np.asarray(offsets).tolist()}"
+        )
 
 
 def env_ise(params: jax.Array, task: Task, envs: dict) -> jax.Array:
@@ -135,6 +158,7 @@ def tune_robust(
     """
     if log_space is None:
         log_space = variant != "paper"
+    check_dtype(task, jnp.result_type(float))
     envs = environments(task, k_env_samples, x_wall_offsets, b_env_samples, plants)
     n_envs = envs["k_env"].shape[0]
     n_worst = jnp.asarray(n_worst_of(objective, n_envs, alpha), jnp.result_type(float))
@@ -153,12 +177,15 @@ def tune_robust(
         boundary=boundary,
         **pso_options,
     )
-    return TuneResult(swarm.best_position, swarm.best_fitness, swarm.best_fitness, swarm, None)
+    result = TuneResult(swarm.best_position, swarm.best_fitness, swarm.best_fitness, swarm, None)
+    warn_if_all_failed(result, task)
+    return result
 
 
 def gain_schedule(task: Task, k_grid: Any, key: jax.Array, **tune_options: Any) -> GainSchedule:
     """Returns the ``GainSchedule`` of gains tuned for every stiffness of ``k_grid`` (sorted ascending),
     from one vmapped PSO (``tune_sweep``, same key for every stiffness)."""
-    k_grid = jnp.sort(jnp.atleast_1d(jnp.asarray(k_grid, jnp.result_type(float))))
+    k_grid = check_samples(k_grid, "k_grid", 0.0, "N/m", jnp.result_type(float))
+    k_grid = jnp.sort(jnp.atleast_1d(k_grid))
     result = tune_sweep(task, k_grid, key, **tune_options)
     return GainSchedule(k_grid, result.params)

@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxforce import loop
-from jaxforce._checks import check_array
-from jaxforce.task import Task
+from jaxforce._checks import check_params
+from jaxforce.task import Task, check_dtype
 
 
 class Trajectory(NamedTuple):
@@ -108,24 +108,23 @@ def ise(params: jax.Array, task: Task) -> jax.Array:
     A run that fails (non-finite state, tool leaving the workspace) returns +inf, never NaN.
     Works under ``jit``, ``vmap`` (over params: one call for a swarm; over Task leaves such as
     k_env) and ``grad``. Only the final state is kept, so memory does not grow with the horizon.
+    Raises ValueError for params that are not float32/float64 of shape (3,), or, when concrete,
+    not finite with m > 0, b >= 0, k >= 0 (traced ones outside that range fail: +inf), and for
+    task numbers that overflow the params' dtype (``task.check_dtype``).
     """
-    return _ise(
-        check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer) else _shape3(params),
-        task,
-    )
+    return _ise(_checked(params, task), task)
 
 
 def simulate(params: jax.Array, task: Task) -> Trajectory:
-    """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k)."""
-    return _simulate(
-        check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer) else _shape3(params),
-        task,
-    )
+    """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k).
+
+    Checks its arguments like ``ise``."""
+    return _simulate(_checked(params, task), task)
 
 
-def _shape3(params: jax.Array) -> jax.Array:
-    if params.shape != (3,):
-        raise ValueError(f"params must have shape (3,) = (m, b, k), got {params.shape}")
+def _checked(params: jax.Array, task: Task) -> jax.Array:
+    params = check_params(params)
+    check_dtype(task, params.dtype)
     return params
 
 

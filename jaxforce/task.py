@@ -27,9 +27,10 @@ import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from jaxforce._checks import is_concrete
+from jaxforce._checks import is_concrete, overflow_message, require
 from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
 from jaxforce.integrators import INTEGRATORS
@@ -67,15 +68,42 @@ def _fail(name: str, allowed: str, value: Any) -> None:
     raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
 
 
-def _check_number(name: str, v: Any, low: float | None, strict: bool, allowed: str) -> None:
-    """Checks a concrete scalar: finite and above ``low`` (``strict``: > low, else >=)."""
-    if v is None or not is_concrete(v):
+def _xp(v: Any) -> Any:
+    """Returns the array module for v: NumPy (in float64) when concrete, jax.numpy when traced."""
+    return np if is_concrete(v) else jnp
+
+
+def _values(v: Any) -> Any:
+    return np.asarray(v, dtype=float) if is_concrete(v) else v
+
+
+def _check_number(
+    name: str, v: Any, low: float | None, strict: bool, allowed: str, traced: bool = False
+) -> None:
+    """Checks a scalar: finite and above ``low`` (``strict``: > low, else >=); a traced one only
+    in checked mode (``traced``)."""
+    if v is None:
         return
     if np.shape(v) != ():
         _fail(name, allowed, v)
-    x = float(v)
-    if not math.isfinite(x) or (low is not None and (x <= low if strict else x < low)):
+    xp, x = _xp(v), _values(v)
+    ok = xp.isfinite(x)
+    if low is not None:
+        ok = ok & ((x > low) if strict else (x >= low))
+    require(ok, f"Task.{name} must be {allowed}", v, traced)
+
+
+def _check_vector(
+    name: str, v: Any, shape: tuple, positive: bool, allowed: str, traced: bool = False
+) -> None:
+    """Checks an array field: its shape, finite entries (> 0 if ``positive``); traced: in checked mode."""
+    if np.shape(v) != shape:
         _fail(name, allowed, v)
+    xp, x = _xp(v), _values(v)
+    ok = xp.all(xp.isfinite(x))
+    if positive:
+        ok = ok & xp.all(x > 0)
+    require(ok, f"Task.{name} must be {allowed}", v, traced)
 
 
 def _as_floats(v: Any) -> Any:
@@ -94,13 +122,17 @@ class Wall:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "normal", _as_floats(self.normal))
-        n = self.normal
-        if is_concrete(n):
-            if np.shape(n) != (3,) or not np.all(np.isfinite(n)) or abs(np.linalg.norm(n) - 1.0) > 1e-6:
-                _fail("wall_normal", "3 finite numbers of unit length", n)
-        _check_number("x_wall", self.offset, None, False, "a finite number (m)")
-        _check_number("k_env", self.k_env, 0.0, False, "a finite number >= 0 (N/m)")
-        _check_number("b_env", self.b_env, 0.0, False, "a finite number >= 0 (N s/m)")
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        n, allowed = self.normal, "3 finite numbers of unit length"
+        _check_vector("wall_normal", n, (3,), False, allowed, traced)
+        xp, x = _xp(n), _values(n)
+        tol = 1e-6 if is_concrete(n) else 10 * float(jnp.finfo(x.dtype).eps)
+        require(xp.abs(xp.sqrt(xp.sum(x * x)) - 1.0) <= tol, f"Task.wall_normal must be {allowed}", n, traced)
+        _check_number("x_wall", self.offset, None, False, "a finite number (m)", traced)
+        _check_number("k_env", self.k_env, 0.0, False, "a finite number >= 0 (N/m)", traced)
+        _check_number("b_env", self.b_env, 0.0, False, "a finite number >= 0 (N s/m)", traced)
 
 
 @_pytree
@@ -113,7 +145,10 @@ class Sensor:
     delay: int = static(0)  # delay in control steps, [0, 100]
 
     def __post_init__(self) -> None:
-        _check_number("force_noise_std", self.noise_std, 0.0, False, "a finite number >= 0 (N)")
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        _check_number("force_noise_std", self.noise_std, 0.0, False, "a finite number >= 0 (N)", traced)
         if is_concrete(self.noise_std) and self.noise_key is None and float(self.noise_std) > 0:
             _fail("noise_key", "a jax.random.key when force_noise_std > 0", None)
         d = self.delay
@@ -131,11 +166,17 @@ class Switch:
     x_wall_after: Any = None  # () wall offset after, m (None: unchanged)
 
     def __post_init__(self) -> None:
-        st = self.time
-        if is_concrete(st) and (np.shape(st) != () or np.isnan(st) or st < 0):
-            _fail("switch_time", "a number >= 0 (s) or inf (no switch)", st)
-        _check_number("k_env_after", self.k_env_after, 0.0, False, "None or a finite number >= 0 (N/m)")
-        _check_number("x_wall_after", self.x_wall_after, None, False, "None or a finite number (m)")
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        st, allowed = self.time, "a number >= 0 (s) or inf (no switch)"
+        if np.shape(st) != ():
+            _fail("switch_time", allowed, st)
+        require(_values(st) >= 0, f"Task.switch_time must be {allowed}", st, traced)  # NaN >= 0 is False
+        _check_number(
+            "k_env_after", self.k_env_after, 0.0, False, "None or a finite number >= 0 (N/m)", traced
+        )
+        _check_number("x_wall_after", self.x_wall_after, None, False, "None or a finite number (m)", traced)
 
 
 @_pytree
@@ -152,10 +193,19 @@ class Adapter:
     def __post_init__(self) -> None:
         if not isinstance(self.schedule, GainSchedule):
             _fail("schedule", "None or an adapt.GainSchedule", type(self.schedule).__name__)
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
         lam = self.forgetting
-        if is_concrete(lam) and (np.shape(lam) != () or not 0 < float(lam) <= 1):
+        if np.shape(lam) != ():
             _fail("rls_forgetting", "a number in (0, 1]", lam)
-        _check_number("retune_ratio", self.retune_ratio, 1.0, False, "a finite number >= 1")
+        require(
+            (_values(lam) > 0) & (_values(lam) <= 1),
+            "Task.rls_forgetting must be a number in (0, 1]",
+            lam,
+            traced,
+        )
+        _check_number("retune_ratio", self.retune_ratio, 1.0, False, "a finite number >= 1", traced)
 
 
 # Flat names of sub-config fields: flat name -> (sub-config field, its field).
@@ -369,13 +419,26 @@ def _is_off(sub: str, candidate: Any) -> bool:
     return False
 
 
-def _validate(task: Task) -> None:
+# The largest number of control steps: lax.scan counts in int32, and the loop's step counter
+# k (t = k·dt) is in the run's dtype, exact up to 2**24 in float32.
+MAX_STEPS = 2**31 - 1
+MAX_STEPS_FLOAT32 = 2**24
+# The failure box (loop): a run fails once the tool is farther than this from the wall plane or
+# sideways from its start line, so a wall this far from the start fails every run at t = 0.
+WORKSPACE_RADIUS = 0.3  # m: the failure box around the wall plane and the start line
+
+
+def _validate(task: Task, traced: bool = False) -> None:
+    """Checks every field of ``task``: structure always, numbers when concrete (or, with
+    ``traced``, as checkify checks when traced)."""
     for name in ("dt", "duration"):
         v = getattr(task, name)
         if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             _fail(name, "a finite number > 0 (s)", v)
     if task.n_steps < 1:
         _fail("duration", f">= dt = {task.dt}", task.duration)
+    if task.n_steps > MAX_STEPS:
+        _fail("duration", f"at most {MAX_STEPS} control steps of dt = {task.dt:g} s", task.duration)
     if task.feedforward not in FEEDFORWARDS:
         _fail("feedforward", f"one of {FEEDFORWARDS}", task.feedforward)
     if task.integrator not in INTEGRATORS:
@@ -392,38 +455,120 @@ def _validate(task: Task) -> None:
         sub = getattr(task, name)
         if (name == "wall" and not isinstance(sub, Wall)) or (sub is not None and not isinstance(sub, cls)):
             _fail(name, f"{'a' if name == 'wall' else 'None or a'} {cls.__name__}", type(sub).__name__)
+        if traced and sub is not None:
+            sub._check(traced)
     numbers = {
         "ramp_slope": (0.0, True, "a finite number > 0 (m/s)"),
         "x_goal": (None, False, "a finite number (m along the wall normal)"),
-        "f_desired": (0.0, False, "a finite number >= 0 (N)"),
+        "f_desired": (0.0, True, "a finite number > 0 (N)"),
         "ref_time_constant": (0.0, True, "a finite number > 0 (s)"),
         "ik_damping": (0.0, False, "a finite number >= 0"),
         "ik_gain": (0.0, True, "a finite number > 0"),
         "posture_gain": (0.0, False, "a finite number >= 0"),
     }
     for name, (low, strict, allowed) in numbers.items():
-        _check_number(name, getattr(task, name), low, strict, allowed)
+        _check_number(name, getattr(task, name), low, strict, allowed, traced)
     n = task.robot.n
     for name in ("K1", "K2"):
-        v = getattr(task, name)
-        if is_concrete(v) and (
-            np.shape(v) != (n,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0)
-        ):
-            _fail(name, f"{n} finite numbers > 0 (one per joint)", v)
-    if is_concrete(task.start):
-        if np.shape(task.start) != (3,) or not np.all(np.isfinite(task.start)):
-            _fail("start", "3 finite numbers (m)", task.start)
-        if not _reachable(task.robot, np.asarray(task.start)):
-            _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
-    if all(is_concrete(v) for v in (task.x_goal, task.start, task.wall.normal)):
-        x_start = float(np.dot(task.wall.normal, task.start))
-        if float(task.x_goal) < x_start:
-            _fail(
-                "x_goal",
-                f">= the start point's x along the wall normal = {x_start:g} "
-                "(the ramp moves towards the wall)",
-                task.x_goal,
-            )
+        _check_vector(
+            name, getattr(task, name), (n,), True, f"{n} finite numbers > 0 (one per joint)", traced
+        )
+    _check_vector("start", task.start, (3,), False, "3 finite numbers (m)", traced)
+    if is_concrete(task.start) and not _reachable(task.robot, np.asarray(task.start)):
+        _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
+    _check_geometry(task, traced)
+
+
+def _check_geometry(task: Task, traced: bool) -> None:
+    """Checks x_goal, and that every wall position is near enough to the start to be pressed on."""
+    normal, start = _values(task.wall.normal), _values(task.start)
+    concrete = is_concrete(normal) and is_concrete(start)
+    if not (concrete or traced):
+        return
+    xp = np if concrete else jnp
+    x_start = xp.sum(xp.asarray(normal) * xp.asarray(start))
+    x_text = f"{float(x_start):g}" if is_concrete(x_start) else "n·start"
+    require(
+        _values(task.x_goal) >= x_start,
+        f"Task.x_goal must be >= the start point's x along the wall normal = {x_text} "
+        "(the ramp moves towards the wall)",
+        task.x_goal,
+        traced,
+    )
+    for name, x_wall in (("x_wall", task.x_wall), ("x_wall_after", task.x_wall_after)):
+        if x_wall is None:
+            continue
+        gap = _values(x_wall) - x_start
+        require(
+            _xp(gap).abs(gap) < WORKSPACE_RADIUS,
+            f"Task.{name} must be within {WORKSPACE_RADIUS} m of the start point along the wall normal "
+            f"(x = {x_text} m): a run fails once the tool is {WORKSPACE_RADIUS} m from the wall",
+            x_wall,
+            traced,
+        )
+        if is_concrete(gap) and is_concrete(start):
+            contact = np.asarray(start) + float(gap) * np.asarray(normal)
+            if not _reachable(task.robot, contact):
+                _fail(
+                    name,
+                    f"a wall the arm can reach ({_reach_text(task.robot)}): its point nearest the "
+                    f"start, ({', '.join(f'{c:.3g}' for c in contact)}), is out of reach",
+                    x_wall,
+                )
+
+
+def check_dtype(task: Task, dtype: Any) -> None:
+    """Raises ValueError naming the field when a number of ``task`` that is finite (or nonzero) in
+    float64 overflows (or underflows to 0) in ``dtype``, the dtype the loop will run in, or when
+    the horizon has more steps than ``dtype`` counts exactly. Traced leaves are skipped."""
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a jaxforce.Task, got {type(task).__name__}")
+    dtype = np.dtype(dtype)
+    if dtype == np.float32 and task.n_steps > MAX_STEPS_FLOAT32:
+        _fail(
+            "duration",
+            f"at most {MAX_STEPS_FLOAT32} control steps in float32 (its step counter is exact up to "
+            "there; run in float64 with jax_enable_x64 for longer)",
+            task.duration,
+        )
+    for name, value in _named_numbers(task):
+        for leaf in jax.tree.leaves(value):
+            if not is_concrete(leaf) or not jnp.issubdtype(jnp.result_type(leaf), jnp.floating):
+                continue
+            raw = np.asarray(leaf, dtype=np.float64)
+            with np.errstate(over="ignore", under="ignore"):
+                cast = raw.astype(dtype)
+            if np.any(np.isfinite(raw) & ~np.isfinite(cast)):
+                raise ValueError(f"{overflow_message(f'Task.{name}', dtype)}, got {_shown(raw)}")
+            if np.any((raw != 0) & (cast == 0)):
+                raise ValueError(
+                    f"Task.{name} must not round to 0 in the run's dtype {dtype.name} "
+                    f"(|x| >= {np.finfo(dtype).tiny:.3g}), got {_shown(raw)}"
+                )
+
+
+def _shown(raw: np.ndarray) -> Any:
+    return raw.item() if raw.shape == () else raw.tolist()
+
+
+_FLAT_NAMES = {v: k for k, v in FLAT.items()}
+
+
+def _named_numbers(task: Task):
+    """Yields (name, value) for every field of ``task`` that the loop casts to its dtype (flat names
+    for sub-config fields; ``robot``/``plant`` with all their tables)."""
+    yield "dt", task.dt
+    for f in dataclasses.fields(Task):
+        if f.metadata.get("static") and f.name != "robot":
+            continue
+        value = getattr(task, f.name)
+        if f.name in _SUBCONFIGS:
+            if value is not None:
+                for sf in dataclasses.fields(type(value)):
+                    if not sf.metadata.get("static"):
+                        yield _FLAT_NAMES[(f.name, sf.name)], getattr(value, sf.name)
+        elif value is not None:
+            yield f.name, value
 
 
 def _reach_text(robot: Robot) -> str:
@@ -453,3 +598,28 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
         return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
     local = local - np.array([0.0, 0.0, float(robot.d[0])])
     return bool(np.linalg.norm(local) < _reach_radius(robot))
+
+
+def failure_hint(task: Task) -> str:
+    """Returns a sentence on why every run of ``task`` may fail (ISE = +inf), for messages."""
+    box = f"the {WORKSPACE_RADIUS} m failure box around the wall and the start line (docs/model.md)"
+    values = (task.wall.normal, task.start, task.x_wall, task.k_env, task.f_desired)
+    if all(is_concrete(v) for v in values):
+        normal, start = np.asarray(task.wall.normal, float), np.asarray(task.start, float)
+        x_start, k_env, f_d = float(normal @ start), float(task.k_env), float(task.f_desired)
+        depth = f_d / k_env if k_env > 0 else math.inf
+        rest = float(task.x_wall) + depth  # where the tool must go to press with f_d
+        if rest - x_start >= WORKSPACE_RADIUS:
+            return (
+                f"The wall is too soft to push back f_d = {f_d:g} N: at k_env = {k_env:g} N/m the tool "
+                f"must go {depth:.3g} m into it, {rest - x_start:.3g} m from the start, beyond {box}."
+            )
+        if not _reachable(task.robot, start + (rest - x_start) * normal):
+            return (
+                f"The point where the tool presses with f_d = {f_d:g} N ({depth:.3g} m into the wall) "
+                f"is beyond the arm's reach ({_reach_text(task.robot)})."
+            )
+    return (
+        f"Every run blew up or left {box}: the wall may be too stiff for the gains in the bounds "
+        "at this step size (try a smaller dt or other bounds)."
+    )

@@ -10,6 +10,7 @@ swarm size (10 particles × 15 iterations); ``variant="paper"`` runs eq. 19–22
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -17,8 +18,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxforce import pso, refine
+from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
-from jaxforce.task import Task
+from jaxforce.task import Task, check_dtype, failure_hint
 
 LOWER = (0.1, 0.1, 0.1)  # paper section III: lower limit of m, b, k
 UPPER = (1000.0, 1000.0, 1000.0)  # upper limit
@@ -32,6 +34,12 @@ class TuneResult(NamedTuple):
     pso_fitness: jax.Array  # () ISE after PSO, before refinement
     swarm: pso.PSOResult  # per-iteration PSO history
     refine_history: jax.Array | None  # (refine_steps + 1,) ISE during refinement, or None
+
+    @property
+    def all_failed(self) -> jax.Array:
+        """() bool (batched like ``fitness``): no particle ever had a finite ISE, so ``params``
+        mean nothing; ``task.failure_hint(task)`` says what commonly causes it."""
+        return jnp.isposinf(jnp.asarray(self.pso_fitness))
 
 
 def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
@@ -99,12 +107,16 @@ def tune(
     ``refine_steps > 0`` the PSO best is polished by Adam in log-parameter space (``refine``),
     which never returns a worse point. Jit- and vmap-friendly: ``jax.vmap`` over keys gives
     independent restarts, over ``k_env`` (via ``task.replace``) a stiffness sweep in one call.
+
+    When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
+    jit/vmap, a RuntimeWarning says so.
     """
     if log_space is None:
         log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
         raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
-    return _tune(
+    check_dtype(task, jnp.result_type(float))
+    result = _tune(
         task,
         key,
         n_particles,
@@ -118,6 +130,19 @@ def tune(
         callback,
         learning_rate,
     )
+    warn_if_all_failed(result, task)
+    return result
+
+
+def warn_if_all_failed(result: TuneResult, task: Task) -> None:
+    """Warns (RuntimeWarning) when a concrete ``result`` has a row in which every particle failed."""
+    failed = result.all_failed
+    if is_concrete(failed) and bool(jnp.any(failed)):
+        warnings.warn(
+            f"every particle failed (ISE = +inf): the tuned params mean nothing. {failure_hint(task)}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def tune_sweep(
@@ -127,9 +152,17 @@ def tune_sweep(
 
     The same key is used for every stiffness (common random numbers), so differences between
     rows come from the environment, not the draw. Compiled once per structure and options.
+    ``k_envs`` must be finite and >= 0 (ValueError when concrete); ``result.all_failed`` flags
+    the rows in which every particle failed.
     """
-    k_envs = jnp.asarray(k_envs, dtype=jnp.result_type(float))
-    return _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+    dtype = jnp.result_type(float)
+    k_envs = check_samples(k_envs, "k_envs", 0.0, "N/m", dtype)
+    if k_envs.ndim != 1:
+        raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
+    check_dtype(task, dtype)
+    result = _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+    warn_if_all_failed(result, task)
+    return result
 
 
 @functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))
