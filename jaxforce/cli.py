@@ -2,7 +2,10 @@
 
 Argument parsing and printing only; the work is done by ``jaxforce.experiments`` and the
 library. Bad arguments (and ``ValueError`` from the library) exit with status 2 and one line on
-stderr naming the argument; progress goes to stderr, results to stdout.
+stderr naming the argument; a run that cannot be done (out of memory, no JAX backend, every
+particle failed, an unwritable file, any other error) exits with status 1 and one line; never a
+traceback unless ``--debug``. Progress goes to stderr, results to stdout. ``docs/errors.md``
+lists each case.
 """
 
 from __future__ import annotations
@@ -11,8 +14,10 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import tempfile
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,10 +36,19 @@ class _Usage(Exception):
     """A bad argument found after parsing (message names the argument)."""
 
 
-def _die(prog: str, message: str) -> None:
+class _Failed(Exception):
+    """A run that cannot be done or gave no result (exit status 1)."""
+
+
+def _die(prog: str, message: str, status: int = 2) -> None:
     one_line = " ".join(str(message).split())
     sys.stderr.write(f"{prog}: error: {one_line}\n")
-    raise SystemExit(2)
+    raise SystemExit(status)
+
+
+# The largest seed jax.random.key takes (an int64) and the largest sizes XLA indexes (int32).
+MAX_SEED = 2**63 - 1
+MAX_INDEX = 2**31 - 1
 
 
 # ------------------------------------------------------------------------------------------
@@ -65,17 +79,21 @@ def _positive(text: str) -> float:
     return value
 
 
-def _integer(minimum: int):
+def _integer(minimum: int, maximum: int = MAX_INDEX):
+    allowed = f"an integer >= {minimum}" if maximum == MAX_INDEX else f"an integer in [{minimum}, {maximum}]"
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}") from None
         if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+        if value > maximum:
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
         return value
 
-    parse.__name__ = f"integer >= {minimum}"
+    parse.__name__ = allowed
     return parse
 
 
@@ -137,9 +155,11 @@ def _arm_arguments(p: argparse.ArgumentParser) -> None:
 
 def _task(args: argparse.Namespace):
     """Returns the Task of a simulate/tune command line."""
+    import jax
     import numpy as np
 
     import jaxforce as jf
+    from jaxforce.task import check_dtype
 
     options: dict[str, Any] = dict(robot=getattr(jf, args.robot)(), k_env=args.k_env, duration=args.duration)
     if args.wall_normal is not None:
@@ -147,7 +167,9 @@ def _task(args: argparse.Namespace):
         if not np.linalg.norm(n) > 0:
             raise _Usage("argument --wall-normal: must not be the zero vector")
         options["wall_normal"] = tuple(n / np.linalg.norm(n))
-    return jf.Task(**options)
+    task = jf.Task(**options)
+    check_dtype(task, np.result_type(jax.numpy.result_type(float)))  # the dtype the CLI runs in
+    return task
 
 
 # ------------------------------------------------------------------------------------------
@@ -171,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     common = _Parser(add_help=False)
     common.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    common.add_argument(
+        "--debug", action="store_true", help="on an error, print the full traceback (for bug reports)"
+    )
 
     r = sub.add_parser(
         "reproduce",
@@ -187,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="results", metavar="DIR", help="output directory (default: results)")
     r.add_argument(
         "--seed",
-        type=_integer(0),
+        type=_integer(0, MAX_SEED),
         default=0,
         metavar="N",
         help="master PRNG seed: every random stream (PSO restarts, robust tuning, "
@@ -202,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--iters",
-        type=_integer(1),
+        type=_integer(1, MAX_INDEX - 1),
         default=None,
         metavar="N",
         help="PSO iterations (default: 15, the paper's)",
@@ -296,8 +321,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _arm_arguments(t)
     t.add_argument("--particles", type=_integer(1), default=10, metavar="N", help="swarm size (default: 10)")
-    t.add_argument("--iters", type=_integer(1), default=15, metavar="N", help="PSO iterations (default: 15)")
-    t.add_argument("--seed", type=_integer(0), default=0, metavar="N", help="PRNG seed (default: 0)")
+    t.add_argument(
+        "--iters",
+        type=_integer(1, MAX_INDEX - 1),
+        default=15,
+        metavar="N",
+        help="PSO iterations (default: 15)",
+    )
+    t.add_argument(
+        "--seed", type=_integer(0, MAX_SEED), default=0, metavar="N", help="PRNG seed (default: 0)"
+    )
     t.add_argument(
         "--refine-steps",
         type=_integer(0),
@@ -381,14 +414,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    import jax.numpy as jnp
+    import numpy as np
 
     import jaxforce as jf
     from jaxforce import experiments as E
 
     plot = _check_plot_file(args.plot)
     task = _task(args)
-    params = jnp.array([args.m, args.b, args.k])
+    params = np.array([args.m, args.b, args.k])
     progress = _progress(args)
     progress.stage("simulating (the first call compiles the closed loop: ~10 s on a CPU) ...")
     traj = jf.simulate(params, task)
@@ -469,6 +502,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         progress.stage(f"wrote {plot}")
     if args.json:
         print(json.dumps(_clean(info), indent=1))
+        _fail_if_all_failed(result, task)
         return 0
     print(
         f"{args.robot}, k_env = {args.k_env:g} N/m, {args.variant} PSO, {args.particles} particles × "
@@ -486,27 +520,96 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         f"{timing.run_s:.2f} s, {timing.simulations_per_s:.3g} particle simulations/s"
         + (" (PSO only)" if args.refine_steps else "")
     )
+    _fail_if_all_failed(result, task)
     return 0
+
+
+def _fail_if_all_failed(result: Any, task: Any) -> None:
+    from jaxforce.task import failure_hint
+
+    if bool(result.all_failed):
+        raise _Failed(
+            f"every particle failed (ISE = +inf), so the tuned (m, b, k) mean nothing. {failure_hint(task)}"
+        )
 
 
 _COMMANDS = {"reproduce": _cmd_reproduce, "simulate": _cmd_simulate, "tune": _cmd_tune}
 
 
+# Task fields and the flags that set them, so that a library message names the flag.
+FLAGS = {
+    "k_env": "--k-env",
+    "duration": "--duration",
+    "wall_normal": "--wall-normal",
+    "x_wall": "--wall-normal",
+    "x_goal": "--wall-normal",
+    "start": "--robot",
+    "params": "--m/--b/--k",
+}
+
+
+def _usage_message(message: str) -> str:
+    """Returns a library ValueError's message prefixed with the flag it is about, when known."""
+    found = re.match(r"(?:Task\.)?(\w+)", message)
+    flag = FLAGS.get(found.group(1)) if found else None
+    return f"argument {flag}: {message}" if flag and not message.startswith("argument") else message
+
+
+def _runtime_message(e: BaseException) -> str:
+    """Returns one line saying why a run could not be done."""
+    text = " ".join(str(e).split())
+    if isinstance(e, MemoryError) or "RESOURCE_EXHAUSTED" in text or "Out of memory" in text:
+        why = text or "the allocation failed"
+        return f"out of memory: {why} (use fewer --particles or a shorter --duration)"
+    if isinstance(e, OSError):
+        name = f" {e.filename!r}" if e.filename else ""
+        return f"cannot write{name}: {e.strerror or text}"
+    first = text.split(". ")[0][:300] if text else "(no message)"
+    return f"{type(e).__name__}: {first} (run with --debug for the traceback)"
+
+
+def _require_backend() -> None:
+    """Starts JAX's backend; _Failed with one line when there is none (e.g. JAX_PLATFORMS=cuda
+    without a GPU)."""
+    import jax
+
+    try:
+        jax.devices()
+    except Exception as e:  # JAX raises RuntimeError, or a bare AssertionError for a missing plugin
+        platforms = os.environ.get("JAX_PLATFORMS", "")
+        raise _Failed(
+            f"no usable JAX backend (JAX_PLATFORMS={platforms!r}): "
+            f"{' '.join(str(e).split()) or type(e).__name__}; unset JAX_PLATFORMS to use the CPU, or "
+            "install the accelerator's jax plugin"
+        ) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the ``jaxforce`` command line; returns the exit status (2 for bad arguments)."""
+    """Runs the ``jaxforce`` command line; returns the exit status: 0, 1 (the run could not be
+    done or failed), 2 (bad arguments) or 130 (interrupted). Errors are one line on stderr;
+    ``--debug`` adds the traceback."""
     _prefer_classic_cpu_emitters()  # read when JAX starts its CPU backend, i.e. after this
     parser = build_parser()
     args = parser.parse_args(argv)
     prog = f"{parser.prog} {args.command}"
     try:
+        _require_backend()
         return _COMMANDS[args.command](args)
-    except _Usage as e:
-        _die(prog, str(e))
-    except ValueError as e:  # the library's validation ("Task.k_env must be ...")
-        _die(prog, str(e))
     except KeyboardInterrupt:
         sys.stderr.write(f"{prog}: interrupted\n")
         return 130
+    except Exception as e:
+        if isinstance(e, _Usage):
+            status, message = 2, str(e)
+        elif isinstance(e, ValueError):  # the library's validation ("Task.k_env must be ...")
+            status, message = 2, _usage_message(str(e))
+        elif isinstance(e, _Failed):
+            status, message = 1, str(e)
+        else:
+            status, message = 1, _runtime_message(e)
+        if args.debug:
+            traceback.print_exc()
+        _die(prog, message, status)
     return 0
 
 

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from jaxforce import loop
 from jaxforce._checks import check_params
@@ -102,7 +103,7 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
     )
 
 
-def ise(params: jax.Array, task: Task) -> jax.Array:
+def ise(params: ArrayLike, task: Task) -> jax.Array:
     """Returns the fitness of eq. (23), ∫(f_r − f)² dt (N² s), for impedance params (m, b, k).
 
     A run that fails (non-finite state, tool leaving the workspace) returns +inf, never NaN.
@@ -115,14 +116,14 @@ def ise(params: jax.Array, task: Task) -> jax.Array:
     return _ise(_checked(params, task), task)
 
 
-def simulate(params: jax.Array, task: Task) -> Trajectory:
+def simulate(params: ArrayLike, task: Task) -> Trajectory:
     """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k).
 
     Checks its arguments like ``ise``."""
     return _simulate(_checked(params, task), task)
 
 
-def _checked(params: jax.Array, task: Task) -> jax.Array:
+def _checked(params: ArrayLike, task: Task) -> jax.Array:
     params = check_params(params)
     check_dtype(task, params.dtype)
     return params

@@ -148,6 +148,7 @@ class CompileCache:
             t0 = time.perf_counter()
             compiled = jax.jit(fn).lower(*args).compile()
             compile_s = time.perf_counter() - t0
+            check_memory(compiled, label)
             self._compiled[key] = compiled
             progress.stage(f"  compiled in {compile_s:.1f} s")
         self._active.append(progress)
@@ -165,6 +166,39 @@ class CompileCache:
 
 
 CACHE = CompileCache()
+
+
+def available_memory() -> int | None:
+    """Returns the bytes the default device can still allocate (the host's available RAM on a CPU),
+    or None where that is unknown."""
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def check_memory(compiled: Any, label: str) -> None:
+    """Raises MemoryError when XLA's memory estimate of a compiled executable exceeds what the device
+    can allocate, so a too large swarm stops with a message instead of being killed mid-run."""
+    try:
+        m = compiled.memory_analysis()
+        need = (
+            m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+        )
+    except (AttributeError, NotImplementedError, jax.errors.JaxRuntimeError):
+        return
+    have = available_memory()
+    if have is not None and need > have:
+        raise MemoryError(
+            f"{label} needs {need / 1e9:.3g} GB (XLA's estimate) and {have / 1e9:.3g} GB are available"
+        )
 
 
 def load_average() -> float | None:
