@@ -200,10 +200,25 @@ def _check_bounds(lower: Any, upper: Any, log_space: bool) -> None:
         raise ValueError(f"lower must be > 0 in every dimension when log_space=True, got lower={lo}")
 
 
+# XLA indexes arrays with int32: a swarm (n_particles × d) and the scan (iters + 1) stay below.
+MAX_INDEX = 2**31 - 1
+
+
 def _check_options(boundary: str, stall_iters: int | None, iters: int) -> None:
     _check_choice("boundary", boundary, BOUNDARIES)
     _check_int("iters", iters, 1)
+    if iters + 1 > MAX_INDEX:
+        raise ValueError(f"iters must be an integer in [1, {MAX_INDEX - 1}], got {iters!r}")
     _check_int("stall_iters", stall_iters, 1, allow_none=True)
+
+
+def _check_size(n_particles: int, lower: Any) -> None:
+    d = jnp.shape(lower)[0] if jnp.ndim(lower) == 1 else 1
+    if n_particles * d > MAX_INDEX:
+        raise ValueError(
+            f"n_particles × d must be at most {MAX_INDEX} (XLA's int32 indexing), got n_particles = "
+            f"{n_particles}, d = {d}"
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -495,6 +510,7 @@ def minimize(
     """
     _check_choice("variant", variant, VARIANTS)
     _check_int("n_particles", n_particles, 1)
+    _check_size(n_particles, lower)
     _check_options(boundary, stall_iters, iters)
     _check_bounds(lower, upper, log_space)
     ftol_c = _concrete(ftol)

@@ -74,7 +74,21 @@ def _xp(v: Any) -> Any:
 
 
 def _values(v: Any) -> Any:
-    return np.asarray(v, dtype=float) if is_concrete(v) else v
+    """Returns v as float64 NumPy when concrete (NaN when it is no number, so every check fails)."""
+    if not is_concrete(v):
+        return v
+    try:
+        return np.asarray(v, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return np.asarray(np.nan)
+
+
+def _shape(v: Any) -> tuple | None:
+    """Returns the shape of v (None for a ragged sequence)."""
+    try:
+        return np.shape(v)
+    except ValueError:
+        return None
 
 
 def _check_number(
@@ -84,7 +98,7 @@ def _check_number(
     in checked mode (``traced``)."""
     if v is None:
         return
-    if np.shape(v) != ():
+    if _shape(v) != ():
         _fail(name, allowed, v)
     xp, x = _xp(v), _values(v)
     ok = xp.isfinite(x)
@@ -97,7 +111,7 @@ def _check_vector(
     name: str, v: Any, shape: tuple, positive: bool, allowed: str, traced: bool = False
 ) -> None:
     """Checks an array field: its shape, finite entries (> 0 if ``positive``); traced: in checked mode."""
-    if np.shape(v) != shape:
+    if _shape(v) != shape:
         _fail(name, allowed, v)
     xp, x = _xp(v), _values(v)
     ok = xp.all(xp.isfinite(x))
@@ -107,7 +121,13 @@ def _check_vector(
 
 
 def _as_floats(v: Any) -> Any:
-    return np.asarray(v, dtype=float) if is_concrete(v) and v is not None else v
+    """Returns a concrete v as a float64 array (unchanged when it is no array of numbers)."""
+    if v is None or not is_concrete(v):
+        return v
+    try:
+        return np.asarray(v, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return v
 
 
 @_pytree
@@ -170,7 +190,7 @@ class Switch:
 
     def _check(self, traced: bool = False) -> None:
         st, allowed = self.time, "a number >= 0 (s) or inf (no switch)"
-        if np.shape(st) != ():
+        if _shape(st) != ():
             _fail("switch_time", allowed, st)
         require(_values(st) >= 0, f"Task.switch_time must be {allowed}", st, traced)  # NaN >= 0 is False
         _check_number(
@@ -197,7 +217,7 @@ class Adapter:
 
     def _check(self, traced: bool = False) -> None:
         lam = self.forgetting
-        if np.shape(lam) != ():
+        if _shape(lam) != ():
             _fail("rls_forgetting", "a number in (0, 1]", lam)
         require(
             (_values(lam) > 0) & (_values(lam) <= 1),
@@ -321,8 +341,8 @@ class Task:
         if (
             x_wall is None
             and all(is_concrete(v) for v in (normal, start))
-            and np.shape(normal) == (3,)
-            and np.shape(start) == (3,)
+            and _shape(normal) == (3,)
+            and _shape(start) == (3,)
         ):
             x_wall = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float))) + WALL_GAP
         values.update(
@@ -611,8 +631,8 @@ def failure_hint(task: Task) -> str:
         rest = float(task.x_wall) + depth  # where the tool must go to press with f_d
         if rest - x_start >= WORKSPACE_RADIUS:
             return (
-                f"The wall is too soft to push back f_d = {f_d:g} N: at k_env = {k_env:g} N/m the tool "
-                f"must go {depth:.3g} m into it, {rest - x_start:.3g} m from the start, beyond {box}."
+                f"The wall may be too soft: to push back f_d = {f_d:g} N at k_env = {k_env:g} N/m the "
+                f"tool must go {depth:.3g} m into it, {rest - x_start:.3g} m from the start, beyond {box}."
             )
         if not _reachable(task.robot, start + (rest - x_start) * normal):
             return (

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxforce as jf
-from jaxforce.simulate import _ise
+from jaxforce.simulate import _ise, _simulate
 
 SHORT = jf.Task(duration=0.4)  # contact starts at ~0.17 s
 GOOD = np.array([0.1, 13.0, 0.8])  # near the PSO optimum at k_env = 500
@@ -103,9 +103,12 @@ def test_vmap_over_stiffness():
 
 
 def test_nan_producing_params_give_inf_not_nan():
+    # Concrete ones are refused; the unchecked loop (traced params, as in the PSO) scores them +inf.
     for p in ([-1.0, 10.0, 10.0], [0.0, 10.0, 10.0], [1e-6, 1e-6, -1e6]):
-        assert float(jf.ise(np.array(p), SHORT)) == np.inf
-    traj = jf.simulate(np.array([-1.0, 10.0, 10.0]), SHORT)
+        with pytest.raises(ValueError, match=r"params \(m, b, k\) must be finite with m > 0"):
+            jf.ise(np.array(p), SHORT)
+        assert float(_ise(jnp.array(p), SHORT)) == np.inf
+    traj = _simulate(jnp.array([-1.0, 10.0, 10.0]), SHORT)
     assert bool(traj.failed) and float(jf.metrics(traj)["ise"]) == np.inf
 
 
