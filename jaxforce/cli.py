@@ -418,10 +418,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     import jaxforce as jf
     from jaxforce import experiments as E
+    from jaxforce._checks import check_params
 
     plot = _check_plot_file(args.plot)
     task = _task(args)
-    params = np.array([args.m, args.b, args.k])
+    params = check_params(np.array([args.m, args.b, args.k]))  # before any progress: one line if bad
     progress = _progress(args)
     progress.stage("simulating (the first call compiles the closed loop: ~10 s on a CPU) ...")
     traj = jf.simulate(params, task)

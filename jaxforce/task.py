@@ -605,6 +605,11 @@ def _reach_radius(robot: Robot) -> float:
 
 def _reachable(robot: Robot, p: np.ndarray) -> bool:
     """Returns whether the tool can reach p: the PUMA's exact wrist-centre annulus, else a reach sphere."""
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge p is simply out of reach
+        return _reachable_point(robot, p)
+
+
+def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
     base = np.asarray(robot.base, dtype=float)
     local = base[:3, :3].T @ (p - base[:3, 3])
     if robot.name == "Puma560":
