@@ -241,20 +241,21 @@ BOUND = st.one_of(
 
 @st.composite
 def box(draw):
-    """(lower, upper): half the draws a valid 3-D box (one compiled shape), half anything."""
+    """(lower, upper, log_space): half the draws a valid 3-D box in log space (one compiled
+    shape), half anything."""
     if draw(st.booleans()):
         lower = draw(hnp.arrays(np.float64, (3,), elements=st.floats(0.01, 5.0)))
-        return lower, lower + draw(hnp.arrays(np.float64, (3,), elements=st.floats(0.1, 5.0)))
-    return draw(BOUND), draw(BOUND)
+        return lower, lower + draw(hnp.arrays(np.float64, (3,), elements=st.floats(0.1, 5.0))), True
+    return draw(BOUND), draw(BOUND), draw(st.booleans())
 
 
 SIZE = st.sampled_from([4, 4, 4, 0, -1, 2**40, True, None, 2.5])
 
 
 @FAST
-@given(bounds=box(), n=SIZE, iters=st.sampled_from([2, 2, 2, 0, 2**31, 1.5]), log=st.booleans())
-def test_pso_refuses_bad_bounds_and_sizes_naming_them_or_finds_a_point_in_the_box(bounds, n, iters, log):
-    lower, upper = bounds
+@given(bounds=box(), n=SIZE, iters=st.sampled_from([2, 2, 2, 0, 2**31, 1.5]))
+def test_pso_refuses_bad_bounds_and_sizes_naming_them_or_finds_a_point_in_the_box(bounds, n, iters):
+    lower, upper, log = bounds
     try:
         result = jf.pso.minimize(sphere, jax.random.key(0), lower, upper, n, iters, log_space=log)
     except ValueError as e:
