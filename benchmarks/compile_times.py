@@ -10,8 +10,13 @@ compilation cache switched off, x64 set before anything is traced):
 - ``jacfwd``: ``jax.jacfwd`` of ``ise`` (three directions);
 - ``grad``: ``jax.grad`` of ``ise`` (reverse mode through the scan);
 - ``grad_vmap``: ``jax.vmap(jax.grad(ise))`` over ``--batch`` parameter sets;
-- ``tune``: ``jaxforce.tune`` with a small swarm (4 particles x 2 iterations);
-- ``tune_refine``: the same with ``refine_steps=2`` (forward-mode gradients inside a scan).
+- ``tune``: ``jaxforce.tune(task, key)`` with its defaults (10 particles x 15 iterations);
+- ``tune_refine``: the same with ``refine_steps=10`` (gradient refinement after the PSO);
+- ``cli_tune`` / ``cli_tune_cached``: ``jaxforce tune --json`` run twice, each in a new process,
+  sharing a fresh persistent compilation cache (the command's default): the first fills it, the
+  second loads its programs from it. ``compile_s`` is what the command reports as compiling
+  (trace, lower and the XLA compile or the cache load), ``first_call_s`` the process wall time.
+  float32 only (the command's dtype).
 
 For the jitted cases the times are split into ``lower_s`` (trace + lower to StableHLO),
 ``compile_s`` (XLA) and ``run_s`` (the first execution); ``first_call_s`` is their sum, what a
@@ -39,15 +44,29 @@ import datetime
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-CASES = ("simulate", "ise", "ise_vmap", "jvp", "jacfwd", "grad", "grad_vmap", "tune", "tune_refine")
-TINY_CASES = ("ise", "ise_vmap")
+CASES = (
+    "simulate",
+    "ise",
+    "ise_vmap",
+    "jvp",
+    "jacfwd",
+    "grad",
+    "grad_vmap",
+    "tune",
+    "tune_refine",
+    "cli_tune",
+    "cli_tune_cached",
+)
+TINY_CASES = ("ise",)
 DTYPES = ("float64", "float32")
 CLASSIC = "--xla_cpu_use_fusion_emitters=false"
 PARAMS = (0.1, 13.0, 0.8)  # a run that touches the wall (non-zero gradient) at duration >= 0.3
@@ -118,12 +137,12 @@ def _worker(spec: dict) -> dict:
         out["second_call_s"] = time.perf_counter() - t4
     elif case in ("tune", "tune_refine"):
         key = jax.random.PRNGKey(0)
-        kwargs = {"refine_steps": 2} if case == "tune_refine" else {}
-        res = jf.tune(task, key, 4, 2, **kwargs)
+        kwargs = {"refine_steps": 10} if case == "tune_refine" else {}
+        res = jf.tune(task, key, **kwargs)
         jax.block_until_ready(res)
         t3 = time.perf_counter()
         out["first_call_s"] = t3 - t0
-        res2 = jf.tune(task, key, 4, 2, **kwargs)
+        res2 = jf.tune(task, key, **kwargs)
         jax.block_until_ready(res2)
         out["second_call_s"] = time.perf_counter() - t3
         value = res.fitness
@@ -151,23 +170,39 @@ def _env(emitters: str) -> dict:
     return env
 
 
-def run_case(case: str, dtype: str, emitters: str, duration: float, batch: int, timeout: float) -> dict:
+def _cli_command(duration: float) -> list[str]:
+    return [sys.executable, "-m", "jaxforce", "tune", "--quiet", "--json", "--duration", str(duration)]
+
+
+def run_case(
+    case: str, dtype: str, emitters: str, duration: float, batch: int, timeout: float, cache: str = ""
+) -> dict:
     spec = {"case": case, "dtype": dtype, "duration": duration, "batch": batch}
     rec = {k: None for k in RESULT_KEYS}
     rec.update(case=case, dtype=dtype, emitters=emitters, duration=duration, ok=False)
+    env = _env(emitters)
+    if case.startswith("cli_"):
+        command = _cli_command(duration)
+        env["JAXFORCE_CACHE_DIR"] = cache
+    else:
+        command = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(
-            [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)],
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-            env=_env(emitters),
-            cwd=str(ROOT),
+            command, capture_output=True, text=True, timeout=timeout, env=env, cwd=str(ROOT)
         )
     except subprocess.TimeoutExpired:
         rec["error"] = f"timeout after {timeout:.0f} s"
         rec["first_call_s"] = None
+        return rec
+    if case.startswith("cli_"):
+        if proc.returncode != 0:
+            rec["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1][:500]
+            return rec
+        data = json.loads(proc.stdout)
+        wall = time.perf_counter() - t0
+        rec.update(ok=True, compile_s=data["compile_s"], run_s=data["run_s"], first_call_s=wall)
+        rec.update(value=data["fitness"], process_s=wall)
         return rec
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:
@@ -249,9 +284,12 @@ def main(argv=None) -> int:
         record["jax"], record["jaxlib"] = jax.__version__, jaxlib.__version__
     except ImportError:
         pass
+    cache = tempfile.mkdtemp(prefix="jaxforce-cli-cache-")  # fresh: the first CLI run fills it
     for dtype in dtypes:
         for case in cases:
-            rec = run_case(case, dtype, args.emitters, duration, args.batch, args.timeout)
+            if case.startswith("cli_") and dtype != "float32":
+                continue
+            rec = run_case(case, dtype, args.emitters, duration, args.batch, args.timeout, cache)
             record["results"].append(rec)
             print(
                 f"{case:12s} {dtype:8s} first call {_fmt(rec['first_call_s'])} s "
@@ -260,6 +298,7 @@ def main(argv=None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
+    shutil.rmtree(cache, ignore_errors=True)
     record["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -122,13 +122,32 @@ def _check_plot_file(path: str | None, flag: str = "--plot") -> Path | None:
     return p
 
 
-def _prefer_classic_cpu_emitters() -> None:
-    """Asks XLA CPU for its classic emitters, for this process only and unless XLA_FLAGS already
-    chooses: the closed loop and its derivative (``--refine-steps``) compile faster with them;
-    run time is the same (as the test suite does)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()
+def cache_dir() -> Path:
+    """Returns the per-user directory of the command's persistent compilation cache:
+    ``$JAXFORCE_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxforce/xla``, else ``~/.cache/jaxforce/xla``."""
+    if os.environ.get("JAXFORCE_CACHE_DIR"):
+        return Path(os.environ["JAXFORCE_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxforce" / "xla"
+
+
+def _use_compilation_cache(enabled: bool) -> None:
+    """Points JAX's persistent compilation cache at ``cache_dir()`` for this process (the command
+    only; ``import jaxforce`` never does), so a second run loads its compiled programs from disk.
+    A directory JAX_COMPILATION_CACHE_DIR already names is kept; ``--no-cache`` turns it off."""
+    import jax
+
+    if not enabled:
+        jax.config.update("jax_enable_compilation_cache", False)
+        return
+    path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(cache_dir())
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return  # an unwritable cache is no reason to fail the run: it compiles as without one
+    jax.config.update("jax_compilation_cache_dir", path)
+    # Every program the command compiles is worth keeping (JAX's default keeps those > 1 s).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 ROBOTS = ("puma560", "ur5", "panda")
@@ -195,6 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     common.add_argument(
         "--debug", action="store_true", help="on an error, print the full traceback (for bug reports)"
+    )
+    common.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not use the persistent compilation cache (default: on, in $JAXFORCE_CACHE_DIR "
+        "or ~/.cache/jaxforce/xla; a second run then loads its compiled programs from disk)",
     )
 
     r = sub.add_parser(
@@ -589,11 +614,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Runs the ``jaxforce`` command line; returns the exit status: 0, 1 (the run could not be
     done or failed), 2 (bad arguments) or 130 (interrupted). Errors are one line on stderr;
     ``--debug`` adds the traceback."""
-    _prefer_classic_cpu_emitters()  # read when JAX starts its CPU backend, i.e. after this
     parser = build_parser()
     args = parser.parse_args(argv)
     prog = f"{parser.prog} {args.command}"
     try:
+        _use_compilation_cache(not args.no_cache)
         _require_backend()
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:

@@ -2,6 +2,7 @@
 the simulate/tune commands' JSON. In-process (``main(argv)``) so compilations are shared."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -97,11 +98,11 @@ def test_python_m_jaxforce_reports_bad_argument_without_traceback():
     ]
 
 
-def run_cli(argv):
+def run_cli(argv, env=None):
     """Returns (exit status, stdout, stderr) of `python -m jaxforce argv` in a subprocess, which
     inherits conftest's persistent compilation cache: the notebooks run the same reduced shapes."""
     proc = subprocess.run(
-        [sys.executable, "-m", "jaxforce", *argv], capture_output=True, text=True, timeout=600
+        [sys.executable, "-m", "jaxforce", *argv], capture_output=True, text=True, timeout=600, env=env
     )
     return proc.returncode, proc.stdout, proc.stderr
 
@@ -139,9 +140,14 @@ def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
     assert "compiles" in err  # progress says that the first call compiles
 
 
-def test_tune_json_reports_params_fitness_and_timing():
-    status, out, err = run_cli(["tune", "--k-env", "800", "--seed", "2", "--quiet", "--json", *QUICK_TUNE])
+def test_tune_json_reports_params_fitness_and_timing_and_fills_the_compilation_cache(tmp_path):
+    # The command's own per-user cache (not conftest's): JAXFORCE_CACHE_DIR names it.
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["JAXFORCE_CACHE_DIR"] = str(tmp_path / "cache")
+    argv = ["tune", "--k-env", "800", "--seed", "2", "--quiet", "--json", *QUICK_TUNE]
+    status, out, err = run_cli(argv, env)
     assert status == 0, err
+    assert any((tmp_path / "cache").iterdir())  # the compiled programs were written there
     assert err == ""  # --quiet
     data = json.loads(out)
     assert set(data["params"]) == {"m", "b", "k"}
@@ -222,3 +228,27 @@ def test_simulate_ur5_prints_a_settledrun_main(capsys):
 def test_bad_robot_or_wall_exits_2_naming_it(argv, needle, capsys):
     status, _, err = run_main(argv, capsys)
     assert status == 2 and needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_no_cache_turns_the_persistent_compilation_cache_off_and_the_default_turns_it_on(
+    tmp_path, monkeypatch
+):
+    import jax
+
+    from jaxforce import cli
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("JAXFORCE_CACHE_DIR", str(tmp_path / "c"))
+    assert cli.cache_dir() == tmp_path / "c"
+    assert cli.build_parser().parse_args(["tune", "--no-cache"]).no_cache
+    names = ("jax_enable_compilation_cache", "jax_compilation_cache_dir")
+    old = {n: getattr(jax.config, n) for n in names}
+    try:
+        cli._use_compilation_cache(True)
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+        assert (tmp_path / "c").is_dir()
+        cli._use_compilation_cache(False)
+        assert jax.config.jax_enable_compilation_cache is False
+    finally:
+        for n, v in old.items():
+            jax.config.update(n, v)

@@ -25,7 +25,7 @@ def test_tiny_mode_writes_record(tmp_path):
     for key in ("date", "host", "duration", "batch", "params", "results", "jax", "jaxlib"):
         assert key in record, key
     results = record["results"]
-    assert [(r["case"], r["dtype"]) for r in results] == [("ise", "float32"), ("ise_vmap", "float32")]
+    assert [(r["case"], r["dtype"]) for r in results] == [("ise", "float32")]
     for r in results:
         assert r["ok"] is True and r["error"] is None
         for key in ("lower_s", "compile_s", "run_s", "first_call_s", "second_call_s", "cpu_s"):
@@ -34,4 +34,4 @@ def test_tiny_mode_writes_record(tmp_path):
         assert isinstance(r["value"], float)
     # the Markdown table is printed
     assert "| case | dtype | emitters |" in proc.stdout
-    assert proc.stdout.count("| float32 | default |") == 2
+    assert proc.stdout.count("| float32 | default |") == 1
