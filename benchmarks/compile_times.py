@@ -218,13 +218,16 @@ def _fmt(x) -> str:
     return "–" if x is None else f"{x:.1f}"
 
 
-def markdown(record: dict) -> str:
+def markdown(record: dict, cases: tuple[str, ...] | None = None) -> str:
+    """Returns the Markdown table of a record (only ``cases`` when given)."""
     rows = [
         "| case | dtype | emitters | lower s | compile s | first run s | first call s | "
         "second call s | CPU s |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in record["results"]:
+        if cases is not None and r["case"] not in cases:
+            continue
         if not r["ok"]:
             rows.append(f"| {r['case']} | {r['dtype']} | {r['emitters']} | failed: {r['error']} | | | | | |")
             continue

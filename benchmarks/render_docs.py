@@ -3,11 +3,14 @@
 - README.md: ``<!-- results:NAME -->`` blocks from docs/results/results.json and extended.json
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
   ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
-  docs/results``); ``<!-- compile:table -->`` from benchmarks/results/compile/compile_times.json
-  (``python benchmarks/compile_times.py --cases ise jvp grad``);
+  docs/results``); ``<!-- compile:table -->`` (the cases of ``README_COMPILE_CASES``) from
+  benchmarks/results/compile/compile_times.json (``python benchmarks/compile_times.py``);
 - benchmarks/RESULTS.md: the ``<!-- bench:record -->`` block, the tables of the newest record in
   benchmarks/results/ (written by ``benchmarks/particles_per_second.py``), and
-  ``<!-- bench:records -->``, the list of committed records.
+  ``<!-- bench:records -->``, the list of committed records; ``<!-- compile:table -->`` (every
+  case) and ``<!-- compile:classic -->`` from compile_times_classic.json (``python
+  benchmarks/compile_times.py --emitters classic --cases ise jvp grad --out
+  benchmarks/results/compile/compile_times_classic.json``).
 
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
@@ -30,6 +33,9 @@ from jaxforce.experiments.render import render_readme, replace_blocks, reports  
 
 BENCH_RESULTS = ROOT / "benchmarks" / "results"
 COMPILE_JSON = Path("benchmarks") / "results" / "compile" / "compile_times.json"
+COMPILE_CLASSIC_JSON = COMPILE_JSON.with_name("compile_times_classic.json")
+# What the README quotes; RESULTS.md has every case.
+README_COMPILE_CASES = ("ise", "jvp", "grad", "grad_vmap", "tune_refine", "cli_tune", "cli_tune_cached")
 
 
 def records(results_dir: Path = BENCH_RESULTS) -> list[tuple[Path, dict]]:
@@ -63,10 +69,15 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     arms_record = json.loads((root / "docs" / "results" / arms.JSON_NAME).read_text(encoding="utf-8"))
     new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
     compile_record = json.loads((root / COMPILE_JSON).read_text(encoding="utf-8"))
-    new = replace_blocks(new, {"table": compile_times.markdown(compile_record) + "\n"}, tag="compile")
+    table = compile_times.markdown(compile_record, README_COMPILE_CASES) + "\n"
+    new = replace_blocks(new, {"table": table}, tag="compile")
     out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
-    out[results_md] = (text, render_results_md(text, root / "benchmarks" / "results"))
+    new = render_results_md(text, root / "benchmarks" / "results")
+    classic = json.loads((root / COMPILE_CLASSIC_JSON).read_text(encoding="utf-8"))
+    blocks = {"table": compile_times.markdown(compile_record) + "\n"}
+    blocks["classic"] = compile_times.markdown(classic) + "\n"
+    out[results_md] = (text, replace_blocks(new, blocks, tag="compile"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
     return out

@@ -56,3 +56,19 @@ def quick_reproduction():
     from jaxforce import experiments as E
 
     return E.run(E.Config.quick())
+
+
+# Test files that share a session fixture or compiled programs run on one xdist worker
+# (``--dist loadgroup``), so each expensive computation is done once per run, not once per worker.
+XDIST_GROUPS = {
+    "test_experiments.py": "reproduction",
+    "test_claims.py": "reproduction",
+    "test_studies.py": "reproduction",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = XDIST_GROUPS.get(item.path.name)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))

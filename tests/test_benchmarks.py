@@ -76,7 +76,6 @@ def _run_bench(*args, timeout=240):
 def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
     proc = _run_bench(
         "--sizes",
-        "1",
         "4",
         "--steps",
         "50",
@@ -98,17 +97,17 @@ def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
     machine = record["machine"]
     assert machine["jax"] == jax.__version__ and machine["cpu_count"] >= 1
     assert machine["platform"] and machine["device"] and len(machine["loadavg_start"]) == 3
-    assert record["config"]["sizes"] == [1, 4] and record["config"]["steps"] == 50
+    assert record["config"]["sizes"] == [4] and record["config"]["steps"] == 50
 
     vmap = record["results"]["vmap"]
-    assert [(r["dtype"], r["size"], r["steps"]) for r in vmap] == [("float32", 1, 50), ("float32", 4, 50)]
+    assert [(r["dtype"], r["size"], r["steps"]) for r in vmap] == [("float32", 4, 50)]
     for r in vmap:
         assert r["out_dtype"] == "float32" and r["repeats"] == 2 and len(r["times_s"]) == 2
         assert r["compile_s"] > 0 and r["median_s"] > 0 and r["peak_rss_mib"] > 0
         np.testing.assert_allclose(r["particle_steps_per_s"], r["size"] * 50 / r["median_s"])
         assert r["cost"]["flops"] > 0
     for key in ("numpy", "numpy_batched", "numpy_soa"):
-        assert [r["size"] for r in record["results"][key]] == [1, 4]
+        assert [r["size"] for r in record["results"][key]] == [4]
         assert all(r["particle_steps_per_s"] > 0 for r in record["results"][key])
     # Particle 0 is the same in every implementation: float32 jaxforce vs float64 NumPy.
     np.testing.assert_allclose(

@@ -10,7 +10,7 @@ from jaxforce.tune import swarm_ise
 
 
 def test_tune_beats_the_median_of_random_gains():
-    task = jf.Task(k_env=500.0)
+    task = jf.Task(k_env=500.0, duration=0.5)  # the horizon of the other tests: shared programs
     result = jf.tune(task, jax.random.key(0), 10, 15, variant="paper")
     samples = jax.random.uniform(jax.random.key(1), (1000, 3), minval=0.1, maxval=1000.0)
     random_ise = np.asarray(jax.jit(swarm_ise)(samples, task))
