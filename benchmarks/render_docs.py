@@ -4,10 +4,13 @@
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
   ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
   docs/results``); ``<!-- compile:table -->`` from benchmarks/results/compile/compile_times.json
-  (``python benchmarks/compile_times.py --cases ise jvp grad``);
+  (``python benchmarks/compile_times.py --cases ise jvp grad``); ``<!-- tuning:NAME -->`` from
+  benchmarks/results/tuners/ (``benchmarks/tune_study.py``, ``benchmarks/tuners.py``) and
+  ``<!-- objectives:table -->`` from docs/results/objectives.json (``benchmarks/objective_study.py``);
 - benchmarks/RESULTS.md: the ``<!-- bench:record -->`` block, the tables of the newest record in
   benchmarks/results/ (written by ``benchmarks/particles_per_second.py``), and
-  ``<!-- bench:records -->``, the list of committed records.
+  ``<!-- bench:records -->``, the list of committed records; the ``<!-- tuners:NAME -->`` tables of
+  the tuner study and the tuner benchmark (benchmarks/results/tuners/).
 
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
@@ -24,12 +27,32 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import compile_times, particles_per_second  # noqa: E402
+from benchmarks import compile_times, objective_study, particles_per_second, tune_study, tuners  # noqa: E402
 from jaxforce.experiments import arms  # noqa: E402
 from jaxforce.experiments.render import render_readme, replace_blocks, reports  # noqa: E402
 
 BENCH_RESULTS = ROOT / "benchmarks" / "results"
 COMPILE_JSON = Path("benchmarks") / "results" / "compile" / "compile_times.json"
+TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def tuning_blocks(root: Path = ROOT) -> tuple[dict[str, str], dict[str, str]]:
+    """Returns the README's ``tuning`` blocks and RESULTS.md's ``tuners`` blocks, from the tuner study
+    (tune_study.json), the tuner benchmark (tuners.json) and the best known ISE they are measured by."""
+    study = _json(root / TUNERS_DIR / "tune_study.json")
+    bench = _json(root / TUNERS_DIR / "tuners.json")
+    best = tune_study.best_known(root / "tests" / "data" / "best_ise.json")
+    best_labels = {f"{k:g}": v for k, v in best.items()}
+    readme = {
+        "reliability": tune_study.readme_block(study, best),
+        "peers": tuners.readme_block(bench, best_labels),
+    }
+    results = {"study": tune_study.markdown(study, best), "table": tuners.markdown(bench, best_labels)}
+    return readme, results
 
 
 def records(results_dir: Path = BENCH_RESULTS) -> list[tuple[Path, dict]]:
@@ -64,9 +87,14 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
     compile_record = json.loads((root / COMPILE_JSON).read_text(encoding="utf-8"))
     new = replace_blocks(new, {"table": compile_times.markdown(compile_record) + "\n"}, tag="compile")
+    readme_tuning, results_tuning = tuning_blocks(root)
+    new = replace_blocks(new, readme_tuning, tag="tuning")
+    objectives_record = _json(root / "docs" / "results" / objective_study.JSON_NAME)
+    new = replace_blocks(new, {"table": objective_study.readme_block(objectives_record)}, tag="objectives")
     out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
-    out[results_md] = (text, render_results_md(text, root / "benchmarks" / "results"))
+    new = render_results_md(text, root / "benchmarks" / "results")
+    out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
     return out

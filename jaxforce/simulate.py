@@ -68,8 +68,12 @@ def rollout(params: jax.Array, task: Task, records: bool = True) -> tuple[loop.L
 
 
 def _fitness(final: loop.LoopState) -> jax.Array:
-    # The one place where a failed or non-finite run becomes +inf.
-    return jnp.where(final.failed | ~jnp.isfinite(final.ise), jnp.inf, final.ise)
+    return _failed_to_inf(final.failed, final.ise)
+
+
+def _failed_to_inf(failed: jax.Array, value: jax.Array) -> jax.Array:
+    # The one place where a failed or non-finite run becomes +inf (ISE and every objective).
+    return jnp.where(failed | ~jnp.isfinite(value), jnp.inf, value)
 
 
 @jax.jit

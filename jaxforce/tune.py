@@ -16,7 +16,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxforce import pso, refine
+from jaxforce import objectives, pso, refine
 from jaxforce.simulate import _ise
 from jaxforce.task import Task
 
@@ -28,15 +28,31 @@ class TuneResult(NamedTuple):
     """Outcome of ``tune`` (leading batch axes when vmapped)."""
 
     params: jax.Array  # (3,) tuned (m, b, k): kg, N s/m, N/m
-    fitness: jax.Array  # () ISE of ``params``, N² s
-    pso_fitness: jax.Array  # () ISE after PSO, before refinement
+    fitness: jax.Array  # () objective of ``params`` (the ISE by default, N² s)
+    pso_fitness: jax.Array  # () objective after PSO, before refinement
     swarm: pso.PSOResult  # per-iteration PSO history
-    refine_history: jax.Array | None  # (refine_steps + 1,) ISE during refinement, or None
+    refine_history: jax.Array | None  # (refine_steps + 1,) objective during refinement, or None
 
 
 def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
     """Returns the (n,) ISE of every particle, in one ``jax.vmap`` call of the closed loop."""
     return jax.vmap(_ise, in_axes=(0, None))(positions, task)
+
+
+@functools.lru_cache(maxsize=64)
+def _fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
+    """Returns (swarm fitness, one-particle fitness) of ``objective``: the ISE's own fast path for
+    ``objectives.ise``; cached so that the same objective gives the same static functions."""
+    if objective is objectives.ise:
+        return swarm_ise, _ise
+
+    def one(params: jax.Array, task: Task) -> jax.Array:
+        return objectives.fitness(params, task, objective)
+
+    def swarm(positions: jax.Array, task: Task) -> jax.Array:
+        return jax.vmap(one, in_axes=(0, None))(positions, task)
+
+    return swarm, one
 
 
 def _tune(
@@ -52,26 +68,39 @@ def _tune(
     upper,
     callback: Callable | None,
     learning_rate: float,
+    objective: objectives.Objective,
+    restarts: int,
 ) -> TuneResult:
     lower = jnp.asarray(lower, dtype=jnp.result_type(float))
     upper = jnp.asarray(upper, dtype=jnp.result_type(float))
-    swarm = pso.minimize(
-        swarm_ise,
-        key,
-        lower,
-        upper,
-        n_particles,
-        iters,
-        args=(task,),
-        variant=variant,
-        log_space=log_space,
-        boundary=boundary,
-        callback=callback,
-    )
+    swarm_fitness, one_fitness = _fitness_fns(objective)
+
+    def run(key: jax.Array) -> pso.PSOResult:
+        return pso.minimize(
+            swarm_fitness,
+            key,
+            lower,
+            upper,
+            n_particles,
+            iters,
+            args=(task,),
+            variant=variant,
+            log_space=log_space,
+            boundary=boundary,
+            callback=callback,
+        )
+
+    if restarts == 1:
+        swarm = run(key)
+    else:
+        # independent swarms in one vmap (restarts × particles closed loops per iteration); the best wins
+        swarms = jax.vmap(run)(jax.random.split(key, restarts))
+        best = jnp.argmin(swarms.best_fitness)
+        swarm = jax.tree.map(lambda a: a[best], swarms)
     params, fitness, history = swarm.best_position, swarm.best_fitness, None
     if refine_steps > 0:
         r = refine.refine(
-            _ise, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
+            one_fitness, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
         )
         params, fitness, history = r.x, r.loss_after, r.history
     return TuneResult(params, fitness, swarm.best_fitness, swarm, history)
@@ -91,19 +120,31 @@ def tune(
     upper: Any = UPPER,
     callback: Callable | None = None,
     learning_rate: float = 0.05,
+    objective: str | objectives.Objective = "ise",
+    restarts: int = 1,
 ) -> TuneResult:
-    """Returns impedance parameters (m, b, k) minimising the ISE of ``task`` (eq. 23).
+    """Returns impedance parameters (m, b, k) minimising ``objective`` on ``task`` (default: ISE, eq. 23).
 
     PSO (``pso.minimize``) over the box [lower, upper]; ``log_space`` defaults to True for the
     standard variant and False for the paper's (which searched the linear box). With
     ``refine_steps > 0`` the PSO best is polished by Adam in log-parameter space (``refine``),
     which never returns a worse point. Jit- and vmap-friendly: ``jax.vmap`` over keys gives
     independent restarts, over ``k_env`` (via ``task.replace``) a stiffness sweep in one call.
+
+    ``restarts > 1`` runs that many independent swarms (keys ``jax.random.split(key, restarts)``)
+    in one vmap and keeps the best; ``swarm`` is the winner's history.
+
+    ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"`` (``objectives.OBJECTIVES``) or any
+    hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
+    NaN/inf value scores +inf. ``fitness`` and ``pso_fitness`` are values of that objective.
     """
+    objective_fn = objectives.resolve(objective)
     if log_space is None:
         log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
         raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 1:
+        raise ValueError(f"restarts must be an integer >= 1, got {restarts!r}")
     return _tune(
         task,
         key,
@@ -117,6 +158,8 @@ def tune(
         upper,
         callback,
         learning_rate,
+        objective_fn,
+        restarts,
     )
 
 

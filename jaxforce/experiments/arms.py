@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxforce as jf
+from jaxforce.experiments.config import TUNE_PINNED
 from jaxforce.experiments.figures import DPI, _finish, figure, params_label
 
 ARMS = ("ur5", "panda")
@@ -51,7 +52,7 @@ def run(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int 
     }
     for i, name in enumerate(ARMS):
         task = tilted_task(name, duration)
-        result = jf.tune(task, jax.random.fold_in(key, i), n_particles, iters)
+        result = jf.tune(task, jax.random.fold_in(key, i), n_particles, iters, **TUNE_PINNED)
         params = [float(v) for v in np.asarray(result.params)]
         traj = jf.simulate(jnp.asarray(params), task)
         m = {k: float(v) for k, v in jf.metrics(traj).items()}

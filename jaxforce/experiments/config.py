@@ -34,6 +34,9 @@ SETTLE_RTOL = 0.01  # PSO "settled": gbest within 1 % of its final value
 OPTIMUM_RTOL = 0.10  # a restart "found the optimum": ISE within 10 % of the best found at that k_env
 QUICK = dict(duration=0.5, n_particles=4, iters=2, n_seeds=2)  # the reduced size of ``--quick``
 STREAMS = {"pso": 0, "robust": 1, "mismatch_noise": 2, "mismatch_tune": 3}
+# tune's options as the published results (docs/results/) were made, pinned so that a change of
+# tune's defaults leaves them reproducible; swarm size and iterations are Config fields.
+TUNE_PINNED: dict[str, Any] = {"refine_steps": 0, "restarts": 1, "objective": "ise"}
 
 
 @dataclasses.dataclass(frozen=True)

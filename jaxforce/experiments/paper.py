@@ -26,6 +26,7 @@ from jaxforce.experiments.config import (
     FIXED_K_ENV,
     OPTIMUM_RTOL,
     SETTLE_RTOL,
+    TUNE_PINNED,
     Config,
 )
 from jaxforce.experiments.results import (
@@ -65,7 +66,9 @@ def tune_grid(
 
     def grid(task: Task, k_envs: jax.Array, keys: jax.Array) -> TuneResult:
         return jax.vmap(
-            lambda key: tune_sweep(task, k_envs, key, n_particles, iters, variant=variant, callback=callback)
+            lambda key: tune_sweep(
+                task, k_envs, key, n_particles, iters, variant=variant, callback=callback, **TUNE_PINNED
+            )
         )(keys)
 
     label = (
@@ -103,7 +106,9 @@ def tune_timed(
     progress = progress or Progress()
 
     def one(task: Task, key: jax.Array) -> TuneResult:
-        return tune(task, key, n_particles, iters, variant=variant, refine_steps=refine_steps)
+        return tune(
+            task, key, n_particles, iters, variant=variant, **dict(TUNE_PINNED, refine_steps=refine_steps)
+        )
 
     label = f"{variant} PSO, {n_particles} particles × {iters} iterations"
     if refine_steps:

@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxforce import robust
 from jaxforce.adapt import GainSchedule
-from jaxforce.experiments.config import FIXED_K_ENV, Config
+from jaxforce.experiments.config import FIXED_K_ENV, TUNE_PINNED, Config
 from jaxforce.experiments.paper import params_of
 from jaxforce.experiments.results import (
     ExtendedResults,
@@ -206,6 +206,7 @@ def mismatch_study(config: Config, nominal_params: Any) -> MismatchResult:
         tune_key,
         n_particles=config.n_particles,
         iters=config.iters,
+        **TUNE_PINNED,
     )
     names = ("nominal gains", "robust over payload + friction", "tuned on 'all'")
     params = jnp.stack([jnp.asarray(nominal_params, jnp.result_type(float)), rob.params, on_all.params])

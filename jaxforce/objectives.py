@@ -1,0 +1,156 @@
+"""Tuning objectives: a scalar cost of one closed-loop run, from figures accumulated in the scan.
+
+``run_metrics(params, task)`` scans ``loop.step`` like ``simulate.ise`` and carries, beside the
+loop state (whose ISE is the ISE of eq. 23, bit for bit), a few running figures of the contact
+force — no trajectory is stored, so a swarm costs what the ISE costs plus a handful of scalar
+operations per step. An objective is any function ``objective(m: RunMetrics) -> ()`` built from
+``jax.numpy`` (jit/vmap/jvp-able); ``fitness`` applies it and turns a failed or non-finite run
+into +inf in ``simulate``'s one place for it. Built in (``OBJECTIVES``):
+
+- ``"ise"``: ∫(f_r − f)² dt (eq. 23, N² s), the paper's fitness;
+- ``"itae"``: ∫ t |f_r − f| dt (N s²), which weighs late errors (ringing, offset) more;
+- ``"ise+overshoot"``: ``OvershootPenalty()``, ISE + w · (max f − (1 + θ) f_d)₊² with θ = 1 %
+  and w = 10 s: zero below the threshold, and a 1 N excess costs 10 N² s — more than the whole
+  ISE of the paper's case — so the tuned force stays within θ of f_d where the gains allow it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxforce import loop
+from jaxforce.simulate import _cast, _failed_to_inf
+from jaxforce.task import Task
+
+
+class RunMetrics(NamedTuple):
+    """Figures of one closed-loop run (rectangle rule at t = k·dt, like the ISE of eq. 23)."""
+
+    ise: jax.Array  # () ∫(f_r − f)² dt, N² s (the loop's own accumulator)
+    iae: jax.Array  # () ∫|f_r − f| dt, N s
+    itae: jax.Array  # () ∫ t |f_r − f| dt, N s²
+    peak_force: jax.Array  # () max f over the run, N
+    overshoot_pct: jax.Array  # () max(0, peak_force − f_d) / f_d · 100, %
+    steady_force: jax.Array  # () mean f over the last 10 % of the horizon, N
+    final_force: jax.Array  # () f at the last step, N
+    f_desired: jax.Array  # () f_d, N
+    duration: jax.Array  # () horizon T = n_steps · dt, s
+    failed: jax.Array  # () bool: the run blew up or left the workspace
+
+
+Objective = Callable[[RunMetrics], jax.Array]
+
+
+class _Acc(NamedTuple):
+    iae: jax.Array
+    itae: jax.Array
+    peak: jax.Array
+    tail_sum: jax.Array
+    last_f: jax.Array
+
+
+def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
+    """Returns the ``RunMetrics`` of the closed loop for impedance params (m, b, k), in one scan.
+
+    The same rollout as ``simulate.ise`` (dtype of ``params``, records dropped by the scan); the
+    extra figures ride in the carry. Works under jit, vmap and forward-mode differentiation.
+    """
+    params = jnp.asarray(params)
+    dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)
+    params = params.astype(dtype)
+    task = _cast(task, dtype)
+    consts = loop.prepare(params, task)
+    n = task.n_steps
+    tail = max(1, n // 10)
+
+    def body(carry, k):
+        state, acc = carry
+        new, rec = loop.step(task, consts, state, k)
+        err = jnp.abs(rec.f_ref - rec.f) * task.dt
+        acc = _Acc(
+            acc.iae + err,
+            acc.itae + rec.t * err,
+            jnp.maximum(acc.peak, rec.f),
+            acc.tail_sum + jnp.where(k >= n - tail, rec.f, 0.0),
+            rec.f,
+        )
+        return (new, acc), None
+
+    zero = jnp.zeros((), dtype)
+    acc0 = _Acc(zero, zero, jnp.asarray(-jnp.inf, dtype), zero, zero)
+    steps = jnp.arange(n, dtype=dtype)
+    (final, acc), _ = jax.lax.scan(body, (loop.init(params, task, consts), acc0), steps)
+    f_d = jnp.asarray(task.f_desired, dtype)
+    return RunMetrics(
+        ise=final.ise,
+        iae=acc.iae,
+        itae=acc.itae,
+        peak_force=acc.peak,
+        overshoot_pct=jnp.maximum(0.0, acc.peak - f_d) / f_d * 100.0,
+        steady_force=acc.tail_sum / tail,
+        final_force=acc.last_f,
+        f_desired=f_d,
+        duration=jnp.asarray(n * task.dt, dtype),
+        failed=final.failed,
+    )
+
+
+def ise(m: RunMetrics) -> jax.Array:
+    """Returns the ISE of eq. (23), N² s."""
+    return m.ise
+
+
+def itae(m: RunMetrics) -> jax.Array:
+    """Returns the ITAE ∫ t |f_r − f| dt, N s²."""
+    return m.itae
+
+
+@dataclasses.dataclass(frozen=True)
+class OvershootPenalty:
+    """ISE plus a squared-hinge penalty on overshoot: ``ise + weight · (peak − (1 + θ) f_d)₊²``.
+
+    θ = ``threshold_pct`` / 100; ``weight`` in s, so the penalty is in N² s like the ISE. Smooth
+    (C¹) in the gains, so gradient refinement works on it. Frozen, so equal penalties are equal
+    static arguments (no retrace).
+    """
+
+    threshold_pct: float = 1.0  # overshoot allowed without penalty, % of f_d
+    weight: float = 10.0  # s: cost of a 1 N excess in N² s
+
+    def __post_init__(self) -> None:
+        for name in ("threshold_pct", "weight"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0 and value < float("inf")):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+    def __call__(self, m: RunMetrics) -> jax.Array:
+        excess = jnp.maximum(0.0, m.peak_force - (1.0 + self.threshold_pct / 100.0) * m.f_desired)
+        return m.ise + self.weight * excess**2
+
+
+OBJECTIVES: dict[str, Objective] = {"ise": ise, "itae": itae, "ise+overshoot": OvershootPenalty()}
+
+
+def resolve(objective: str | Objective) -> Objective:
+    """Returns the objective function named by ``objective`` (a key of ``OBJECTIVES``) or itself."""
+    if isinstance(objective, str):
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {tuple(OBJECTIVES)} or a callable, got {objective!r}")
+        return OBJECTIVES[objective]
+    if not callable(objective):
+        raise ValueError(f"objective must be one of {tuple(OBJECTIVES)} or a callable, got {objective!r}")
+    return objective
+
+
+def fitness(params: jax.Array, task: Task, objective: Objective) -> jax.Array:
+    """Returns ``objective(run_metrics(params, task))``, +inf for a failed run or a NaN/inf value."""
+    m = run_metrics(params, task)
+    value = jnp.asarray(objective(m), m.ise.dtype)
+    if value.shape != ():
+        raise ValueError(f"objective must return a scalar, got shape {value.shape}")
+    return _failed_to_inf(m.failed, value)

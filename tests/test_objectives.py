@@ -1,0 +1,77 @@
+"""Objectives: the figures carried by the scan against the stored trajectory, the built-in
+objectives against their formulas, and tune with a user objective (NaN is never best)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxforce as jf
+from jaxforce import objectives as O
+
+SHORT = jf.Task(duration=0.4, k_env=5000.0)  # test_simulate's compiled shape; contact at ~0.17 s
+PARAMS = np.array([[0.1, 24.5, 543.0], [0.1, 60.0, 10.0], [-1.0, 10.0, 10.0]])  # overshoots, slow, fails
+
+
+@pytest.fixture(scope="module")
+def swarm_metrics():
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(O.run_metrics, (0, None)))(jnp.asarray(PARAMS), SHORT))
+
+
+def test_run_metrics_match_the_stored_trajectory(swarm_metrics):
+    m = swarm_metrics
+    assert list(m.failed) == [False, False, True]
+    for i in range(2):
+        traj = jax.tree.map(np.asarray, jf.simulate(PARAMS[i], SHORT))
+        err = np.abs(traj.f_ref.astype(float) - traj.f)
+        dt = SHORT.dt
+        np.testing.assert_allclose(m.ise[i], float(jf.ise(PARAMS[i], SHORT)), rtol=1e-5)
+        np.testing.assert_allclose(m.iae[i], np.sum(err) * dt, rtol=1e-4)
+        np.testing.assert_allclose(m.itae[i], np.sum(traj.t * err) * dt, rtol=1e-4)
+        np.testing.assert_allclose(m.peak_force[i], np.max(traj.f), rtol=1e-6)
+        np.testing.assert_allclose(m.steady_force[i], np.mean(traj.f[-len(traj.t) // 10 :]), rtol=1e-5)
+        np.testing.assert_allclose(m.final_force[i], traj.f[-1], rtol=1e-6)
+        ref = jf.metrics(traj)
+        np.testing.assert_allclose(m.overshoot_pct[i], float(ref["overshoot_pct"]), rtol=1e-4, atol=1e-6)
+    assert m.overshoot_pct[0] > 5.0  # the stiff gains overshoot: the penalty below has work to do
+    np.testing.assert_allclose(m.duration, 0.4, rtol=1e-6)
+
+
+def test_builtin_objectives_are_their_formulas(swarm_metrics):
+    m = swarm_metrics
+    np.testing.assert_array_equal(O.OBJECTIVES["ise"](m), m.ise)
+    np.testing.assert_array_equal(O.OBJECTIVES["itae"](m), m.itae)
+    excess = np.maximum(0.0, m.peak_force - 1.01 * 30.0)
+    pen = np.asarray(O.OBJECTIVES["ise+overshoot"](m))
+    np.testing.assert_allclose(pen, m.ise + 10.0 * excess**2, rtol=1e-6)
+    assert pen[0] > 2 * m.ise[0]  # 18 % overshoot costs more than the whole ISE
+    # by hand: a 33 N peak against f_d = 30 N with 5 % allowed is 1.5 N over, times 2 s; 31.4 N is free
+    hand = m._replace(ise=np.float32(4.0), peak_force=np.float32(33.0), f_desired=np.float32(30.0))
+    penalty = O.OvershootPenalty(threshold_pct=5.0, weight=2.0)
+    assert float(penalty(hand)) == pytest.approx(4.0 + 2.0 * 1.5**2)
+    assert float(penalty(hand._replace(peak_force=np.float32(31.4)))) == 4.0
+    assert O.OvershootPenalty() == O.OvershootPenalty(1.0, 10.0)  # equal static arguments, no retrace
+
+
+def test_bad_objectives_raise_before_compiling():
+    task = jf.Task(duration=0.1)
+    with pytest.raises(ValueError, match="objective must be one of"):
+        jf.tune(task, jax.random.key(0), objective="iae2")
+    with pytest.raises(ValueError, match="objective must be one of"):
+        jf.tune(task, jax.random.key(0), objective=3)
+    with pytest.raises(ValueError, match="weight"):
+        O.OvershootPenalty(weight=-1.0)
+
+
+def nan_above_31_newtons(m):
+    # A user objective: ISE, but NaN (e.g. a bad formula) whenever the force passes 31 N.
+    return jnp.where(m.peak_force > 31.0, jnp.nan, m.ise)
+
+
+def test_tune_with_a_user_objective_never_selects_nan():
+    result = jf.tune(SHORT, jax.random.key(3), 6, 3, objective=nan_above_31_newtons)
+    fitness = np.asarray(result.swarm.history_gbest)
+    assert np.all(~np.isnan(fitness)) and np.isfinite(float(result.fitness))
+    m = jax.tree.map(np.asarray, O.run_metrics(result.params, SHORT))
+    assert m.peak_force <= 31.0
+    np.testing.assert_allclose(float(result.fitness), m.ise, rtol=1e-5)
