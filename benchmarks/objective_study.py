@@ -80,6 +80,35 @@ def study(k_envs: list[float], seeds: int) -> dict:
     }
 
 
+def throughput(n: int = 160, repeats: int = 3) -> dict:
+    """Returns particle-steps/s of a vmapped float32 swarm (k_env = 5000 N/m, log-uniform gains) on
+    the ISE path ``tune`` takes for ``"ise"`` and on the metrics path of the other objectives;
+    the timed calls are interleaved, the median kept."""
+    from jaxforce.tune import _fitness_fns
+
+    task = jf.Task(k_env=5000.0)
+    x = 10 ** jax.random.uniform(jax.random.key(0), (n, 3), minval=-1.0, maxval=3.0)
+    paths = {
+        "ise": jax.jit(_fitness_fns(objectives.ise)[0]),
+        OBJECTIVE: jax.jit(_fitness_fns(objectives.resolve(OBJECTIVE))[0]),
+    }
+    for f in paths.values():
+        f(x, task).block_until_ready()
+    times: dict[str, list[float]] = {name: [] for name in paths}
+    for _ in range(repeats):
+        for name, f in paths.items():
+            t0 = time.perf_counter()
+            f(x, task).block_until_ready()
+            times[name].append(time.perf_counter() - t0)
+    steps = n * task.n_steps
+    return {
+        "particles": n,
+        "particle_steps_per_s": {name: steps / float(np.median(ts)) for name, ts in times.items()},
+        "times_s": times,
+        "loadavg": list(os.getloadavg()),
+    }
+
+
 def figure(record: dict, path: Path) -> None:
     """Writes the contact force of the ISE-optimal and the no-overshoot gains at each k_env."""
     import matplotlib
@@ -152,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     record = study(args.k_envs, args.seeds)
+    record["throughput"] = throughput()
     record["wall_s"] = round(time.perf_counter() - t0, 1)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / JSON_NAME).write_text(json.dumps(record, indent=1) + "\n")

@@ -1,10 +1,13 @@
 """Where the optimiser meets the robot: PSO (and optional optax refinement) of the impedance
-parameters (m, b, k) on the closed-loop ISE.
+parameters (m, b, k) on a closed-loop objective (the ISE of eq. 23 by default; ``objectives``).
 
 ``pso`` knows nothing about robots and ``simulate`` nothing about PSO; this module joins them.
 Each PSO iteration evaluates the whole swarm with one ``jax.vmap`` of the closed-loop scan.
-Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with the paper's
-swarm size (10 particles × 15 iterations); ``variant="paper"`` runs eq. 19–22 as printed.
+Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with 80 particles
+× 10 iterations — chosen by ``benchmarks/tune_study.py`` for finding the best known ISE at every
+stiffness of the sweep, where the paper's 10 × 15 swarm often ends in a worse basin on stiff
+walls; on a CPU the wider vmapped swarm costs about twice the wall time of 10 × 15.
+``variant="paper"`` runs eq. 19–22 as printed.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from jaxforce import objectives, pso, refine
 from jaxforce.simulate import _ise
 from jaxforce.task import Task
 
+N_PARTICLES, ITERS = 80, 10  # tune's default swarm (benchmarks/tune_study.py); the paper's: 10 × 15
 LOWER = (0.1, 0.1, 0.1)  # paper section III: lower limit of m, b, k
 UPPER = (1000.0, 1000.0, 1000.0)  # upper limit
 
@@ -109,8 +113,8 @@ def _tune(
 def tune(
     task: Task,
     key: jax.Array,
-    n_particles: int = 10,
-    iters: int = 15,
+    n_particles: int = N_PARTICLES,
+    iters: int = ITERS,
     *,
     variant: str = "standard",
     log_space: bool | None = None,
@@ -164,7 +168,12 @@ def tune(
 
 
 def tune_sweep(
-    task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int = 10, iters: int = 15, **options: Any
+    task: Task,
+    k_envs: jax.Array,
+    key: jax.Array,
+    n_particles: int = N_PARTICLES,
+    iters: int = ITERS,
+    **options: Any,
 ) -> TuneResult:
     """Returns ``tune`` results for every stiffness in ``k_envs`` (leading axis), in one vmapped call.
 

@@ -13,9 +13,12 @@ SHORT = jf.Task(duration=0.4, k_env=5000.0)  # test_simulate's compiled shape; c
 PARAMS = np.array([[0.1, 24.5, 543.0], [0.1, 60.0, 10.0], [-1.0, 10.0, 10.0]])  # overshoots, slow, fails
 
 
+_swarm_metrics = jax.jit(jax.vmap(O.run_metrics, (0, None)))  # one compile, shape (3, 3), for the file
+
+
 @pytest.fixture(scope="module")
 def swarm_metrics():
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(O.run_metrics, (0, None)))(jnp.asarray(PARAMS), SHORT))
+    return jax.tree.map(np.asarray, _swarm_metrics(jnp.asarray(PARAMS), SHORT))
 
 
 def test_run_metrics_match_the_stored_trajectory(swarm_metrics):
@@ -72,6 +75,6 @@ def test_tune_with_a_user_objective_never_selects_nan():
     result = jf.tune(SHORT, jax.random.key(3), 6, 3, objective=nan_above_31_newtons)
     fitness = np.asarray(result.swarm.history_gbest)
     assert np.all(~np.isnan(fitness)) and np.isfinite(float(result.fitness))
-    m = jax.tree.map(np.asarray, O.run_metrics(result.params, SHORT))
-    assert m.peak_force <= 31.0
-    np.testing.assert_allclose(float(result.fitness), m.ise, rtol=1e-5)
+    m = _swarm_metrics(jnp.stack([result.params] * 3), SHORT)
+    assert float(m.peak_force[0]) <= 31.0
+    np.testing.assert_allclose(float(result.fitness), float(m.ise[0]), rtol=1e-5)

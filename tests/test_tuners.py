@@ -40,7 +40,8 @@ def test_tiny_benchmark_runs_every_optimiser_through_one_evaluator(tmp_path):
     assert tuners.main(["--tiny", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
     ran = [m for m in tuners.METHODS if tuners.available(m)]
-    assert sorted(rec["curves"]) == sorted(ran) and rec["skipped"] == [m for m in tuners.METHODS if m not in ran]
+    assert sorted(rec["curves"]) == sorted(ran)
+    assert rec["skipped"] == [m for m in tuners.METHODS if m not in ran]  # absent peers: listed, not run
     for m in ran:
         for k in ("500", "5000"):
             curve = np.asarray(rec["curves"][m][k])
@@ -67,3 +68,12 @@ def test_tables_count_runs_within_one_percent_of_the_best():
     np.testing.assert_allclose(c[0], [1.375, 1.1275])  # median of the ratios per generation
     assert list(c[3]) == [0, 1]
     assert "| pycma | not run |" in tuners.readme_block(bench, {"500": 2.0})
+
+
+def test_the_study_record_measured_tunes_current_defaults():
+    # the README's reliability sentence is about the configuration the record calls "default":
+    # it must be what jf.tune does when called without options
+    rec = json.loads((tune_study.OUT).read_text())
+    config = {"restarts": 1, **tune_study.CONFIGS[rec["default"]]}
+    assert config == tune_study.default_config()
+    assert rec["configs"][rec["default"]]["config"] == tune_study.CONFIGS[rec["default"]]
