@@ -1,7 +1,7 @@
-"""What it costs in ISE to remove the overshoot on stiff walls: ISE-optimal vs ``"ise+overshoot"`` gains.
+"""What penalising overshoot costs in ISE on stiff walls: ISE-optimal vs ``"ise+overshoot"`` gains.
 
 For every k_env of ``--k-envs`` the ISE-optimal gains are the best known ones
-(``tests/data/best_ise.json``); the no-overshoot gains are the best of ``--seeds`` runs of
+(``tests/data/best_ise.json``); the penalised gains are the best of ``--seeds`` runs of
 ``tune(..., objective="ise+overshoot")`` with tune's defaults (one vmapped call over seeds and
 stiffnesses). Both are then simulated: ISE, overshoot, ITAE and settling time of each. Writes
 ``docs/results/objectives.json`` and the figure ``docs/results/objectives.png`` (contact force of
@@ -39,7 +39,7 @@ OBJECTIVE = "ise+overshoot"
 
 
 def study(k_envs: list[float], seeds: int) -> dict:
-    """Returns the record: per k_env the ISE-optimal and the no-overshoot gains and their figures."""
+    """Returns the record: per k_env the ISE-optimal and the overshoot-penalised gains and their figures."""
     best = json.loads(BEST_JSON.read_text(encoding="utf-8"))
     task = jf.Task()
     keys = jax.vmap(jax.random.key)(np.arange(seeds))
@@ -53,7 +53,7 @@ def study(k_envs: list[float], seeds: int) -> dict:
         ise_params = best["best_params"][[float(v) for v in best["k_env"]].index(k)]
         no_os_params = [float(v) for v in np.asarray(tuned.params)[j, i]]
         sets = {}
-        for name, params in (("ise", ise_params), ("no_overshoot", no_os_params)):
+        for name, params in (("ise", ise_params), ("penalised", no_os_params)):
             t = task.replace(k_env=k)
             traj = jf.simulate(jnp.asarray(params), t)
             m = {key: float(v) for key, v in jf.metrics(traj).items()}
@@ -67,7 +67,7 @@ def study(k_envs: list[float], seeds: int) -> dict:
                 "seed_objective": fitness[:, i].tolist(),
                 "best_seed": j,
                 **sets,
-                "ise_cost": sets["no_overshoot"]["metrics"]["ise"] / sets["ise"]["metrics"]["ise"],
+                "ise_cost": sets["penalised"]["metrics"]["ise"] / sets["ise"]["metrics"]["ise"],
             }
         )
     return {
@@ -110,7 +110,7 @@ def throughput(n: int = 160, repeats: int = 3) -> dict:
 
 
 def figure(record: dict, path: Path) -> None:
-    """Writes the contact force of the ISE-optimal and the no-overshoot gains at each k_env."""
+    """Writes the contact force of the ISE-optimal and the overshoot-penalised gains at each k_env."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,7 +120,7 @@ def figure(record: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(rows), figsize=(5.5 * len(rows), 4.0), squeeze=False)
     for ax, row in zip(axes[0], rows):
         task = jf.Task(k_env=row["k_env"])
-        for name, style in (("ise", "-"), ("no_overshoot", "-")):
+        for name, style in (("ise", "-"), ("penalised", "-")):
             p = row[name]["params"]
             traj = jf.simulate(jnp.asarray(p), task)
             label = "min ISE" if name == "ise" else "min ISE + overshoot penalty"
@@ -147,15 +147,15 @@ def _pair(m: dict) -> str:
 
 
 def readme_block(record: dict) -> str:
-    """Returns the README table: ISE-optimal vs no-overshoot gains per k_env."""
+    """Returns the README table: ISE-optimal vs overshoot-penalised gains per k_env."""
     pen = record["penalty"]
     lines = [
-        "| k_env (N/m) | min-ISE (m, b, k) | ISE / overshoot % | no-overshoot (m, b, k) | ISE / overshoot % "
-        "| ISE cost of no overshoot |",
+        "| k_env (N/m) | min-ISE (m, b, k) | ISE / overshoot % | penalised (m, b, k) | ISE / overshoot % "
+        "| ISE cost of the penalty |",
         "|---|---|---|---|---|---|",
     ]
     for r in record["rows"]:
-        a, b = r["ise"], r["no_overshoot"]
+        a, b = r["ise"], r["penalised"]
 
         def g(p):
             return "(" + ", ".join(f"{v:.3g}" for v in p) + ")"
@@ -166,7 +166,7 @@ def readme_block(record: dict) -> str:
         )
     lines.append("")
     lines.append(
-        f"No-overshoot gains: best of {record['seeds']} seeds of "
+        f"Penalised gains: best of {record['seeds']} seeds of "
         f'`tune(task, key, objective="{record["objective"]}")` (penalty weight {pen["weight"]:g} s, '
         f"threshold {pen['threshold_pct']:g} %); min-ISE gains: the best known (`tests/data/best_ise.json`)."
     )

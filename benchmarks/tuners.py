@@ -22,6 +22,7 @@ best-so-far curve; ``markdown`` and ``figure`` render the table and the figure o
 
     nice -n 19 python benchmarks/tuners.py                       # the record (minutes)
     python benchmarks/tuners.py --tiny --out /tmp/tuners.json    # a smoke test (the test)
+    python benchmarks/tuners.py --figure benchmarks/results/tuners/tuners.json   # redraw tuners.png
 """
 
 from __future__ import annotations
@@ -389,7 +390,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=2.0, help="horizon T, s (the paper: 2)")
     ap.add_argument("--tiny", action="store_true", help="2 seeds, 4 × 2, T = 0.3 s: a smoke test")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument(
+        "--figure", type=Path, metavar="RECORD", help="only draw the figure of RECORD (next to it)"
+    )
     args = ap.parse_args(argv)
+    if args.figure:
+        figure(json.loads(args.figure.read_text()), best_known_of(), args.figure.with_suffix(".png"))
+        return 0
     if args.tiny:
         args.seeds, args.population, args.generations, args.duration = 2, 4, 2, 0.3
     methods = [m for m in args.methods if available(m)]
@@ -415,7 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     record["loadavg"] = [load0, list(os.getloadavg())]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=1) + "\n")
-    print(f"wrote {args.out} ({record['wall_s']} s)", file=sys.stderr)
+    figure(record, best_known_of(), args.out.with_suffix(".png"))
+    print(f"wrote {args.out} and its figure ({record['wall_s']} s)", file=sys.stderr)
     return 0
 
 

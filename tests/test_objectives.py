@@ -51,7 +51,7 @@ def test_builtin_objectives_are_their_formulas(swarm_metrics):
     # by hand: a 33 N peak against f_d = 30 N with 5 % allowed is 1.5 N over, times 2 s; 31.4 N is free
     hand = m._replace(ise=np.float32(4.0), peak_force=np.float32(33.0), f_desired=np.float32(30.0))
     penalty = O.OvershootPenalty(threshold_pct=5.0, weight=2.0)
-    assert float(penalty(hand)) == pytest.approx(4.0 + 2.0 * 1.5**2)
+    assert float(penalty(hand)) == pytest.approx(4.0 + 2.0 * 1.5**2, rel=1e-5)  # float32
     assert float(penalty(hand._replace(peak_force=np.float32(31.4)))) == 4.0
     assert O.OvershootPenalty() == O.OvershootPenalty(1.0, 10.0)  # equal static arguments, no retrace
 
@@ -66,15 +66,17 @@ def test_bad_objectives_raise_before_compiling():
         O.OvershootPenalty(weight=-1.0)
 
 
-def nan_above_31_newtons(m):
-    # A user objective: ISE, but NaN (e.g. a bad formula) whenever the force passes 31 N.
-    return jnp.where(m.peak_force > 31.0, jnp.nan, m.ise)
+def nan_above_10_newtons(m):
+    # A user objective: ISE, but NaN (e.g. a bad formula) whenever the force passes 10 N.
+    return jnp.where(m.peak_force > 10.0, jnp.nan, m.ise)
 
 
 def test_tune_with_a_user_objective_never_selects_nan():
-    result = jf.tune(SHORT, jax.random.key(3), 6, 3, objective=nan_above_31_newtons)
-    fitness = np.asarray(result.swarm.history_gbest)
-    assert np.all(~np.isnan(fitness)) and np.isfinite(float(result.fitness))
-    m = _swarm_metrics(jnp.stack([result.params] * 3), SHORT)
-    assert float(m.peak_force[0]) <= 31.0
+    task = SHORT.replace(k_env=500.0)  # a leaf: the same compiled programs
+    result = jf.tune(task, jax.random.key(3), 6, 3, objective=nan_above_10_newtons)
+    first = _swarm_metrics(result.swarm.history_positions[0, :3], task)
+    assert np.any(np.asarray(first.peak_force) > 10.0)  # the initial swarm did produce NaN
+    assert np.all(~np.isnan(np.asarray(result.swarm.history_gbest))) and np.isfinite(float(result.fitness))
+    m = _swarm_metrics(jnp.stack([result.params] * 3), task)
+    assert float(m.peak_force[0]) <= 10.0
     np.testing.assert_allclose(float(result.fitness), float(m.ise[0]), rtol=1e-5)

@@ -39,6 +39,7 @@ def test_tiny_benchmark_runs_every_optimiser_through_one_evaluator(tmp_path):
     out = tmp_path / "tuners.json"
     assert tuners.main(["--tiny", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
+    assert out.with_suffix(".png").stat().st_size > 0  # the figure, drawn from the record
     ran = [m for m in tuners.METHODS if tuners.available(m)]
     assert sorted(rec["curves"]) == sorted(ran)
     assert rec["skipped"] == [m for m in tuners.METHODS if m not in ran]  # absent peers: listed, not run
