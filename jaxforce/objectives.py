@@ -4,8 +4,8 @@
 loop state (whose ISE is the ISE of eq. 23, bit for bit), a few running figures of the contact
 force — no trajectory is stored, so a swarm costs what the ISE costs plus a handful of scalar
 operations per step. An objective is any function ``objective(m: RunMetrics) -> ()`` built from
-``jax.numpy`` (jit/vmap/jvp-able); ``fitness`` applies it and turns a failed or non-finite run
-into +inf in ``simulate``'s one place for it. Built in (``OBJECTIVES``):
+``jax.numpy`` (jit/vmap/jvp-able); ``value`` / ``fitness`` apply it and turn a failed or
+non-finite run into +inf in ``simulate``'s one place for it. Built in (``OBJECTIVES``):
 
 - ``"ise"``: ∫(f_r − f)² dt (eq. 23, N² s), the paper's fitness;
 - ``"itae"``: ∫ t |f_r − f| dt (N s²), which weighs late errors (ringing, offset) more;
@@ -147,10 +147,14 @@ def resolve(objective: str | Objective) -> Objective:
     return objective
 
 
+def value(m: RunMetrics, objective: Objective) -> jax.Array:
+    """Returns ``objective(m)``, +inf where the run failed or the value is NaN/inf (any batch shape)."""
+    v = jnp.asarray(objective(m), jnp.result_type(m.ise))
+    if v.shape != jnp.shape(m.ise):
+        raise ValueError(f"objective must return a scalar per run, got shape {v.shape}")
+    return _failed_to_inf(m.failed, v)
+
+
 def fitness(params: jax.Array, task: Task, objective: Objective) -> jax.Array:
     """Returns ``objective(run_metrics(params, task))``, +inf for a failed run or a NaN/inf value."""
-    m = run_metrics(params, task)
-    value = jnp.asarray(objective(m), m.ise.dtype)
-    if value.shape != ():
-        raise ValueError(f"objective must return a scalar, got shape {value.shape}")
-    return _failed_to_inf(m.failed, value)
+    return value(run_metrics(params, task), objective)

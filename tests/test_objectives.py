@@ -66,17 +66,25 @@ def test_bad_objectives_raise_before_compiling():
         O.OvershootPenalty(weight=-1.0)
 
 
-def nan_above_10_newtons(m):
-    # A user objective: ISE, but NaN (e.g. a bad formula) whenever the force passes 10 N.
-    return jnp.where(m.peak_force > 10.0, jnp.nan, m.ise)
+def nan_above_31_newtons(m):
+    # A user objective: ISE, but NaN (e.g. a bad formula) whenever the force passes 31 N.
+    return jnp.where(m.peak_force > 31.0, jnp.nan, m.ise)
 
 
-def test_tune_with_a_user_objective_never_selects_nan():
-    task = SHORT.replace(k_env=500.0)  # a leaf: the same compiled programs
-    result = jf.tune(task, jax.random.key(3), 6, 3, objective=nan_above_10_newtons)
-    first = _swarm_metrics(result.swarm.history_positions[0, :3], task)
-    assert np.any(np.asarray(first.peak_force) > 10.0)  # the initial swarm did produce NaN
-    assert np.all(~np.isnan(np.asarray(result.swarm.history_gbest))) and np.isfinite(float(result.fitness))
-    m = _swarm_metrics(jnp.stack([result.params] * 3), task)
-    assert float(m.peak_force[0]) <= 10.0
-    np.testing.assert_allclose(float(result.fitness), float(m.ise[0]), rtol=1e-5)
+def test_nan_values_and_failed_runs_score_inf(swarm_metrics):
+    m = swarm_metrics
+    v = np.asarray(O.value(m, nan_above_31_newtons))
+    assert m.peak_force[0] > 31.0 and v[0] == np.inf  # NaN from the formula
+    assert m.failed[2] and v[2] == np.inf  # the failed run, whatever the formula says
+    np.testing.assert_array_equal(np.asarray(O.value(m, O.itae))[:2], m.itae[:2])
+
+
+def test_tune_takes_the_ise_fast_path_and_traces_user_objectives():
+    from jaxforce.tune import _fitness_fns, swarm_ise
+
+    assert _fitness_fns(O.ise)[0] is swarm_ise  # "ise": the vmapped ise tune always used
+    # a user objective goes through jit, vmap and the PSO scan (traced, not compiled: cheap)
+    out = jax.eval_shape(
+        lambda key: jf.tune(SHORT, key, 6, 3, objective=nan_above_31_newtons), jax.random.key(0)
+    )
+    assert out.params.shape == (3,) and out.fitness.shape == ()
