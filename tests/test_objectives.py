@@ -64,6 +64,8 @@ def test_bad_objectives_raise_before_compiling():
         jf.tune(task, jax.random.key(0), objective=3)
     with pytest.raises(ValueError, match="weight"):
         O.OvershootPenalty(weight=-1.0)
+    with pytest.raises(ValueError, match="restarts"):
+        jf.tune(task, jax.random.key(0), restarts=0)
 
 
 def nan_above_31_newtons(m):
