@@ -8,14 +8,18 @@ of the workspace box; ``loop``) scores ISE = +inf, decided in exactly one place 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import SymbolicZero
+from jax.typing import ArrayLike
 
 from jaxforce import loop
-from jaxforce._checks import check_array
-from jaxforce.task import Task
+from jaxforce._checks import check_params
+from jaxforce.task import Task, check_dtype
 
 
 class Trajectory(NamedTuple):
@@ -76,9 +80,49 @@ def _failed_to_inf(failed: jax.Array, value: jax.Array) -> jax.Array:
     return jnp.where(failed | ~jnp.isfinite(value), jnp.inf, value)
 
 
+def _plain_ise(params: jax.Array, task: Task) -> jax.Array:
+    return _fitness(rollout(params, task, records=False)[0])
+
+
+@jax.custom_jvp
+def _ise_value(params: jax.Array, task: Task) -> jax.Array:
+    return _plain_ise(params, task)
+
+
+def _zeros_for(t: Any) -> Any:
+    if not isinstance(t, SymbolicZero):
+        return t
+    aval: Any = t.aval
+    return np.zeros(aval.shape, aval.dtype)
+
+
+@functools.partial(_ise_value.defjvp, symbolic_zeros=True)
+def _ise_value_jvp(primals: tuple, tangents: tuple) -> tuple[jax.Array, jax.Array]:
+    # Forward sensitivities: the ISE and its derivative along all three parameter directions come
+    # from one scan that carries three tangents (jvp, vmapped over the unit vectors), and the
+    # output tangent is that Jacobian row times the input tangent. That product is the only
+    # linear part, so reverse mode (jax.grad) transposes a dot product instead of the whole
+    # closed loop: grad, jvp and jacfwd all compile and run as this one forward scan.
+    # Derivatives along Task leaves (k_env, f_desired, ...) take a plain jvp of the scan.
+    params, task = primals
+    d_params, d_task = tangents
+    is_zero = lambda t: isinstance(t, SymbolicZero)  # noqa: E731
+    task_leaves = jax.tree.leaves(d_task, is_leaf=is_zero)
+    if not all(is_zero(t) for t in task_leaves):
+        d_task = jax.tree.map(_zeros_for, d_task, is_leaf=is_zero)
+        return jax.jvp(_plain_ise, (params, task), (_zeros_for(d_params), d_task))
+    basis = jnp.eye(params.shape[0], dtype=params.dtype)
+    value, row = jax.vmap(
+        lambda e: jax.jvp(lambda p: _plain_ise(p, task), (params,), (e,)), out_axes=(None, 0)
+    )(basis)
+    if is_zero(d_params):
+        return value, jnp.zeros_like(value)
+    return value, row @ d_params
+
+
 @jax.jit
 def _ise(params: jax.Array, task: Task) -> jax.Array:
-    return _fitness(rollout(params, task, records=False)[0])
+    return _ise_value(params, task)
 
 
 @jax.jit
@@ -106,30 +150,29 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
     )
 
 
-def ise(params: jax.Array, task: Task) -> jax.Array:
+def ise(params: ArrayLike, task: Task) -> jax.Array:
     """Returns the fitness of eq. (23), ∫(f_r − f)² dt (N² s), for impedance params (m, b, k).
 
     A run that fails (non-finite state, tool leaving the workspace) returns +inf, never NaN.
     Works under ``jit``, ``vmap`` (over params: one call for a swarm; over Task leaves such as
     k_env) and ``grad``. Only the final state is kept, so memory does not grow with the horizon.
+    Raises ValueError for params that are not float32/float64 of shape (3,), or, when concrete,
+    not finite with m > 0, b >= 0, k >= 0 (traced ones outside that range fail: +inf), and for
+    task numbers that overflow the params' dtype (``task.check_dtype``).
     """
-    return _ise(
-        check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer) else _shape3(params),
-        task,
-    )
+    return _ise(_checked(params, task), task)
 
 
-def simulate(params: jax.Array, task: Task) -> Trajectory:
-    """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k)."""
-    return _simulate(
-        check_array(params, "params", (3,)) if not isinstance(params, jax.core.Tracer) else _shape3(params),
-        task,
-    )
+def simulate(params: ArrayLike, task: Task) -> Trajectory:
+    """Returns the ``Trajectory`` of the closed loop (Fig. 1) for impedance params (m, b, k).
+
+    Checks its arguments like ``ise``."""
+    return _simulate(_checked(params, task), task)
 
 
-def _shape3(params: jax.Array) -> jax.Array:
-    if params.shape != (3,):
-        raise ValueError(f"params must have shape (3,) = (m, b, k), got {params.shape}")
+def _checked(params: ArrayLike, task: Task) -> jax.Array:
+    params = check_params(params)
+    check_dtype(task, params.dtype)
     return params
 
 

@@ -13,6 +13,7 @@ walls; on a CPU the wider vmapped swarm costs about twice the wall time of 10 ×
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -20,8 +21,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxforce import objectives, pso, refine
+from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
-from jaxforce.task import Task
+from jaxforce.task import Task, check_dtype, failure_hint
 
 N_PARTICLES, ITERS = 80, 10  # tune's default swarm (benchmarks/tune_study.py); the paper's: 10 × 15
 LOWER = (0.1, 0.1, 0.1)  # paper section III: lower limit of m, b, k
@@ -36,6 +38,12 @@ class TuneResult(NamedTuple):
     pso_fitness: jax.Array  # () objective after PSO, before refinement
     swarm: pso.PSOResult  # per-iteration PSO history
     refine_history: jax.Array | None  # (refine_steps + 1,) objective during refinement, or None
+
+    @property
+    def all_failed(self) -> jax.Array:
+        """() bool (batched like ``fitness``): no particle ever had a finite ISE, so ``params``
+        mean nothing; ``task.failure_hint(task)`` says what commonly causes it."""
+        return jnp.isposinf(jnp.asarray(self.pso_fitness))
 
 
 def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
@@ -141,6 +149,9 @@ def tune(
     ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"`` (``objectives.OBJECTIVES``) or any
     hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
     NaN/inf value scores +inf. ``fitness`` and ``pso_fitness`` are values of that objective.
+
+    When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
+    jit/vmap, a RuntimeWarning says so.
     """
     objective_fn = objectives.resolve(objective)
     if log_space is None:
@@ -149,7 +160,8 @@ def tune(
         raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
     if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 1:
         raise ValueError(f"restarts must be an integer >= 1, got {restarts!r}")
-    return _tune(
+    check_dtype(task, jnp.result_type(float))
+    result = _tune(
         task,
         key,
         n_particles,
@@ -165,6 +177,19 @@ def tune(
         objective_fn,
         restarts,
     )
+    warn_if_all_failed(result, task)
+    return result
+
+
+def warn_if_all_failed(result: TuneResult, task: Task) -> None:
+    """Warns (RuntimeWarning) when a concrete ``result`` has a row in which every particle failed."""
+    failed = result.all_failed
+    if is_concrete(failed) and bool(jnp.any(failed)):
+        warnings.warn(
+            f"every particle failed (ISE = +inf): the tuned params mean nothing. {failure_hint(task)}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def tune_sweep(
@@ -179,9 +204,17 @@ def tune_sweep(
 
     The same key is used for every stiffness (common random numbers), so differences between
     rows come from the environment, not the draw. Compiled once per structure and options.
+    ``k_envs`` must be finite and >= 0 (ValueError when concrete); ``result.all_failed`` flags
+    the rows in which every particle failed.
     """
-    k_envs = jnp.asarray(k_envs, dtype=jnp.result_type(float))
-    return _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+    dtype = jnp.result_type(float)
+    k_envs = check_samples(k_envs, "k_envs", 0.0, "N/m", dtype)
+    if k_envs.ndim != 1:
+        raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
+    check_dtype(task, dtype)
+    result = _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+    warn_if_all_failed(result, task)
+    return result
 
 
 @functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))
