@@ -10,7 +10,7 @@ compilation cache switched off, x64 set before anything is traced):
 - ``jacfwd``: ``jax.jacfwd`` of ``ise`` (three directions);
 - ``grad``: ``jax.grad`` of ``ise`` (reverse mode through the scan);
 - ``grad_vmap``: ``jax.vmap(jax.grad(ise))`` over ``--batch`` parameter sets;
-- ``tune``: ``jaxforce.tune(task, key)`` with its defaults (10 particles x 15 iterations);
+- ``tune``: ``jaxforce.tune(task, key)`` with its defaults (``tune.N_PARTICLES`` x ``tune.ITERS``);
 - ``tune_refine``: the same with ``refine_steps=10`` (gradient refinement after the PSO);
 - ``cli_tune`` / ``cli_tune_cached``: ``jaxforce tune --json`` run twice, each in a new process,
   sharing a fresh persistent compilation cache (the command's default): the first fills it, the
