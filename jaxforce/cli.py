@@ -199,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Returns the ``jaxforce`` parser with its three sub-commands."""
     from jaxforce.experiments import QUICK, SWEEP_K_ENVS
     from jaxforce.pso import VARIANTS
+    from jaxforce.tune import ITERS, N_PARTICLES
 
     parser = _Parser(
         prog="jaxforce",
@@ -345,13 +346,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall stiffness in N/m (default: 500)",
     )
     _arm_arguments(t)
-    t.add_argument("--particles", type=_integer(1), default=10, metavar="N", help="swarm size (default: 10)")
+    t.add_argument(
+        "--particles",
+        type=_integer(1),
+        default=N_PARTICLES,
+        metavar="N",
+        help=f"swarm size (default: {N_PARTICLES}, as jaxforce.tune; the paper's: 10)",
+    )
     t.add_argument(
         "--iters",
         type=_integer(1, MAX_INDEX - 1),
-        default=15,
+        default=ITERS,
         metavar="N",
-        help="PSO iterations (default: 15)",
+        help=f"PSO iterations (default: {ITERS}, as jaxforce.tune; the paper's: 15)",
     )
     t.add_argument(
         "--seed", type=_integer(0, MAX_SEED), default=0, metavar="N", help="PRNG seed (default: 0)"

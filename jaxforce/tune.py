@@ -1,10 +1,13 @@
 """Where the optimiser meets the robot: PSO (and optional optax refinement) of the impedance
-parameters (m, b, k) on the closed-loop ISE.
+parameters (m, b, k) on a closed-loop objective (the ISE of eq. 23 by default; ``objectives``).
 
 ``pso`` knows nothing about robots and ``simulate`` nothing about PSO; this module joins them.
 Each PSO iteration evaluates the whole swarm with one ``jax.vmap`` of the closed-loop scan.
-Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with the paper's
-swarm size (10 particles × 15 iterations); ``variant="paper"`` runs eq. 19–22 as printed.
+Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with 80 particles
+× 10 iterations — chosen by ``benchmarks/tune_study.py`` for finding the best known ISE at every
+stiffness of the sweep, where the paper's 10 × 15 swarm often ends in a worse basin on stiff
+walls; on a CPU the wider vmapped swarm costs about twice the wall time of 10 × 15.
+``variant="paper"`` runs eq. 19–22 as printed.
 """
 
 from __future__ import annotations
@@ -17,11 +20,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxforce import pso, refine
+from jaxforce import objectives, pso, refine
 from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
 from jaxforce.task import Task, check_dtype, failure_hint
 
+N_PARTICLES, ITERS = 80, 10  # tune's default swarm (benchmarks/tune_study.py); the paper's: 10 × 15
 LOWER = (0.1, 0.1, 0.1)  # paper section III: lower limit of m, b, k
 UPPER = (1000.0, 1000.0, 1000.0)  # upper limit
 
@@ -30,10 +34,10 @@ class TuneResult(NamedTuple):
     """Outcome of ``tune`` (leading batch axes when vmapped)."""
 
     params: jax.Array  # (3,) tuned (m, b, k): kg, N s/m, N/m
-    fitness: jax.Array  # () ISE of ``params``, N² s
-    pso_fitness: jax.Array  # () ISE after PSO, before refinement
+    fitness: jax.Array  # () objective of ``params`` (the ISE by default, N² s)
+    pso_fitness: jax.Array  # () objective after PSO, before refinement
     swarm: pso.PSOResult  # per-iteration PSO history
-    refine_history: jax.Array | None  # (refine_steps + 1,) ISE during refinement, or None
+    refine_history: jax.Array | None  # (refine_steps + 1,) objective during refinement, or None
 
     @property
     def all_failed(self) -> jax.Array:
@@ -45,6 +49,22 @@ class TuneResult(NamedTuple):
 def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
     """Returns the (n,) ISE of every particle, in one ``jax.vmap`` call of the closed loop."""
     return jax.vmap(_ise, in_axes=(0, None))(positions, task)
+
+
+@functools.lru_cache(maxsize=64)
+def _fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
+    """Returns (swarm fitness, one-particle fitness) of ``objective``: the ISE's own fast path for
+    ``objectives.ise``; cached so that the same objective gives the same static functions."""
+    if objective is objectives.ise:
+        return swarm_ise, _ise
+
+    def one(params: jax.Array, task: Task) -> jax.Array:
+        return objectives.fitness(params, task, objective)
+
+    def swarm(positions: jax.Array, task: Task) -> jax.Array:
+        return jax.vmap(one, in_axes=(0, None))(positions, task)
+
+    return swarm, one
 
 
 def _tune(
@@ -60,26 +80,39 @@ def _tune(
     upper,
     callback: Callable | None,
     learning_rate: float,
+    objective: objectives.Objective,
+    restarts: int,
 ) -> TuneResult:
     lower = jnp.asarray(lower, dtype=jnp.result_type(float))
     upper = jnp.asarray(upper, dtype=jnp.result_type(float))
-    swarm = pso.minimize(
-        swarm_ise,
-        key,
-        lower,
-        upper,
-        n_particles,
-        iters,
-        args=(task,),
-        variant=variant,
-        log_space=log_space,
-        boundary=boundary,
-        callback=callback,
-    )
+    swarm_fitness, one_fitness = _fitness_fns(objective)
+
+    def run(key: jax.Array) -> pso.PSOResult:
+        return pso.minimize(
+            swarm_fitness,
+            key,
+            lower,
+            upper,
+            n_particles,
+            iters,
+            args=(task,),
+            variant=variant,
+            log_space=log_space,
+            boundary=boundary,
+            callback=callback,
+        )
+
+    if restarts == 1:
+        swarm = run(key)
+    else:
+        # independent swarms in one vmap (restarts × particles closed loops per iteration); the best wins
+        swarms = jax.vmap(run)(jax.random.split(key, restarts))
+        best = jnp.argmin(swarms.best_fitness)
+        swarm = jax.tree.map(lambda a: a[best], swarms)
     params, fitness, history = swarm.best_position, swarm.best_fitness, None
     if refine_steps > 0:
         r = refine.refine(
-            _ise, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
+            one_fitness, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
         )
         params, fitness, history = r.x, r.loss_after, r.history
     return TuneResult(params, fitness, swarm.best_fitness, swarm, history)
@@ -88,8 +121,8 @@ def _tune(
 def tune(
     task: Task,
     key: jax.Array,
-    n_particles: int = 10,
-    iters: int = 15,
+    n_particles: int = N_PARTICLES,
+    iters: int = ITERS,
     *,
     variant: str = "standard",
     log_space: bool | None = None,
@@ -99,8 +132,10 @@ def tune(
     upper: Any = UPPER,
     callback: Callable | None = None,
     learning_rate: float = 0.05,
+    objective: str | objectives.Objective = "ise",
+    restarts: int = 1,
 ) -> TuneResult:
-    """Returns impedance parameters (m, b, k) minimising the ISE of ``task`` (eq. 23).
+    """Returns impedance parameters (m, b, k) minimising ``objective`` on ``task`` (default: ISE, eq. 23).
 
     PSO (``pso.minimize``) over the box [lower, upper]; ``log_space`` defaults to True for the
     standard variant and False for the paper's (which searched the linear box). With
@@ -108,13 +143,23 @@ def tune(
     which never returns a worse point. Jit- and vmap-friendly: ``jax.vmap`` over keys gives
     independent restarts, over ``k_env`` (via ``task.replace``) a stiffness sweep in one call.
 
+    ``restarts > 1`` runs that many independent swarms (keys ``jax.random.split(key, restarts)``)
+    in one vmap and keeps the best; ``swarm`` is the winner's history.
+
+    ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"`` (``objectives.OBJECTIVES``) or any
+    hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
+    NaN/inf value scores +inf. ``fitness`` and ``pso_fitness`` are values of that objective.
+
     When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
     jit/vmap, a RuntimeWarning says so.
     """
+    objective_fn = objectives.resolve(objective)
     if log_space is None:
         log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
         raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 1:
+        raise ValueError(f"restarts must be an integer >= 1, got {restarts!r}")
     check_dtype(task, jnp.result_type(float))
     result = _tune(
         task,
@@ -129,6 +174,8 @@ def tune(
         upper,
         callback,
         learning_rate,
+        objective_fn,
+        restarts,
     )
     warn_if_all_failed(result, task)
     return result
@@ -146,7 +193,12 @@ def warn_if_all_failed(result: TuneResult, task: Task) -> None:
 
 
 def tune_sweep(
-    task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int = 10, iters: int = 15, **options: Any
+    task: Task,
+    k_envs: jax.Array,
+    key: jax.Array,
+    n_particles: int = N_PARTICLES,
+    iters: int = ITERS,
+    **options: Any,
 ) -> TuneResult:
     """Returns ``tune`` results for every stiffness in ``k_envs`` (leading axis), in one vmapped call.
 
