@@ -52,15 +52,19 @@ def _cast(tree, dtype):
     return jax.tree.map(cast, tree)
 
 
+def _in_run_dtype(params: jax.Array, task: Task) -> tuple[jax.Array, Task]:
+    params = jnp.asarray(params)
+    dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)
+    return params.astype(dtype), _cast(task, dtype)
+
+
 def rollout(params: jax.Array, task: Task, records: bool = True) -> tuple[loop.LoopState, loop.Record]:
     """Returns (final state, per-step records) of the closed loop: ``lax.scan`` of ``loop.step``.
 
     ``records=False`` drops the records (None), so memory does not grow with the horizon.
     """
-    params = jnp.asarray(params)
-    dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)
-    params = params.astype(dtype)
-    task = _cast(task, dtype)
+    params, task = _in_run_dtype(params, task)
+    dtype = params.dtype
     consts = loop.prepare(params, task)
 
     def body(state, k):
@@ -96,14 +100,67 @@ def _zeros_for(t: Any) -> Any:
     return np.zeros(aval.shape, aval.dtype)
 
 
+def _split(tree: Any) -> tuple[list, list, tuple]:
+    # (traced floating leaves, the other leaves, how to put them back). Python numbers stay
+    # "other": the physics folds them as compile-time constants.
+    leaves, treedef = jax.tree.flatten(tree)
+    mask = tuple(isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating) for x in leaves)
+    floats = [x for x, m in zip(leaves, mask) if m]
+    others = [x for x, m in zip(leaves, mask) if not m]
+    return floats, others, (treedef, mask)
+
+
+def _merge(floats: list, others: list, spec: tuple) -> Any:
+    treedef, mask = spec
+    f, o = iter(floats), iter(others)
+    return treedef.unflatten([next(f) if m else next(o) for m in mask])
+
+
+def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Array]:
+    """Returns (ISE fitness, its gradient in params) by forward sensitivities: one ``lax.scan`` of
+    ``loop.step`` whose carry is the state and its derivative along each parameter direction
+    (the step's JVP, vmapped over the directions; the primal is computed once)."""
+    params, task = _in_run_dtype(params, task)
+    basis = jnp.eye(params.shape[0], dtype=params.dtype)
+    consts = loop.prepare(params, task)
+    c_floats, c_others, c_spec = _split(consts)
+    s_floats, s_others, s_spec = _split(loop.init(params, task, consts))
+
+    def start(p: jax.Array) -> tuple[list, list]:
+        c = loop.prepare(p, task)
+        return _split(c)[0], _split(loop.init(p, task, c))[0]
+
+    _, (dc, ds) = jax.vmap(lambda e: jax.jvp(start, (params,), (e,)), out_axes=(None, 0))(basis)
+
+    def body(carry: tuple, k: jax.Array) -> tuple[tuple, None]:
+        floats, others, d_floats = carry
+
+        def step(cf: list, sf: list) -> tuple[list, list]:
+            new, _ = loop.step(task, _merge(cf, c_others, c_spec), _merge(sf, others, s_spec), k)
+            nf, no, _ = _split(new)
+            return nf, no
+
+        new_f, d_new, new_o = jax.vmap(
+            lambda tc, ts: jax.jvp(step, (c_floats, floats), (tc, ts), has_aux=True),
+            out_axes=(None, 0, None),
+        )(dc, d_floats)
+        return (new_f, new_o, d_new), None
+
+    steps = jnp.arange(task.n_steps, dtype=params.dtype)
+    (floats, others, d_floats), _ = jax.lax.scan(body, (s_floats, s_others, ds), steps)
+    fitness = lambda sf: _fitness(_merge(sf, others, s_spec))  # noqa: E731
+    value, row = jax.vmap(lambda t: jax.jvp(fitness, (floats,), (t,)), out_axes=(None, 0))(d_floats)
+    return value, row
+
+
 @functools.partial(_ise_value.defjvp, symbolic_zeros=True)
 def _ise_value_jvp(primals: tuple, tangents: tuple) -> tuple[jax.Array, jax.Array]:
-    # Forward sensitivities: the ISE and its derivative along all three parameter directions come
-    # from one scan that carries three tangents (jvp, vmapped over the unit vectors), and the
-    # output tangent is that Jacobian row times the input tangent. That product is the only
-    # linear part, so reverse mode (jax.grad) transposes a dot product instead of the whole
-    # closed loop: grad, jvp and jacfwd all compile and run as this one forward scan.
-    # Derivatives along Task leaves (k_env, f_desired, ...) take a plain jvp of the scan.
+    # Forward sensitivities (``_ise_and_gradient``): the ISE and its derivative along all three
+    # parameter directions from one scan, and the output tangent is that gradient row times the
+    # input tangent. That product is the only linear part, so reverse mode (jax.grad) transposes
+    # a dot product instead of the whole closed loop: grad, jvp and jacfwd all compile and run
+    # as this one forward scan. Derivatives along Task leaves (k_env, f_desired, ...) take JAX's
+    # own jvp of the scan.
     params, task = primals
     d_params, d_task = tangents
     is_zero = lambda t: isinstance(t, SymbolicZero)  # noqa: E731
@@ -111,13 +168,10 @@ def _ise_value_jvp(primals: tuple, tangents: tuple) -> tuple[jax.Array, jax.Arra
     if not all(is_zero(t) for t in task_leaves):
         d_task = jax.tree.map(_zeros_for, d_task, is_leaf=is_zero)
         return jax.jvp(_plain_ise, (params, task), (_zeros_for(d_params), d_task))
-    basis = jnp.eye(params.shape[0], dtype=params.dtype)
-    value, row = jax.vmap(
-        lambda e: jax.jvp(lambda p: _plain_ise(p, task), (params,), (e,)), out_axes=(None, 0)
-    )(basis)
+    value, row = _ise_and_gradient(params, task)
     if is_zero(d_params):
         return value, jnp.zeros_like(value)
-    return value, row @ d_params
+    return value, row @ jnp.asarray(d_params, row.dtype)
 
 
 @jax.jit

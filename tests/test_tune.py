@@ -48,3 +48,14 @@ def test_bad_tune_options_raise():
         jf.tune(jf.Task(duration=0.1), jax.random.key(0), 0)
     with pytest.raises(ValueError, match="variant"):
         jf.tune(jf.Task(duration=0.1), jax.random.key(0), variant="genetic")
+
+
+def test_restarts_return_the_best_of_independent_swarms_with_split_keys():
+    task = jf.Task(duration=0.5)
+    key = jax.random.key(7)
+    both = jf.tune(task, key, 6, 3, restarts=2)
+    singles = [jf.tune(task, k, 6, 3) for k in jax.random.split(key, 2)]
+    best = min(singles, key=lambda r: float(r.fitness))
+    np.testing.assert_allclose(float(both.fitness), float(best.fitness), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(both.params), np.asarray(best.params), rtol=1e-6)
+    assert float(both.fitness) <= min(float(r.fitness) for r in singles)
