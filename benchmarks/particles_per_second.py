@@ -69,7 +69,7 @@ DT = 1e-3
 PAPER_PARAMS = (1.0, 60.0, 10.0)
 SWEEP_K_ENVS = (250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)  # the reproduce command's sweep
 SHARD_FLAG = "--xla_force_host_platform_device_count=2"
-CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"  # what the jaxforce CLI runs with
+CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"  # XLA CPU's classic emitters (--xla-emitters)
 SCHEMA = 1
 
 
@@ -548,7 +548,7 @@ def _worker_main(spec_json: str) -> int:
 
 
 def _xla_flags(args) -> str:
-    """Returns the XLA_FLAGS the workers run with: the caller's, plus the CLI's emitter choice."""
+    """Returns the XLA_FLAGS the workers run with: the caller's, plus the --xla-emitters choice."""
     flags = os.environ.get("XLA_FLAGS", "")
     if args.xla_emitters == "classic" and "xla_cpu_use_fusion_emitters" not in flags:
         flags = f"{flags} {CLASSIC_EMITTERS}".strip()
@@ -881,10 +881,11 @@ def _parse(argv):
     ap.add_argument("--horizon-size", type=int, default=1000)
     ap.add_argument(
         "--xla-emitters",
-        default="classic",
+        default="default",
         choices=["classic", "default"],
-        help="XLA CPU emitters: 'classic' adds " + CLASSIC_EMITTERS + " as the jaxforce CLI "
-        "does (unless XLA_FLAGS already chooses); 'default' leaves XLA's own choice",
+        help="XLA CPU emitters: 'default' leaves XLA's own choice (what the library and the "
+        "jaxforce command run with); 'classic' adds " + CLASSIC_EMITTERS + " (unless XLA_FLAGS "
+        "already chooses), as the test suite does",
     )
     ap.add_argument("--no-cost", action="store_true", help="skip XLA cost analysis")
     ap.add_argument("--worker-timeout", type=float, default=3600.0)

@@ -1,10 +1,12 @@
 """Shared fixtures. x64 is switched on per test (never at import), as the library leaves it alone.
 
-The test run (like the CLI) asks XLA CPU for its classic fusion emitters: the closed loop and its
-derivatives compile faster with them (run time is the same); the default emitters work too
-(``test_grad_default_emitters.py`` checks them in a process of its own). Set before JAX starts,
-so subprocesses (CLI, notebooks) inherit it.
-Compiles dominate the suite's time; the README runs it on two pytest-xdist workers.
+The test run asks XLA CPU for its classic fusion emitters: they compile the closed loop in about
+half the time of the default ones (benchmarks/RESULTS.md), and the suite compiles it dozens of
+times. Nothing needs them: ``test_grad_default_emitters.py`` checks both modes of
+differentiation with XLA's default settings in a process of its own. Set before JAX starts, so
+subprocesses (CLI, notebooks) inherit it.
+Compiles dominate the suite's time; the README runs it on two pytest-xdist workers, grouped so
+that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``).
 """
 
 import os
