@@ -309,12 +309,18 @@ def plant(
     return INTEGRATORS[task.integrator](accel, s.q, s.qd, t, task.dt, qdd0)
 
 
-def step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
+def step(
+    task: Task, consts: Consts, s: LoopState, k: jax.Array, cut_fusions: bool = False
+) -> tuple[LoopState, Record]:
     """Returns (next state, this step's record) of the closed loop at t = k·dt.
 
-    The stages' shared values are cut into separate fusions (``_barrier``): exact, and what
-    keeps the compile time of the step's derivatives (``jax.grad``, ``jax.jvp``) short.
+    ``cut_fusions=True`` cuts the stages' shared values into separate fusions (``_barrier``):
+    exact, and what keeps the compile time of the step's derivatives (``jax.grad``,
+    ``jax.jvp``) short. The forward rollouts leave it off: one step then fuses into fewer,
+    larger loops and runs about 10 % faster.
     """
+    if not cut_fusions:
+        return _step(task, consts, s, k)
     with cuts(opaque_one(k, k.dtype)):
         return _step(task, consts, s, k)
 

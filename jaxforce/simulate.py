@@ -136,7 +136,7 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
         floats, others, d_floats = carry
 
         def step(cf: list, sf: list) -> tuple[list, list]:
-            new, _ = loop.step(task, _merge(cf, c_others, c_spec), _merge(sf, others, s_spec), k)
+            new, _ = loop.step(task, _merge(cf, c_others, c_spec), _merge(sf, others, s_spec), k, True)
             nf, no, _ = _split(new)
             return nf, no
 
