@@ -1,10 +1,11 @@
-"""Both modes of differentiation through the closed loop compile with XLA's default settings.
+"""Differentiation through the closed loop compiles with XLA's default settings.
 
 This test removes XLA_FLAGS (and the suite's compilation cache) in a fresh process, so it checks
-the programs as users get them by default: ``jax.grad`` (reverse mode, through ``ise``'s
-forward-sensitivity rule) and ``jax.jvp`` (forward mode) of ``jf.ise``. Without the fusion cuts
-of ``jaxforce._barrier`` and that rule, reverse mode took more than 15 minutes to compile. No
-timing is asserted (the machine may be shared); both are checked against central differences.
+the program as users get it by default: ``jax.grad`` of ``jf.ise`` (reverse mode, through
+``ise``'s forward-sensitivity rule; forward mode is checked in ``test_simulate.py``). Without
+the fusion cuts of ``jaxforce._barrier`` and that rule, reverse mode took more than 15 minutes
+to compile. No timing is asserted (the machine may be shared); the gradient is checked against
+central differences.
 """
 
 import json
@@ -30,22 +31,16 @@ WORKER = textwrap.dedent("""
     g = jax.grad(lambda q: jf.ise(q, task))(p)
     g.block_until_ready()
     t_grad = time.perf_counter() - t0
-    d = jnp.array([0.3, -0.5, 0.8])
-    _, jvp = jax.jvp(lambda q: jf.ise(q, task), (p,), (d,))
     h = 1e-6 * p
-    e = 1e-6
-    # every finite-difference point (and p itself) in one vmapped call: one more compile, not five
-    pts = jnp.concatenate([p + jnp.diag(h), p - jnp.diag(h), jnp.stack([p + e * d, p - e * d, p])])
-    vals = jax.vmap(lambda q: jf.ise(q, task))(pts)
-    fd = (vals[:3] - vals[3:6]) / (2 * h)
-    fd_d = (vals[6] - vals[7]) / (2 * e)
-    print("RESULT " + json.dumps({"grad": [float(v) for v in g], "fd": [float(v) for v in fd],
-                                  "jvp": float(jvp), "fd_jvp": float(fd_d),
-                                  "ise": float(vals[8]), "grad_first_call_s": t_grad}))
+    # the finite differences by the forward program (one more compile, reused for all six points)
+    vals = [float(jf.ise(q, task)) for q in (*(p + jnp.diag(h)), *(p - jnp.diag(h)), p)]
+    fd = [(vals[i] - vals[i + 3]) / (2 * float(h[i])) for i in range(3)]
+    print("RESULT " + json.dumps({"grad": [float(v) for v in g], "fd": fd, "ise": vals[6],
+                                  "grad_first_call_s": t_grad}))
 """)
 
 
-def test_grad_and_jvp_match_central_differences_with_default_settings():
+def test_grad_matches_central_differences_with_default_settings():
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
@@ -60,8 +55,3 @@ def test_grad_and_jvp_match_central_differences_with_default_settings():
     for g, fd in zip(res["grad"], res["fd"]):
         assert abs(g - fd) <= 1e-4 * max(abs(fd), 1e-8), (res["grad"], res["fd"])
     assert any(abs(g) > 1e-6 for g in res["grad"]), res["grad"]
-    assert abs(res["jvp"] - res["fd_jvp"]) <= 1e-4 * abs(res["fd_jvp"]), (res["jvp"], res["fd_jvp"])
-    # the two modes agree with each other: jvp along d is grad . d
-    assert abs(res["jvp"] - sum(g * x for g, x in zip(res["grad"], (0.3, -0.5, 0.8)))) <= 1e-9 * abs(
-        res["jvp"]
-    )

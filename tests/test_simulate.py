@@ -95,6 +95,17 @@ def test_vmapped_ise_equals_the_loop_and_float32_is_close(x64):
     np.testing.assert_allclose(f32[ok], looped[ok], rtol=1e-2)
 
 
+def test_forward_mode_derivative_matches_central_differences(x64):
+    # jax.jvp of ise takes the forward-sensitivity rule (reverse mode: test_grad_default_emitters)
+    p, d = jnp.array([0.1, 13.0, 0.8]), jnp.array([0.3, -0.5, 0.8])
+    value, slope = jax.jvp(lambda q: jf.ise(q, SHORT), (p,), (d,))
+    e = 1e-6
+    fd = (float(jf.ise(p + e * d, SHORT)) - float(jf.ise(p - e * d, SHORT))) / (2 * e)
+    assert float(value) > 0.0  # in contact: a non-trivial derivative
+    np.testing.assert_allclose(float(value), float(jf.ise(p, SHORT)), rtol=1e-12)
+    np.testing.assert_allclose(float(slope), fd, rtol=1e-4)
+
+
 def test_vmap_over_stiffness():
     k_envs = jnp.array([250.0, 500.0, 1000.0])
     out = jax.jit(jax.vmap(lambda k: jf.ise(GOOD, SHORT.replace(k_env=k))))(k_envs)
