@@ -1,11 +1,9 @@
 """Shared fixtures. x64 is switched on per test (never at import), as the library leaves it alone.
 
-The test run asks XLA CPU for its classic fusion emitters, which compile the closed loop in about
-half the time of the default ones (benchmarks/RESULTS.md), and for backend optimisation level 0
-(LLVM does not optimise the emitted loops: about 40 % less compile time, runs up to 4x slower),
-because the suite compiles the loop dozens of times and runs it briefly. Nothing needs them:
-``test_grad_default_emitters.py`` checks differentiation with XLA's default settings in a
-process of its own, and the benchmarks measure the default settings. Set before JAX starts, so
+The test run asks XLA CPU for its classic fusion emitters: they compile the closed loop in about
+half the time of the default ones (benchmarks/RESULTS.md), and the suite compiles it dozens of
+times. Nothing needs them: ``test_grad_default_emitters.py`` checks differentiation with XLA's
+default settings in a process of its own, and the benchmarks measure the default settings. Set before JAX starts, so
 subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers, grouped so
 that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``).
@@ -13,10 +11,10 @@ that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``
 
 import os
 
-# Compile speed over run speed for the suite's short runs (set only where the caller did not).
-for _flag in ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=0"):
-    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
+    ).strip()
 # One persistent compilation cache for the run, shared by xdist workers and subprocesses; it
 # lives in the checkout's .pytest_cache, so a fresh clone starts empty.
 os.environ.setdefault(
