@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxforce._barrier import cut
+from jaxforce._barrier import cut, share
 
 Scalar = Any  # a jax/numpy scalar or a Python number (a constant)
 Vec3 = tuple[Scalar, Scalar, Scalar]
@@ -54,7 +54,7 @@ def cos_sin(angle: Scalar) -> tuple[Scalar, Scalar]:
     """Returns (cos, sin) of an angle: Python numbers (snapped) for a constant, arrays otherwise."""
     if isinstance(angle, (int, float)):
         return snap(math.cos(angle)), snap(math.sin(angle))
-    return jnp.cos(angle), jnp.sin(angle)
+    return share((jnp.cos(angle), jnp.sin(angle)))
 
 
 def _is(x: Scalar, c: float) -> bool:

@@ -57,9 +57,10 @@ def opaque_one(token: Any, dtype: Any) -> jax.Array:
 
 
 @contextlib.contextmanager
-def cuts(one: jax.Array) -> Iterator[None]:
-    """Enables ``cut`` (dividing by ``one``) for the code traced inside the block."""
-    _ones().append(one)
+def cuts(one: jax.Array, everywhere: bool = True) -> Iterator[None]:
+    """Enables ``share`` and, with ``everywhere``, ``cut`` (dividing by ``one``) for the code
+    traced inside the block."""
+    _ones().append((one, everywhere))
     try:
         yield
     finally:
@@ -77,13 +78,29 @@ def _is_traced(x: Any) -> bool:
 def cut(tree: T) -> T:
     """Returns ``tree`` with every traced floating leaf divided by the active run-time one.
 
-    The identity (no operation) outside a ``cuts`` block; Python numbers always pass through.
+    The identity (no operation) outside a ``cuts`` block and in one that is not ``everywhere``;
+    Python numbers always pass through.
+    """
+    ones = _ones()
+    if not ones or not ones[-1][1]:
+        return tree
+    return _divide(tree, ones[-1][0])
+
+
+def share(tree: T) -> T:
+    """Returns ``tree`` cut like ``cut`` in any ``cuts`` block: for values that many fusions use
+    and that cost far more to recompute than to load (sines and cosines of the joint angles).
+
+    XLA CPU duplicates such producers into every consumer fusion: without these cuts one
+    forward step evaluated each joint's cos and sin about 13 times, and ran 3-4x slower.
     """
     ones = _ones()
     if not ones:
         return tree
-    one = ones[-1]
+    return _divide(tree, ones[-1][0])
 
+
+def _divide(tree: T, one: jax.Array) -> T:
     def leaf(x):
         if not _is_traced(x):
             return x

@@ -319,9 +319,7 @@ def step(
     ``jax.jvp``) short. The forward rollouts leave it off: one step then fuses into fewer,
     larger loops and runs about 10 % faster.
     """
-    if not cut_fusions:
-        return _step(task, consts, s, k)
-    with cuts(opaque_one(k, k.dtype)):
+    with cuts(opaque_one(k, k.dtype), everywhere=cut_fusions):
         return _step(task, consts, s, k)
 
 

@@ -70,7 +70,7 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
 
     def body(carry, k):
         state, acc = carry
-        new, rec = loop.step(task, consts, state, k, True)  # cut: objectives are differentiated by JAX's AD
+        new, rec = loop.step(task, consts, state, k)
         err = jnp.abs(rec.f_ref - rec.f) * task.dt
         acc = _Acc(
             acc.iae + err,
