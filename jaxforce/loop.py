@@ -314,10 +314,11 @@ def step(
 ) -> tuple[LoopState, Record]:
     """Returns (next state, this step's record) of the closed loop at t = k·dt.
 
-    ``cut_fusions=True`` cuts the stages' shared values into separate fusions (``_barrier``):
+    ``cut_fusions=True`` cuts the stages' shared values into separate fusions (``_barrier.cut``):
     exact, and what keeps the compile time of the step's derivatives (``jax.grad``,
-    ``jax.jvp``) short. The forward rollouts leave it off: one step then fuses into fewer,
-    larger loops and runs about 10 % faster.
+    ``jax.jvp``) short. The forward rollouts leave it off and cut only the joints' cosines and
+    sines (``_barrier.share``), so the step fuses into fewer, larger loops that do not
+    recompute them.
     """
     with cuts(opaque_one(k, k.dtype), everywhere=cut_fusions):
         return _step(task, consts, s, k)
