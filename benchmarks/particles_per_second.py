@@ -18,9 +18,20 @@ the paper-like (1, 60, 10) so that no swarm fails as a whole) go through
    Python loop (float64); skipped cleanly when ``import pinocchio`` fails (it is no dependency:
    ``--pinocchio-python`` names an interpreter that has it, e.g. a venv with ``pip install pin``);
 
-plus, optionally, ``shard`` (``vmap`` with the swarm sharded over two forced host devices,
-``XLA_FLAGS=--xla_force_host_platform_device_count=2``), a horizon comparison, and one whole
-``jaxforce.tune`` (10 x 15 paper PSO) and the 6-stiffness ``tune_sweep``.
+plus ``one_device`` (``vmap`` on one CPU device, so that the speed-up from the cores shows), a
+horizon comparison, one whole ``jaxforce.tune`` (10 x 15 paper PSO, the paper's 2000 steps) and
+the 6-stiffness ``tune_sweep``, and ``stages`` (``benchmarks/stages.py``): the step by stage
+(FK, Jacobian, IK, RNEA, forward dynamics, the rest) as straight-line vmapped programs with
+their XLA cost analysis and fusion counts, the machine's elementwise peak measured in the same
+process (roofline fraction = achieved / peak GFLOP/s), and from the whole step's flops and bytes
+a GPU cost model (``stages.H100``) that a first GPU run can be checked against.
+
+JAX workers run with ``--cpu-devices`` host CPU devices (default one per core,
+``jax_num_cpu_devices``) and shard the swarm axis over as many of them as divide the swarm
+(``jax.sharding``; recorded as ``devices``); XLA's cost analysis of a sharded program is one
+device's part, so it is multiplied by the devices. The NumPy and Pinocchio baselines run
+``--numpy-steps`` (default 200) steps: a Python loop over time whose cost per step does not
+depend on the horizon.
 
 Every measurement runs in a fresh subprocess (a *worker*) so that compile time, x64 mode and
 peak memory of one configuration do not leak into another: float32 workers leave
@@ -41,8 +52,9 @@ their repeats are cut to what fits the cap (the number used is recorded).
 Examples::
 
     python benchmarks/particles_per_second.py                       # the full record (minutes)
-    python benchmarks/particles_per_second.py --sizes 1 4 --steps 50 --dtypes float32 \\
-        --no-loop --no-tune --extra-horizons --out /tmp/bench       # tiny mode (the test)
+    python benchmarks/particles_per_second.py --sizes 4 --steps 50 --dtypes float32 \\
+        --no-loop --no-tune --extra-horizons --one-device-sizes --stage-size 4 \\
+        --peak-elements 4096 --out /tmp/bench                       # tiny mode (the test)
 
 Writes ``<out>/<host>-<date>.json`` (``-gpu`` appended with ``--device gpu``) and prints a table.
 Exit status: 0 on success, 1 if a measurement failed, 2 if ``--device gpu`` finds no GPU.
@@ -64,11 +76,15 @@ from pathlib import Path
 
 import numpy as np
 
+if __package__:
+    from benchmarks import stages
+else:  # run as a script
+    import stages
+
 HERE = Path(__file__).resolve().parent
 DT = 1e-3
 PAPER_PARAMS = (1.0, 60.0, 10.0)
 SWEEP_K_ENVS = (250.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)  # the reproduce command's sweep
-SHARD_FLAG = "--xla_force_host_platform_device_count=2"
 CLASSIC_EMITTERS = "--xla_cpu_use_fusion_emitters=false"  # XLA CPU's classic emitters (--xla-emitters)
 SCHEMA = 1
 
@@ -150,10 +166,12 @@ def _per_cpu_s(work: float, cpu_s: float):
 
 
 def _setup_jax(spec):
-    """Imports jax with the spec's dtype and device; returns (jax, jnp, device)."""
+    """Imports jax with the spec's dtype, host CPU device count and device; returns (jax, jnp, devices)."""
     import jax
 
     jax.config.update("jax_enable_x64", spec["dtype"] == "float64")
+    if spec.get("cpu_devices"):  # before the backend starts (read when the CPU client is made)
+        jax.config.update("jax_num_cpu_devices", int(spec["cpu_devices"]))
     # Compile times are part of the record: never read them from a persistent cache (the test
     # suite's conftest points JAX_COMPILATION_CACHE_DIR at one and subprocesses inherit it).
     jax.config.update("jax_enable_compilation_cache", False)
@@ -178,14 +196,35 @@ def _task(spec, **changes):
     return jaxforce.Task(dt=DT, duration=spec["steps"] * DT, k_env=spec["k_env"], **changes)
 
 
-def _cost(compiled) -> dict:
+def _cost(compiled, devices: int = 1) -> dict:
+    """Returns XLA's flops, transcendentals and bytes accessed of a compiled call, summed over its
+    ``devices`` (the cost analysis of a sharded program is that of one device's part)."""
     try:
         ca = compiled.cost_analysis()
     except Exception as e:  # cost analysis is best effort (not every backend provides it)
         return {"error": repr(e)}
     if isinstance(ca, (list, tuple)):
         ca = ca[0] if ca else {}
-    return {k: float(ca[k]) for k in ("flops", "transcendentals", "bytes accessed") if k in ca}
+    return {k: devices * float(ca[k]) for k in ("flops", "transcendentals", "bytes accessed") if k in ca}
+
+
+def _swarm_mesh(devices, n: int):
+    """Returns (mesh, d): a 1-D "swarm" mesh of the first d devices, d the most that divide n."""
+    from jax.sharding import Mesh
+
+    d = max(k for k in range(1, len(devices) + 1) if n % k == 0)
+    return Mesh(np.asarray(devices[:d]), ("swarm",)), d
+
+
+def _put_swarm(tree, mesh, n: int):
+    """Returns ``tree`` on ``mesh``: leaves with a leading axis of n sharded along it, others replicated."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    swarm, replicated = NamedSharding(mesh, PartitionSpec("swarm")), NamedSharding(mesh, PartitionSpec())
+    return jax.tree.map(
+        lambda x: jax.device_put(x, swarm if np.ndim(x) >= 1 and np.shape(x)[0] == n else replicated), tree
+    )
 
 
 def _device_peak_bytes(device):
@@ -225,15 +264,9 @@ def worker_vmap(spec):
     task = _task(spec)
     dtype = jnp.dtype(spec["dtype"])
     positions = jnp.asarray(particles(n), dtype)
-    record = {"dtype": spec["dtype"], "size": n, "steps": steps, "sharded": bool(spec.get("shard"))}
-    if spec.get("shard"):
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        if len(devices) < 2 or n % len(devices):
-            return dict(record, skipped=f"needs >= 2 devices dividing the swarm (have {len(devices)})")
-        mesh = Mesh(np.asarray(devices), ("swarm",))
-        positions = jax.device_put(positions, NamedSharding(mesh, PartitionSpec("swarm", None)))
-        record["devices"] = len(devices)
+    mesh, n_dev = _swarm_mesh(devices, n)  # the swarm axis over every device that divides it
+    positions = _put_swarm(positions, mesh, n)
+    record = {"dtype": spec["dtype"], "size": n, "steps": steps, "devices": n_dev, "sharded": n_dev > 1}
     rss_before = rss_mib()
     t0 = time.perf_counter()
     compiled = jax.jit(swarm_ise).lower(positions, task).compile()
@@ -271,7 +304,7 @@ def worker_vmap(spec):
         peak_rss_mib=max(peak_after_compile, run_peak),
         device_peak_bytes=_device_peak_bytes(devices[0]),
         loadavg=loadavg(),
-        cost=_cost(compiled) if spec.get("cost", True) else None,
+        cost=_cost(compiled, n_dev) if spec.get("cost", True) else None,
         env=_jax_env(devices),
     )
     return record
@@ -420,6 +453,94 @@ def worker_tune(spec):
     }
 
 
+def _steady(call, repeats: int, min_s: float) -> dict:
+    """Times a compiled ``call`` after one warm-up: the median over ``repeats`` timings of as
+    many calls as make one timing last ``min_s``, per call; and how busy the cores were."""
+    t0 = time.perf_counter()
+    call()
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    call()
+    calls = max(1, int(np.ceil(min_s / max(time.perf_counter() - t0, 1e-9))))
+
+    def run():
+        for _ in range(calls):
+            call()
+
+    cpu0 = _cpu_s()
+    median_s, times = _median_time(run, repeats)
+    cpu_s = _cpu_s() - cpu0
+    return {
+        "first_call_s": first_s,
+        "median_s": median_s / calls,
+        "calls_per_timing": calls,
+        "times_s": times,
+        "repeats": repeats,
+        "cores_busy": cpu_s / sum(times),
+    }
+
+
+def _peak(jax, jnp, devices, spec, device_counts) -> dict:
+    """Returns the elementwise peak (``stages.fma_chain``, the spec's dtype) on the first d
+    devices for each d in ``device_counts``, every chain width; ``gflops`` is the best run on
+    the most devices."""
+    runs = []
+    for d in device_counts:
+        mesh, _ = _swarm_mesh(devices[:d], d)
+        size = spec["peak_elements"] * d
+        x = _put_swarm(jnp.full((size,), 0.5, spec["dtype"]), mesh, size)
+        a, b = (jnp.asarray(v, spec["dtype"]) for v in (0.999, 0.001))
+        for width in stages.FMA_WIDTHS:
+            compiled = jax.jit(stages.fma_chain(width)).lower(x, a, b).compile()
+            flops = _cost(compiled, d)["flops"]
+            call = lambda c=compiled, x=x, a=a, b=b: c(x, a, b).block_until_ready()  # noqa: E731
+            timing = _steady(call, spec["repeats"], spec["min_s"])
+            runs.append(
+                dict(
+                    timing,
+                    devices=d,
+                    width=width,
+                    elements=size,
+                    flops=flops,
+                    gflops=flops / timing["median_s"] / 1e9,
+                    hlo=stages.hlo_counts(compiled.as_text()),
+                )
+            )
+    best = max(r["gflops"] for r in runs if r["devices"] == max(device_counts))
+    return {"dtype": spec["dtype"], "chain": stages.FMA_CHAIN, "gflops": best, "runs": runs}
+
+
+def worker_stages(spec):
+    """The step by stage (``stages.programs``), each a straight-line vmapped program sharded over
+    the devices, and the machine's elementwise peak in the same process."""
+    jax, jnp, devices = _setup_jax(spec)
+    n = spec["size"]
+    mesh, n_dev = _swarm_mesh(devices, n)
+    out = {}
+    for name, fn, args in stages.programs(_task(spec), particles(n), spec["dtype"]):
+        args = _put_swarm(args, mesh, n)
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(*args).compile()
+        compile_s = time.perf_counter() - t0
+        call = lambda c=compiled, args=args: jax.block_until_ready(c(*args))  # noqa: E731
+        timing = _steady(call, spec["repeats"], spec["min_s"])
+        out[name] = dict(
+            timing,
+            compile_s=compile_s,
+            cost=_cost(compiled, n_dev),
+            hlo=stages.hlo_counts(compiled.as_text()),
+        )
+    return {
+        "dtype": spec["dtype"],
+        "size": n,
+        "devices": n_dev,
+        "stages": out,
+        "peak": _peak(jax, jnp, devices, spec, sorted({1, n_dev})),
+        "loadavg": loadavg(),
+        "env": _jax_env(devices),
+    }
+
+
 # ============================================================================================
 # NumPy and Pinocchio workers (float64, no JAX)
 
@@ -527,6 +648,7 @@ WORKERS = {
     "vmap": worker_vmap,
     "loop": worker_loop,
     "tune": worker_tune,
+    "stages": worker_stages,
     "numpy": worker_numpy,
     "pinocchio": worker_pinocchio,
 }
@@ -591,16 +713,30 @@ def _floors(res, steps):
     vm = res.get("vmap", [])
     f32_1000 = _rate(vm, dtype="float32", size=1000)
     f64_1000 = _rate(vm, dtype="float64", size=1000)
-    loop32 = _rate(res.get("loop", []), dtype="float32", size=1000)
+    f32_10k = _rate(vm, dtype="float32", size=10000)
+    f64_10k = _rate(vm, dtype="float64", size=10000)
+    loop32 = [r for r in res.get("loop", []) if r.get("dtype") == "float32" and "particle_steps_per_s" in r]
+    loop32_rate = loop32[-1]["particle_steps_per_s"] if loop32 else None  # serial: any size's rate
     np_single = [r for r in res.get("numpy", []) if "particle_steps_per_s" in r]
     np_single_rate = np_single[-1]["particle_steps_per_s"] if np_single else None
     np_b = _rate(res.get("numpy_soa", []), size=1000)
+    np_b_10k = _rate(res.get("numpy_soa", []), size=10000)
     np_plain = _rate(res.get("numpy_batched", []), size=1000)
+    tune = (res.get("tune") or {}).get("float32", {}).get("tune", {})
+    paper_sized = tune.get("variant") == "paper" and tune.get("n_particles") == 10
+    tune_s = tune.get("median_s") if paper_sized else None
     ratio = lambda a, b: None if a is None or b is None else a / b  # noqa: E731
     big = [r for r in vm if r.get("dtype") == "float32" and r.get("size") == 10000 and "peak_rss_mib" in r]
     floors = [
-        ("vmap float32 @1000, particle-steps/s", 500_000.0, f32_1000),
-        ("vmap / Python loop of jitted ise @1000 (float32)", 15.0, ratio(f32_1000, loop32)),
+        ("vmap float32 @10000, particle-steps/s", 1_200_000.0, f32_10k),
+        ("vmap float32 @1000, particle-steps/s", 1_000_000.0, f32_1000),
+        (
+            "vmap float32 @10000 / batched NumPy (structure of arrays) @10000 (float64)",
+            30.0,
+            ratio(f32_10k, np_b_10k),
+        ),
+        ("vmap float64 @10000 / vmap float32 @10000", 0.5, ratio(f64_10k, f32_10k)),
+        ("vmap float32 @1000 / Python loop of jitted ise (float32)", 15.0, ratio(f32_1000, loop32_rate)),
         (
             "vmap float32 @1000 / NumPy reference per particle (float64)",
             300.0,
@@ -628,21 +764,52 @@ def _floors(res, steps):
         for n, f, m in floors
     ]
     mib = big[0]["peak_rss_mib"] if big else None
-    out.append(
-        {
-            "name": "peak RSS, vmap float32, 10000 particles (MiB)",
-            "floor": 4096.0,
-            "measured": mib,
-            "met": None if mib is None else bool(mib < 4096.0),
-            "steps": steps,
-            "kind": "ceiling",
-        }
-    )
+    ceilings = [
+        ("peak RSS, vmap float32, 10000 particles (MiB)", 4096.0, mib, steps),
+        ("tune, 10 x 15 paper PSO, float32, warm call (s)", 1.0, tune_s, tune.get("steps")),
+    ]
+    out += [
+        {"name": n, "floor": c, "measured": m, "steps": st, "kind": "ceiling"}
+        | {"met": None if m is None else bool(m < c)}
+        for n, c, m, st in ceilings
+    ]
     return out
+
+
+def _gpu_models(res) -> list[dict]:
+    """Returns ``stages.gpu_model`` of the whole step, per dtype with a stage record."""
+    out = []
+    for dtype, rec in (res.get("stages") or {}).items():
+        if "stages" in rec:
+            cost = stages.per_particle_step(rec["stages"][stages.STEP], rec["size"])
+            if "flops" in cost and "bytes accessed" in cost:
+                out.append(stages.gpu_model(cost, dtype))
+    return out
+
+
+def _stage_markdown(result) -> list[str]:
+    """Returns the Markdown lines of the stage tables, the peak and the GPU cost model (if any)."""
+    res = result["results"]
+    recs = res.get("stages") or {}
+    loop_rates = {d: _rate(res.get("vmap"), dtype=d, size=r["size"]) for d, r in recs.items() if "size" in r}
+    gpu = result["config"].get("device") == "gpu"
+    measured = {m["dtype"]: loop_rates.get(m["dtype"]) for m in result.get("gpu_model", [])} if gpu else {}
+    return stages.markdown(recs, loop_rates, result.get("gpu_model", []), measured)
 
 
 def _fmt_rate(v):
     return "-" if v is None else f"{v:,.0f}"
+
+
+def _fmt_measured(v):
+    return "-" if v is None else (f"{v:,.1f}" if abs(v) >= 10 else f"{v:.3f}")
+
+
+def _serial_rate(records, **match):
+    """Returns the rate of the largest size run of a serial (per-particle) baseline, or None."""
+    rows = [r for r in records or [] if all(r.get(k) == v for k, v in match.items())]
+    rows = [r for r in rows if "particle_steps_per_s" in r]
+    return max(rows, key=lambda r: r["size"])["particle_steps_per_s"] if rows else None
 
 
 def _markdown(result) -> str:
@@ -650,27 +817,29 @@ def _markdown(result) -> str:
     res, m, cfg = result["results"], result["machine"], result["config"]
     steps = cfg["steps"]
     rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
+    np_steps = cfg.get("numpy_steps", steps)
     out = [
-        f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms, "
-        f"{m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), jax {m['jax']}, "
+        f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms "
+        f"(NumPy and Pinocchio: {np_steps}), {m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), "
+        f"{m.get('device_count', 1)} JAX device(s), jax {m['jax']}, "
         f"XLA_FLAGS `{m.get('xla_flags') or ''}`, load average {m['loadavg_start']} at the start "
         f"and {m['loadavg_end']} at the end.",
         "",
         "Particle-steps per second (wall clock; median of the repeats):",
         "",
-        "| dtype | particles | compile s | steady s | vmap | particles/s | cores busy | vmap per CPU-s "
-        "| peak RSS MiB | run RSS MiB | loop of jitted ise | vmap, 2 devices | NumPy | NumPy batched "
-        "| NumPy SoA | Pinocchio |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| dtype | particles | devices | compile s | steady s | vmap | particles/s | cores busy "
+        "| vmap per CPU-s | peak RSS MiB | run RSS MiB | vmap, 1 device | loop of jitted ise | NumPy "
+        "| NumPy batched | NumPy SoA | Pinocchio |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in res.get("vmap", []):
         if "particle_steps_per_s" not in r:
             continue
         d, n = r["dtype"], r["size"]
-        f64 = lambda key, n=n: rate(key, size=n)  # noqa: E731
         cells = [
             d,
             f"{n:,}",
+            str(r.get("devices", 1)),
             f"{r['compile_s']:.1f}",
             f"{r['median_s']:.3f}",
             _fmt_rate(r["particle_steps_per_s"]),
@@ -679,15 +848,19 @@ def _markdown(result) -> str:
             _fmt_rate(r.get("particle_steps_per_cpu_s")),
             f"{r['peak_rss_mib']:.0f}",
             "-" if r.get("run_peak_rss_mib") is None else f"{r['run_peak_rss_mib']:.0f}",
-            _fmt_rate(rate("loop", dtype=d, size=n)),
-            _fmt_rate(rate("shard", dtype=d, size=n)),
-            *(_fmt_rate(f64(k)) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio")),
+            _fmt_rate(rate("one_device", dtype=d, size=n)),
+            _fmt_rate(_serial_rate(res.get("loop"), dtype=d)),
+            _fmt_rate(_serial_rate(res.get("numpy"))),
+            _fmt_rate(rate("numpy_batched", size=n)),
+            _fmt_rate(rate("numpy_soa", size=n)),
+            _fmt_rate(_serial_rate(res.get("pinocchio"))),
         ]
         out.append("| " + " | ".join(cells) + " |")
     out += [
         "",
         "NumPy and Pinocchio columns are float64 whatever the row's dtype (they have no float32 "
-        "path); `-` = not run or skipped (see the JSON for why).",
+        "path); the serial ones (loop of jitted ise, NumPy per particle, Pinocchio) at their "
+        "largest size run; `-` = not run or skipped (see the JSON for why).",
     ]
     hz = [r for r in res.get("horizon", []) if "particle_steps_per_s" in r]
     if hz:
@@ -729,14 +902,13 @@ def _markdown(result) -> str:
                 f"{s['second_call_s']:.2f} | {s['outer_jit_median_s']:.3f} | "
                 f"{_fmt_rate(s['particle_steps_per_s'])} |"
             )
+    out += _stage_markdown(result)
     out += ["", "| floor | measured | floor | verdict |", "|---|---:|---:|---|"]
     for f in result["floors"]:
         v = f["measured"]
         verdict = "not measured" if v is None else ("met" if f["met"] else "**missed**")
         cmp = "<" if f.get("kind") == "ceiling" else ">="
-        out.append(
-            f"| {f['name']} | {'-' if v is None else f'{v:,.1f}'} | {cmp} {f['floor']:,.0f} | {verdict} |"
-        )
+        out.append(f"| {f['name']} | {_fmt_measured(v)} | {cmp} {f['floor']:,.10g} | {verdict} |")
     return "\n".join(out) + "\n"
 
 
@@ -750,25 +922,31 @@ def _print_table(result):
     )
     head = (
         f"{'dtype':8} {'size':>6} | {'compile s':>9} {'steady s':>9} {'vmap':>11} {'particles/s':>11} "
-        f"{'cores':>5} {'RSS MiB':>8} | {'loop':>9} {'shard':>11} | {'numpy':>7} {'np batch':>9} "
-        f"{'np SoA':>9} {'pinocchio':>9}"
+        f"{'cores':>5} {'RSS MiB':>8} {'devs':>4} | {'1 device':>11} {'loop':>9} | {'numpy':>7} "
+        f"{'np batch':>9} {'np SoA':>9} {'pinocchio':>9}"
     )
     print(head)
     print("-" * len(head))
     others = {
-        k: res.get(k) or [] for k in ("loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "shard")
+        k: res.get(k) or []
+        for k in ("loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "one_device")
     }
     for r in res.get("vmap", []):
         if "particle_steps_per_s" not in r:
             continue
         d, n = r["dtype"], r["size"]
-        np_rates = [_rate(others[k], size=n) for k in ("numpy", "numpy_batched", "numpy_soa", "pinocchio")]
+        np_rates = [
+            _serial_rate(others["numpy"]),
+            _rate(others["numpy_batched"], size=n),
+            _rate(others["numpy_soa"], size=n),
+            _serial_rate(others["pinocchio"]),
+        ]
         print(
             f"{d:8} {n:>6} | {r['compile_s']:>9.2f} {r['median_s']:>9.3f} "
             f"{_fmt_rate(r['particle_steps_per_s']):>11} {r['particles_per_s']:>11,.1f} "
-            f"{r['cores_busy']:>5.2f} {r['peak_rss_mib']:>8.0f} | "
-            f"{_fmt_rate(_rate(others['loop'], dtype=d, size=n)):>9} "
-            f"{_fmt_rate(_rate(others['shard'], dtype=d, size=n)):>11} | "
+            f"{r['cores_busy']:>5.2f} {r['peak_rss_mib']:>8.0f} {r.get('devices', 1):>4} | "
+            f"{_fmt_rate(_rate(others['one_device'], dtype=d, size=n)):>11} "
+            f"{_fmt_rate(_serial_rate(others['loop'], dtype=d)):>9} | "
             + " ".join(f"{_fmt_rate(v):>{w}}" for v, w in zip(np_rates, (7, 9, 9, 9)))
         )
     for r in res.get("horizon", []):
@@ -788,7 +966,9 @@ def _print_table(result):
             )
         else:
             print(f"tune {dtype}: {t}")
-    for key in ("vmap", "loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "shard", "horizon"):
+    for line in _stage_markdown(result):
+        print(line)
+    for key in ("vmap", "loop", "numpy", "numpy_batched", "numpy_soa", "pinocchio", "one_device", "horizon"):
         for r in res.get(key) or []:
             if isinstance(r, dict) and "skipped" in r:
                 where = f" {r['dtype']} x {r['size']}" if "size" in r else ""
@@ -798,7 +978,7 @@ def _print_table(result):
         m = f["measured"]
         verdict = "not measured" if m is None else ("met" if f["met"] else "MISSED")
         cmp = "<" if f.get("kind") == "ceiling" else ">="
-        print(f"  {f['name']}: {'-' if m is None else f'{m:,.1f}'} ({cmp} {f['floor']:,.0f}): {verdict}")
+        print(f"  {f['name']}: {_fmt_measured(m)} ({cmp} {f['floor']:,.10g}): {verdict}")
     for e in _errors(res):
         print("  ERROR:", e["error"][-600:])
 
@@ -811,43 +991,73 @@ def _parse(argv):
         "--sizes",
         type=int,
         nargs="+",
-        default=[1, 10, 100, 1000, 10000],
-        help="swarm sizes (default 1 10 100 1000 10000; 100000 fits in memory too)",
+        default=[1000, 10000],
+        help="swarm sizes of the vmap rows (default 1000 10000; 100000 fits in memory too)",
     )
-    ap.add_argument("--steps", type=int, default=2000, help="horizon in 1 ms steps (default 2000)")
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=500,
+        help="horizon of the vmap rows in 1 ms steps (default 500: the rate per particle-step does "
+        "not depend on it, see --extra-horizons)",
+    )
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"], choices=["float32", "float64"])
-    ap.add_argument("--repeats", type=int, default=5, help="timed calls after warm-up (median; default 5)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed calls after warm-up (median; default 3)")
     ap.add_argument(
         "--large-size", type=int, default=10000, help="sizes >= this use --large-repeats (default 10000)"
     )
     ap.add_argument(
         "--large-repeats",
         type=int,
-        default=None,
-        help="repeats for sizes >= --large-size (default: --repeats)",
+        default=2,
+        help="repeats for sizes >= --large-size (default 2)",
     )
     ap.add_argument("--k-env", type=float, default=500.0, help="wall stiffness, N/m (paper case: 500)")
     ap.add_argument("--device", default="cpu", choices=["cpu", "gpu"])
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="host CPU devices of the JAX workers, the swarm sharded over them (default: one per "
+        "core, %(default)s here; set by jax_num_cpu_devices)",
+    )
+    ap.add_argument(
+        "--one-device-sizes",
+        type=int,
+        nargs="*",
+        default=[10000],
+        help="also run vmap float32 on one CPU device at these sizes (default 10000)",
+    )
     ap.add_argument(
         "--cap",
         type=float,
         default=150.0,
         help="seconds per size for the slow baselines (loop, NumPy, Pinocchio; default 150)",
     )
-    ap.add_argument("--loop-max", type=int, default=1000, help="largest size for the Python loop")
-    ap.add_argument("--numpy-max", type=int, default=10, help="largest size for NumPy per particle")
+    ap.add_argument("--loop-sizes", type=int, nargs="+", default=[10], help="Python loop sizes (default 10)")
     ap.add_argument(
-        "--numpy-batched-max",
+        "--numpy-steps",
         type=int,
-        default=1000,
-        help="largest size for the plain batched NumPy (default 1000)",
+        default=None,
+        help="horizon of the NumPy and Pinocchio baselines (default min(--steps, 200): a Python "
+        "loop over time, the same work every step)",
+    )
+    ap.add_argument("--numpy-sizes", type=int, nargs="+", default=[1], help="NumPy per particle (default 1)")
+    ap.add_argument(
+        "--numpy-batched-sizes",
+        type=int,
+        nargs="+",
+        default=[1000],
+        help="sizes of the plain batched NumPy (default 1000)",
     )
     ap.add_argument(
-        "--numpy-soa-max",
+        "--numpy-soa-sizes",
         type=int,
-        default=10000,
-        help="largest size for the structure-of-arrays batched NumPy (default 10000)",
+        nargs="+",
+        default=[1000, 10000],
+        help="sizes of the structure-of-arrays batched NumPy (default 1000 10000)",
     )
+    ap.add_argument("--pinocchio-sizes", type=int, nargs="+", default=[1])
     ap.add_argument("--no-loop", action="store_true", help="skip the Python loop of jitted ise")
     ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baselines")
     ap.add_argument("--no-pinocchio", action="store_true", help="skip the Pinocchio baseline")
@@ -858,25 +1068,32 @@ def _parse(argv):
     )
     ap.add_argument("--no-tune", action="store_true", help="skip timing tune and tune_sweep")
     ap.add_argument("--tune-variant", default="paper", choices=["paper", "standard"])
+    ap.add_argument("--tune-steps", type=int, default=2000, help="tune's horizon (default 2000, the paper's)")
+    ap.add_argument("--tune-dtypes", nargs="+", default=["float32"], choices=["float32", "float64"])
     ap.add_argument(
         "--tune-repeats",
         type=int,
         default=3,
         help="timed calls of tune and of the sweep after warm-up (default 3)",
     )
+    ap.add_argument("--no-stages", action="store_true", help="skip the step by stage and the peak")
+    ap.add_argument("--stage-size", type=int, default=10000, help="swarm of the stage programs")
+    ap.add_argument("--stage-repeats", type=int, default=5, help="timings per stage program (default 5)")
     ap.add_argument(
-        "--shard",
-        action="store_true",
-        help=f"also run vmap with the swarm sharded over 2 host devices ({SHARD_FLAG})",
+        "--stage-min-s", type=float, default=0.05, help="least seconds per stage timing (default 0.05)"
     )
-    ap.add_argument("--shard-sizes", type=int, nargs="+", default=[100, 1000, 10000])
-    ap.add_argument("--shard-dtypes", nargs="+", default=["float32"], choices=["float32", "float64"])
+    ap.add_argument(
+        "--peak-elements",
+        type=int,
+        default=1 << 20,
+        help="elements per device of the elementwise peak (default 2^20)",
+    )
     ap.add_argument(
         "--extra-horizons",
         type=int,
         nargs="*",
-        default=[500],
-        help="also time vmap float32 at --horizon-size with these horizons (default 500)",
+        default=[2000],
+        help="also time vmap float32 at --horizon-size with these horizons (default 2000)",
     )
     ap.add_argument("--horizon-size", type=int, default=1000)
     ap.add_argument(
@@ -890,7 +1107,12 @@ def _parse(argv):
     ap.add_argument("--no-cost", action="store_true", help="skip XLA cost analysis")
     ap.add_argument("--worker-timeout", type=float, default=3600.0)
     ap.add_argument("--out", default=str(HERE / "results"), help="directory of the JSON record")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    if args.numpy_steps is None:
+        args.numpy_steps = min(args.steps, 200)
+    if args.cpu_devices < 1:
+        ap.error(f"--cpu-devices must be >= 1, got {args.cpu_devices}")
+    return args
 
 
 def main(argv=None) -> int:
@@ -903,6 +1125,7 @@ def main(argv=None) -> int:
     args = _parse(argv)
     started = datetime.datetime.now()
     common = {"steps": args.steps, "k_env": args.k_env, "device": args.device}
+    common["cpu_devices"] = args.cpu_devices
     if args.device != "cpu":  # fail fast, before minutes of measurements
         info = _spawn(dict(common, kind="info", dtype="float32"), args)
         if "device_missing" in info:
@@ -917,79 +1140,65 @@ def main(argv=None) -> int:
     def repeats_for(n):
         return args.large_repeats if (args.large_repeats and n >= args.large_size) else args.repeats
 
-    loop_sizes = [] if args.no_loop else [n for n in args.sizes if n <= args.loop_max]
-    if loop_sizes:
-        res["loop"] = []
+    def vmap_spec(dtype, n, **kw):
+        spec = dict(common, kind="vmap", dtype=dtype, size=n, repeats=repeats_for(n), cost=not args.no_cost)
+        return dict(spec, **kw)
+
     for dtype in args.dtypes:  # each dtype's loop right after its vmap runs: similar machine load
         for n in args.sizes:
-            res["vmap"].append(
-                _spawn(
-                    dict(
-                        common,
-                        kind="vmap",
-                        dtype=dtype,
-                        size=n,
-                        repeats=repeats_for(n),
-                        cost=not args.no_cost,
-                    ),
-                    args,
-                )
-            )
-        if loop_sizes:
+            res["vmap"].append(_spawn(vmap_spec(dtype, n), args))
+        if not args.no_loop:
             out = _spawn(
                 dict(
-                    common, kind="loop", dtype=dtype, sizes=loop_sizes, repeats=args.repeats, cap_s=args.cap
+                    common,
+                    kind="loop",
+                    dtype=dtype,
+                    sizes=args.loop_sizes,
+                    repeats=args.repeats,
+                    cap_s=args.cap,
                 ),
                 args,
             )
-            res["loop"] += out.get("records", [out])
+            res.setdefault("loop", []).extend(out.get("records", [out]))
+    if args.one_device_sizes and args.device == "cpu":
+        res["one_device"] = [
+            _spawn(vmap_spec("float32", n, cpu_devices=1, cost=False), args) for n in args.one_device_sizes
+        ]
+    if not args.no_stages:
+        res["stages"] = {
+            d: _spawn(
+                dict(
+                    common,
+                    kind="stages",
+                    dtype=d,
+                    size=args.stage_size,
+                    repeats=args.stage_repeats,
+                    min_s=args.stage_min_s,
+                    peak_elements=args.peak_elements,
+                ),
+                args,
+            )
+            for d in args.dtypes
+        }
+    np_common = dict(common, steps=args.numpy_steps, repeats=args.repeats, cap_s=args.cap)
     if not args.no_numpy:
-        for mode, key, cap in (
-            ("single", "numpy", args.numpy_max),
-            ("batched", "numpy_batched", args.numpy_batched_max),
-            ("soa", "numpy_soa", args.numpy_soa_max),
+        for mode, key, sizes in (
+            ("single", "numpy", args.numpy_sizes),
+            ("batched", "numpy_batched", args.numpy_batched_sizes),
+            ("soa", "numpy_soa", args.numpy_soa_sizes),
         ):
-            sizes = [n for n in args.sizes if n <= cap]
-            if sizes:
-                out = _spawn(
-                    dict(common, kind="numpy", mode=mode, sizes=sizes, repeats=args.repeats, cap_s=args.cap),
-                    args,
-                )
-                res[key] = out.get("records", [out])
+            out = _spawn(dict(np_common, kind="numpy", mode=mode, sizes=sizes), args)
+            res[key] = out.get("records", [out])
     if not args.no_pinocchio:
-        sizes = [n for n in args.sizes if n <= args.numpy_max]
         out = _spawn(
-            dict(common, kind="pinocchio", sizes=sizes, repeats=args.repeats, cap_s=args.cap),
-            args,
-            python=args.pinocchio_python,
+            dict(np_common, kind="pinocchio", sizes=args.pinocchio_sizes), args, python=args.pinocchio_python
         )
         res["pinocchio"] = out.get("records", [out])
         res["pinocchio_info"] = {k: v for k, v in out.items() if k != "records"}
     if args.extra_horizons:
         res["horizon"] = [
-            _spawn(
-                dict(
-                    common,
-                    kind="vmap",
-                    dtype="float32",
-                    size=args.horizon_size,
-                    steps=s,
-                    repeats=repeats_for(args.horizon_size),
-                    cost=False,
-                ),
-                args,
-            )
+            _spawn(vmap_spec("float32", args.horizon_size, steps=s, cost=False), args)
             for s in args.extra_horizons
-        ]
-    if args.shard and args.device == "cpu":
-        res["shard"] = [
-            _spawn(
-                dict(common, kind="vmap", dtype=d, size=n, repeats=repeats_for(n), shard=True, cost=False),
-                args,
-                {"XLA_FLAGS": SHARD_FLAG},
-            )
-            for d in args.shard_dtypes
-            for n in args.shard_sizes
         ]
     if not args.no_tune:
         res["tune"] = {
@@ -998,6 +1207,7 @@ def main(argv=None) -> int:
                     common,
                     kind="tune",
                     dtype=d,
+                    steps=args.tune_steps,
                     n_particles=10,
                     iters=15,
                     variant=args.tune_variant,
@@ -1006,7 +1216,7 @@ def main(argv=None) -> int:
                 ),
                 args,
             )
-            for d in args.dtypes
+            for d in args.tune_dtypes
         }
 
     info = _first_env(res) or _spawn(dict(common, kind="info", dtype="float32"), args)
@@ -1042,11 +1252,16 @@ def main(argv=None) -> int:
             "device": args.device,
             "xla_emitters": args.xla_emitters,
             "tune_variant": args.tune_variant,
+            "tune_steps": args.tune_steps,
+            "numpy_steps": args.numpy_steps,
+            "cpu_devices": args.cpu_devices,
+            "stage_size": args.stage_size,
             "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
         },
         "results": res,
     }
     result["floors"] = _floors(res, args.steps)
+    result["gpu_model"] = _gpu_models(res)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     suffix = "-gpu" if args.device == "gpu" else ""

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import jaxforce
-from benchmarks import numpy_reference
+from benchmarks import numpy_reference, particles_per_second, render_docs, stages
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -87,6 +87,23 @@ def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
         "--no-tune",
         "--no-pinocchio",
         "--extra-horizons",
+        "--one-device-sizes",
+        "--numpy-sizes",
+        "4",
+        "--numpy-batched-sizes",
+        "4",
+        "--numpy-soa-sizes",
+        "4",
+        "--cpu-devices",
+        "2",
+        "--stage-size",
+        "4",
+        "--stage-repeats",
+        "2",
+        "--stage-min-s",
+        "0.001",
+        "--peak-elements",
+        "512",
         "--out",
         str(tmp_path),
     )
@@ -97,11 +114,13 @@ def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
     machine = record["machine"]
     assert machine["jax"] == jax.__version__ and machine["cpu_count"] >= 1
     assert machine["platform"] and machine["device"] and len(machine["loadavg_start"]) == 3
+    assert machine["device_count"] == 2
     assert record["config"]["sizes"] == [4] and record["config"]["steps"] == 50
 
     vmap = record["results"]["vmap"]
     assert [(r["dtype"], r["size"], r["steps"]) for r in vmap] == [("float32", 4, 50)]
     for r in vmap:
+        assert r["devices"] == 2 and r["sharded"]  # the swarm of 4 over both host devices
         assert r["out_dtype"] == "float32" and r["repeats"] == 2 and len(r["times_s"]) == 2
         assert r["compile_s"] > 0 and r["median_s"] > 0 and r["peak_rss_mib"] > 0
         np.testing.assert_allclose(r["particle_steps_per_s"], r["size"] * 50 / r["median_s"])
@@ -115,6 +134,55 @@ def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
     )
     assert all({"name", "floor", "measured", "met"} <= set(f) for f in record["floors"])
     assert "particle-steps/s" in proc.stdout
+    _check_stages(record, tmp_path)
+
+
+def _check_stages(record, tmp_path):
+    rec = record["results"]["stages"]["float32"]
+    assert rec["size"] == 4 and rec["devices"] == 2
+    assert set(rec["stages"]) == {*stages.STAGES, stages.STEP}
+    for raw in rec["stages"].values():
+        assert raw["cost"]["flops"] > 0 and raw["hlo"]["fusions"] >= 1 and raw["median_s"] > 0
+    # The straight-line step does the stages' work and more (sensing, filter, integrator ...).
+    step = rec["stages"][stages.STEP]["cost"]["flops"]
+    assert step > max(rec["stages"][s]["cost"]["flops"] for s in stages.STAGES)
+    # The peak's flops as XLA counts them, summed over the devices: 2 per a·x + b, the chains'
+    # w - 1 offsets and w - 1 additions of the sum, per element.
+    peak = rec["peak"]
+    assert {r["devices"] for r in peak["runs"]} == {1, 2}
+    for r in peak["runs"]:
+        w = r["width"]
+        assert r["elements"] == 512 * r["devices"]
+        assert r["flops"] == r["elements"] * (2 * w * stages.FMA_CHAIN + 2 * (w - 1))
+        np.testing.assert_allclose(r["gflops"], r["flops"] / r["median_s"] / 1e9)
+    assert peak["gflops"] == max(r["gflops"] for r in peak["runs"] if r["devices"] == 2)
+
+    rows = {r["stage"]: r for r in stages.table(rec)}
+    for key in ("ns", "flops", "bytes accessed"):
+        parts = sum(rows[s][key] for s in (*stages.STAGES, "rest"))
+        np.testing.assert_allclose(parts, rows["step"][key], rtol=1e-12)
+    for s in stages.STAGES:
+        raw = rec["stages"][s]
+        np.testing.assert_allclose(rows[s]["flops"], raw["cost"]["flops"] / 4)
+        np.testing.assert_allclose(rows[s]["ns"], raw["median_s"] / 4 * 1e9)
+        np.testing.assert_allclose(rows[s]["roofline"], rows[s]["flops"] / rows[s]["ns"] / peak["gflops"])
+
+    (model,) = record["gpu_model"]
+    flops, nbytes = rows["step"]["flops"], rows["step"]["bytes accessed"]
+    assert model["flops_per_particle_step"] == flops and model["bytes_per_particle_step"] == nbytes
+    np.testing.assert_allclose(model["expected_particle_steps_per_s"], min(3.35e12 / nbytes, 67e12 / flops))
+
+    # RESULTS.md's tables show the record's numbers.
+    md = particles_per_second._markdown(record)
+    for s in stages.STAGES:
+        line = next(x for x in md.splitlines() if x.startswith(f"| {stages.STAGE_LABELS[s]} |"))
+        assert f"| {rows[s]['flops']:,.0f} |" in line and f"| {rec['stages'][s]['hlo']['fusions']} |" in line
+    assert f"| {model['expected_particle_steps_per_s']:,.0f} |" in md
+    text = (
+        "<!-- bench:records -->\n<!-- /bench:records -->\n<!-- bench:command -->\n<!-- /bench:command -->\n"
+    )
+    text += "<!-- bench:record -->\n<!-- /bench:record -->\n"
+    assert md in render_docs.render_results_md(text, tmp_path)
 
 
 @pytest.mark.skipif(bool(jax.devices()[0].platform == "gpu"), reason="a GPU is present")
