@@ -1,9 +1,11 @@
 """Closed-loop throughput of jaxforce: particle-steps per second, side by side with baselines.
 
 One *particle-step* is one particle (one impedance parameter set (m, b, k)) through one 1 ms
-control + plant step of the paper's task; one *particle* is the whole horizon (2000 steps). The
-same particles (log-uniform draws in the PSO box [0.1, 1000]^3, seed 0, with particle 0 fixed to
-the paper-like (1, 60, 10) so that no swarm fails as a whole) go through
+control + plant step of the paper's task; one *particle* is the whole horizon (``--steps``,
+default 500 of the paper's 2000: the rate per particle-step does not depend on it, which the
+``--extra-horizons`` row checks at 2000). The same particles (log-uniform draws in the PSO box
+[0.1, 1000]^3, seed 0, with particle 0 fixed to the paper-like (1, 60, 10) so that no swarm
+fails as a whole) go through
 
 1. ``vmap``: one jitted ``jax.vmap`` of the closed loop over the swarm, ``jaxforce.tune.swarm_ise``
    (what the PSO evaluates each iteration) -- the product;
