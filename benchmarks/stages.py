@@ -14,7 +14,8 @@ with its inputs taken from random states near the start pose of the paper's task
 
 "rest" is ``step`` minus the five stages (sensing, outer loop, impedance filter, integrator,
 failure checks, and whatever XLA shares or duplicates between stages: it can come out negative).
-Every stage runs under the step's fusion cuts (``_barrier.cuts``), as inside the loop.
+Every stage is traced as the forward loop traces it (``_barrier.cuts`` with ``everywhere=False``:
+the joints' cosines and sines shared between fusions).
 
 ``fma_chain`` is the peak it is compared with: ``width`` independent chains of ``x = a·x + b``
 (float32) over one large array, fused by XLA into one elementwise loop, as the physics is.
@@ -68,13 +69,13 @@ def programs(task, impedance: np.ndarray, dtype: str, seed: int = 0) -> list[tup
     The states are near the task's start pose q0: q = q0 + N(0, 0.02) rad, q̇ ~ N(0, 0.2) rad/s,
     the previous IK solution q_d = q + N(0, 1e-3) rad; every stage's inputs are the outputs of
     the stages before it, as in the loop. The step index is an argument (never a constant), so
-    that the fusion cuts stay in the compiled programs.
+    that the shared cosines and sines stay cut in the compiled programs.
     """
     import jax
     import jax.numpy as jnp
 
     from jaxforce import loop
-    from jaxforce._barrier import cut, cuts, opaque_one
+    from jaxforce._barrier import cuts, opaque_one
     from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
     from jaxforce.kinematics import ik_rp, jacobian_from_frames, link_frames, tool_frame
     from jaxforce.simulate import _in_run_dtype
@@ -106,7 +107,7 @@ def programs(task, impedance: np.ndarray, dtype: str, seed: int = 0) -> list[tup
 
     def staged(fn):
         def run(k, *args):
-            with cuts(opaque_one(k, k.dtype)):
+            with cuts(opaque_one(k, k.dtype), everywhere=False):
                 return fn(*args)
 
         return run
@@ -124,10 +125,10 @@ def programs(task, impedance: np.ndarray, dtype: str, seed: int = 0) -> list[tup
         )
 
     def rnea(c, frames, qd, qdd_ref, f):
-        return cut(tuple(rnea_frames(robot, frames, qd, qdd_ref, True, loop._wrench(c, f))))
+        return tuple(rnea_frames(robot, frames, qd, qdd_ref, True, loop._wrench(c, f)))
 
     def forward_dynamics(c, frames, qd, tau, f):
-        return cut(tuple(forward_dynamics_frames(robot, frames, qd, tau, loop._wrench(c, f))))
+        return tuple(forward_dynamics_frames(robot, frames, qd, tau, loop._wrench(c, f)))
 
     def step(k, c, s):
         return loop.step(task, c, s, k)[0]

@@ -3,8 +3,8 @@
 The test run asks XLA CPU for its classic fusion emitters: they compile the closed loop in about
 half the time of the default ones (benchmarks/RESULTS.md), and the suite compiles it dozens of
 times. Nothing needs them: ``test_grad_default_emitters.py`` checks differentiation with XLA's
-default settings in a process of its own, and the benchmarks measure the default settings. Set before JAX starts, so
-subprocesses (CLI, notebooks) inherit it.
+default settings in a process of its own, and the benchmarks measure the default settings.
+Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers, grouped so
 that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``).
 """
