@@ -18,6 +18,10 @@ Usage: a stage marks its cut points with ``cut(values)``; the caller enables the
 code it traces with ``with cuts(opaque_one(k, dtype)):`` (k any traced scalar that the
 compiler cannot constant-fold, e.g. the step index of the scan). Outside a ``cuts`` block
 ``cut`` is the identity, so the public kinematics / dynamics functions are unchanged.
+
+The forward programs need the opposite of the derivatives' many cuts: few, large fusions, but
+without recomputing expensive shared values. ``share`` marks those (the joints' cosines and
+sines) and cuts them only in a ``cuts(one, everywhere=False)`` block, which leaves ``cut`` off.
 """
 
 from __future__ import annotations
@@ -58,8 +62,8 @@ def opaque_one(token: Any, dtype: Any) -> jax.Array:
 
 @contextlib.contextmanager
 def cuts(one: jax.Array, everywhere: bool = True) -> Iterator[None]:
-    """Enables ``share`` and, with ``everywhere``, ``cut`` (dividing by ``one``) for the code
-    traced inside the block."""
+    """Enables ``cut`` (dividing by ``one``) for the code traced inside the block, or with
+    ``everywhere=False`` only ``share``."""
     _ones().append((one, everywhere))
     try:
         yield
@@ -88,14 +92,16 @@ def cut(tree: T) -> T:
 
 
 def share(tree: T) -> T:
-    """Returns ``tree`` cut like ``cut`` in any ``cuts`` block: for values that many fusions use
-    and that cost far more to recompute than to load (sines and cosines of the joint angles).
+    """Returns ``tree`` cut like ``cut``, but only in a ``cuts`` block that is not ``everywhere``
+    (the forward programs; the derivative programs' cuts already end fusions near these values):
+    for values that many fusions use and that cost far more to recompute than to load (sines and
+    cosines of the joint angles).
 
     XLA CPU duplicates such producers into every consumer fusion: without these cuts one
     forward step evaluated each joint's cos and sin about 13 times, and ran 3-4x slower.
     """
     ones = _ones()
-    if not ones:
+    if not ones or ones[-1][1]:
         return tree
     return _divide(tree, ones[-1][0])
 
