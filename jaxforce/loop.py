@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxforce import _algebra as A
-from jaxforce._barrier import cut, cuts, opaque_one
+from jaxforce._barrier import cut, cuts, opaque_one, share
 from jaxforce.adapt import nearest_index, rls_update
 from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_ref, ramp, reference_gain
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
@@ -278,7 +278,7 @@ def inner(
     qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
     qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
     qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
-    tau = cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas))))
+    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas)))))
     return q_des, qd_des, tau
 
 
@@ -299,7 +299,7 @@ def plant(
     arm = task.plant if task.plant is not None else task.robot
 
     def qdd(frames, qd, f):
-        return cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f))))
+        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f)))))
 
     def accel(q, qd, t):
         frames = link_frames(arm, q)
