@@ -150,6 +150,35 @@ def _use_compilation_cache(enabled: bool) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
+def _cores() -> int:
+    """Returns the number of cores this process may run on (its CPU affinity where known)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _use_cpu_devices(n: int | None) -> None:
+    """Asks JAX for ``n`` host CPU devices (None: one per core, unless XLA_FLAGS already says how
+    many), so that ``pso.minimize`` splits each evaluation of the swarm over every core. For this
+    process only (``import jaxforce`` never does); it must come before JAX's backend starts, and a
+    backend already running (``main`` called again in one process) keeps its devices."""
+    import jax
+
+    explicit = n is not None
+    if n is None:
+        if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+            return
+        n = _cores()
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        if explicit:
+            raise _Usage(
+                f"argument --cpu-devices: JAX already runs in this process with "
+                f"{len(jax.devices('cpu'))} CPU devices; it takes the count before it starts"
+            ) from None
+
+
 ROBOTS = ("puma560", "ur5", "panda")
 
 
@@ -215,6 +244,15 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     common.add_argument(
         "--debug", action="store_true", help="on an error, print the full traceback (for bug reports)"
+    )
+    common.add_argument(
+        "--cpu-devices",
+        type=_integer(1),
+        default=None,
+        metavar="N",
+        help="host CPU devices JAX creates, the swarm's evaluation being split over all devices "
+        "(default: one per core this process may use; XLA_FLAGS' "
+        "--xla_force_host_platform_device_count, if set, is kept unless this is given)",
     )
     common.add_argument(
         "--no-cache",
@@ -525,6 +563,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "settle_iteration": E.settle_iteration(hist),
         "last_improvement": E.last_improvement(hist),
         "history_gbest": [float(v) for v in hist],
+        "devices": jax.device_count(),
         "compile_s": timing.compile_s,
         "run_s": timing.run_s,
         "particles_per_s": timing.simulations_per_s,
@@ -541,6 +580,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         f"{args.robot}, k_env = {args.k_env:g} N/m, {args.variant} PSO, {args.particles} particles × "
         f"{args.iters} iterations, seed {args.seed}"
         + (f", {args.refine_steps} refinement steps" if args.refine_steps else "")
+        + f", on {info['devices']} {jax.devices()[0].platform} device{'s' if info['devices'] > 1 else ''}"
     )
     print(f"  tuned {E.params_label(params)}")
     print(f"  ISE {info['fitness']:.6g} N² s (after PSO {info['pso_fitness']:.6g})")
@@ -625,6 +665,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     prog = f"{parser.prog} {args.command}"
     try:
+        _use_cpu_devices(args.cpu_devices)
         _use_compilation_cache(not args.no_cache)
         _require_backend()
         return _COMMANDS[args.command](args)

@@ -2,7 +2,8 @@
 
 The optimiser knows nothing about robots (like evosax/optax): it takes a fitness function of the
 whole swarm, ``fitness_fn(positions (n, d), *args) -> (n,)``, called once per iteration, and a box
-``[lower, upper]``. Two update rules are provided (paper section II.G, eq. 19-22):
+``[lower, upper]``; on several devices each evaluation is split over all of them (``_evaluate``).
+Two update rules are provided (paper section II.G, eq. 19-22):
 
 * ``variant="paper"``: eq. 19-22 exactly as printed (see :func:`paper_config`);
 * ``variant="standard"``: the usual linearly decreasing inertia with constriction-equivalent
@@ -28,7 +29,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxforce import mesh
 
 VARIANTS = ("paper", "standard")
 BOUNDARIES = ("clip", "reflect", "reinit")
@@ -141,18 +143,31 @@ def _search_box(
     return to_search_space(lower, log_space), to_search_space(upper, log_space)
 
 
-def _constrain_swarm_axis(x: jax.Array) -> jax.Array:
-    """Return x with its leading (swarm) axis sharded over all devices; a no-op on one device.
+def _evaluate(fitness_fn: FitnessFn, params: jax.Array, args: Any) -> jax.Array:
+    """Returns the (n,) fitness of the (n, d) ``params``, split over every device when there are
+    several (``mesh.swarm_mesh``).
 
-    Works under an outer ``jax.vmap`` too: the batching rule of ``with_sharding_constraint``
-    leaves the batch axis unconstrained.
+    The swarm is padded to a multiple of the device count with copies of particle 0, so any swarm
+    size spreads over all devices; the padding's fitness is dropped and the rest is gathered whole
+    on every device, so everything after the evaluation runs as on one device.
     """
-    devices = jax.devices()
-    if len(devices) <= 1 or x.shape[0] % len(devices) != 0:
-        return x
-    mesh = Mesh(np.asarray(devices), ("swarm",))
-    spec = PartitionSpec("swarm", *([None] * (x.ndim - 1)))
-    return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+    n = params.shape[0]
+    devices = mesh.swarm_mesh()
+    if devices is None:
+        return _checked_fitness(fitness_fn(params, *args), n)
+    pad = -n % devices.size
+    padded = jnp.concatenate([params, jnp.broadcast_to(params[:1], (pad, *params.shape[1:]))])
+    f = _checked_fitness(fitness_fn(mesh.shard_rows(padded, devices), *args), n + pad)
+    return mesh.replicate(f[:n], devices)
+
+
+def _checked_fitness(f: jax.Array, n: int) -> jax.Array:
+    if jnp.shape(f) != (n,):
+        raise ValueError(
+            f"fitness_fn must return one value per particle, shape ({n},) for the {n} positions "
+            f"it was given, got {jnp.shape(f)}"
+        )
+    return jnp.asarray(f)
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,7 +256,6 @@ def init(
     lo, hi = _search_box(lower, upper, log_space, dtype)
     key, k_pos = jax.random.split(key)
     position = jax.random.uniform(k_pos, (n_particles, lo.shape[0]), dtype, lo, hi)
-    position = _constrain_swarm_axis(position)
     # gbest starts at a real point of the box (never used while gbest_fitness is +inf).
     inf_n = jnp.full((n_particles,), jnp.inf, dtype)
     return SwarmState(
@@ -310,7 +324,8 @@ def step(
     An attraction term is dropped while its target has no finite fitness yet, and a non-finite
     velocity (overflow of the growing paper inertia) is reset to zero. ``fitness_fn(params (n, d),
     *args) -> (n,)`` is called once on the whole swarm (positions mapped to parameter space and
-    clipped to ``[lower, upper]``); its NaN/inf values become +inf and never enter pbest/gbest.
+    clipped to ``[lower, upper]``; on several devices padded and split over them, see
+    :func:`minimize`); its NaN/inf values become +inf and never enter pbest/gbest.
     gbest takes any strict improvement; ``last_improved`` only moves when gbest has dropped more
     than ``ftol`` below its value at the previous ``last_improved`` (``improved_fitness``). With
     ``stall_iters`` set, once ``iteration - last_improved >= stall_iters`` the swarm is frozen:
@@ -325,6 +340,7 @@ def step(
     lo, hi = _search_box(lower, upper, log_space, dtype)
     lower_p, upper_p = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
     first = state.iteration < 0
+    devices = mesh.swarm_mesh()
 
     def advance(s: SwarmState) -> SwarmState:
         key, k_r1, k_r2, k_bound = jax.random.split(s.key, 4)
@@ -340,13 +356,9 @@ def step(
         x, v = _apply_boundary(s.position + v, v, lo, hi, boundary, k_bound)
         x = jnp.where(first, s.position, x)
         v = jnp.where(first, s.velocity, v)
-        x = _constrain_swarm_axis(x)
-        v = _constrain_swarm_axis(v)
 
-        f = fitness_fn(_params_in_box(x, lower_p, upper_p, log_space), *args)
-        if jnp.shape(f) != (n,):
-            raise ValueError(f"fitness_fn must return shape (n_particles,) = ({n},), got {jnp.shape(f)}")
-        f = _sanitize(jnp.asarray(f)).astype(dtype)
+        f = _evaluate(fitness_fn, _params_in_box(x, lower_p, upper_p, log_space), args)
+        f = _sanitize(f).astype(dtype)
 
         improved = f < s.pbest_fitness
         pbest = jnp.where(improved[:, None], x, s.pbest)
@@ -358,7 +370,7 @@ def step(
         # Against the value at the last significant improvement, so that a slow creep of small
         # improvements still counts once it adds up to more than ftol.
         significant = candidate_fitness < s.improved_fitness - ftol
-        return SwarmState(
+        new = SwarmState(
             position=x,
             velocity=v,
             fitness=f,
@@ -371,6 +383,9 @@ def step(
             improved_fitness=jnp.where(significant, candidate_fitness, s.improved_fitness),
             key=key,
         )
+        # Only the evaluation is split over the devices; the swarm's own arithmetic, reductions
+        # included, runs whole on each, exactly as on one device.
+        return new if devices is None else mesh.replicate(new, devices)
 
     if stall_iters is None:
         return advance(state)
@@ -444,7 +459,7 @@ def _minimize(
         return state, (state.gbest_fitness, mean, positions)
 
     state, (hist_gbest, hist_mean, hist_pos) = jax.lax.scan(body, state0, None, length=iters + 1)
-    return PSOResult(
+    result = PSOResult(
         best_position=_params_in_box(state.gbest, lower_p, upper_p, log_space),
         best_fitness=state.gbest_fitness,
         last_improved=state.last_improved,
@@ -453,6 +468,9 @@ def _minimize(
         history_positions=hist_pos,
         state=state,
     )
+    devices = mesh.swarm_mesh()
+    # Whole on every device: under jax.distributed each process can read every field.
+    return result if devices is None else mesh.replicate(result, devices)
 
 
 def minimize(
@@ -505,8 +523,12 @@ def minimize(
         ``jax.debug.callback`` after each evaluation (iteration 0 = initial swarm), with NumPy
         values; under ``vmap`` it is called once per batch element.
 
-    On several devices the swarm axis is sharded over a 1-D mesh ``("swarm",)`` of all devices
-    when ``n_particles`` is divisible by the device count (also under ``vmap``).
+    On several devices (``jax.devices()``: this process's, or under ``jax.distributed`` every
+    process's) each evaluation splits the swarm over all of them (``mesh.swarm_mesh``), also
+    under ``vmap``: ``fitness_fn`` then sees the swarm padded to a multiple of the device count
+    with copies of particle 0, whose fitness is dropped. Everything else runs replicated, so the
+    result is the same as on one device for the same key, and under ``jax.distributed`` every
+    process gets all of it (inputs are made global arrays first; pass the same in each process).
     """
     _check_choice("variant", variant, VARIANTS)
     _check_int("n_particles", n_particles, 1)
@@ -518,14 +540,17 @@ def minimize(
         raise ValueError(f"ftol must be a finite scalar >= 0, got {ftol!r}")
     if config is None:
         config = _CONFIGS[variant]()
+    key, lower, upper, args, config, ftol = mesh.global_inputs(
+        (key, jnp.asarray(lower), jnp.asarray(upper), args, config, jnp.asarray(ftol))
+    )
     return _minimize(
         fitness_fn,
         key,
-        jnp.asarray(lower),
-        jnp.asarray(upper),
+        lower,
+        upper,
         args,
         config,
-        jnp.asarray(ftol),
+        ftol,
         n_particles=int(n_particles),
         iters=int(iters),
         log_space=bool(log_space),

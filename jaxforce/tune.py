@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxforce import objectives, pso, refine
+from jaxforce import mesh, objectives, pso, refine
 from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
 from jaxforce.task import Task, check_dtype, failure_hint
@@ -144,7 +144,8 @@ def tune(
     independent restarts, over ``k_env`` (via ``task.replace``) a stiffness sweep in one call.
 
     ``restarts > 1`` runs that many independent swarms (keys ``jax.random.split(key, restarts)``)
-    in one vmap and keeps the best; ``swarm`` is the winner's history.
+    in one vmap and keeps the best; ``swarm`` is the winner's history. On several devices every
+    swarm's evaluation is split over all of them (``pso.minimize``), with the same result.
 
     ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"`` (``objectives.OBJECTIVES``) or any
     hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
@@ -206,12 +207,19 @@ def tune_sweep(
     rows come from the environment, not the draw. Compiled once per structure and options.
     ``k_envs`` must be finite and >= 0 (ValueError when concrete); ``result.all_failed`` flags
     the rows in which every particle failed.
+
+    On several devices each PSO evaluation splits every row's swarm over all of them (see
+    ``pso.minimize``), with the same result as on one device. Under ``jax.distributed`` the
+    devices are those of every process: each process calls ``tune_sweep`` with the same
+    arguments, its inputs become global arrays, and each gets the whole result
+    (``docs/parallel.md``).
     """
     dtype = jnp.result_type(float)
     k_envs = check_samples(k_envs, "k_envs", 0.0, "N/m", dtype)
     if k_envs.ndim != 1:
         raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
     check_dtype(task, dtype)
+    task, k_envs, key = mesh.global_inputs((task, k_envs, key))
     result = _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
     warn_if_all_failed(result, task)
     return result
@@ -221,4 +229,7 @@ def tune_sweep(
 def _sweep(
     task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int, iters: int, options: tuple
 ) -> TuneResult:
-    return jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **dict(options)))(k_envs)
+    result = jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **dict(options)))(k_envs)
+    devices = mesh.swarm_mesh()
+    # Whole on every device: under jax.distributed each process can read every row.
+    return result if devices is None else mesh.replicate(result, devices)

@@ -364,21 +364,34 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp
     from jaxforce import pso
 
+    seen = []  # (devices, shard shape) of the positions each evaluation is given
+
     def sphere(x, centre):
         return jnp.sum((x - centre) ** 2, axis=-1)
 
-    res = pso.minimize(sphere, jax.random.key(3), -5.12 * jnp.ones(3), 5.12 * jnp.ones(3), 8, 20,
-                       args=(jnp.array([1.0, -2.0, 0.5]),))
-    out = dict(devices=jax.device_count(),
-               sharded_over=len(res.state.position.sharding.device_set),
-               best_fitness=float(res.best_fitness),
-               best_position=res.best_position.tolist(),
-               history_gbest=res.history_gbest.tolist())
+    def inspected_sphere(x, centre):
+        jax.debug.inspect_array_sharding(
+            x, callback=lambda s: seen.append((len(s.device_set), s.shard_shape(x.shape))))
+        return sphere(x, centre)
+
+    def run(key, n, iters, fitness=sphere):
+        return pso.minimize(fitness, key, -5.12 * jnp.ones(3), 5.12 * jnp.ones(3), n, iters,
+                            args=(jnp.array([1.0, -2.0, 0.5]),))
+
+    out = {"devices": jax.device_count()}
+    for n in (8, 7):  # 7: padded to 8 for the evaluation
+        res = run(jax.random.key(3), n, 20, inspected_sphere)
+        out[n] = dict(best_fitness=res.best_fitness.tolist(), best_position=res.best_position.tolist(),
+                      history_gbest=res.history_gbest.tolist(), history_mean=res.history_mean.tolist(),
+                      history_positions=res.history_positions.tolist())
+    out["seen"] = sorted(set(seen))
+    restarts = jax.vmap(lambda k: run(k, 7, 5))(jax.random.split(jax.random.key(1), 3))
+    out["restarts"] = restarts.history_positions.tolist()
     print("RESULT" + json.dumps(out))
 """)
 
 
-def test_two_host_devices_shard_the_swarm_and_match_one_device():
+def test_two_host_devices_split_any_swarm_and_match_one_device_bit_for_bit():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
@@ -394,9 +407,14 @@ def test_two_host_devices_shard_the_swarm_and_match_one_device():
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")][-1]
     out = json.loads(line[len("RESULT") :])
     assert out["devices"] == 2
-    assert out["sharded_over"] == 2
+    # every evaluation (8 particles, and 7 padded to 8) was split 4 + 4 over the two devices
+    assert out["seen"] == [[2, [4, 3]]]
 
-    single = small_run(jax.random.key(3))
-    np.testing.assert_allclose(out["best_fitness"], single.best_fitness, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(out["best_position"], single.best_position, atol=1e-5)
-    np.testing.assert_allclose(out["history_gbest"], single.history_gbest, rtol=1e-5, atol=1e-7)
+    for n in (8, 7):
+        single = pso.minimize(sphere, jax.random.key(3), LO3, HI3, n, 20, args=(CENTRE,))
+        for name in ("best_fitness", "best_position", "history_gbest", "history_mean", "history_positions"):
+            np.testing.assert_array_equal(np.float32(out[str(n)][name]), np.asarray(getattr(single, name)))
+    restarts = jax.vmap(lambda k: pso.minimize(sphere, k, LO3, HI3, 7, 5, args=(CENTRE,)))(
+        jax.random.split(jax.random.key(1), 3)
+    )
+    np.testing.assert_array_equal(np.float32(out["restarts"]), np.asarray(restarts.history_positions))

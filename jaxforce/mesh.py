@@ -1,0 +1,69 @@
+"""The device mesh a swarm is evaluated on: every device JAX sees, in this process and, under
+``jax.distributed``, in every other one.
+
+One axis, ``"swarm"``: the fitness of a swarm is evaluated with its particles split over the
+devices (padded to a multiple of the device count, see ``pso``), while the optimiser's state and
+every result stay replicated, so each process can read them and the arithmetic is the same as on
+one device. Nothing here changes JAX's configuration: how many devices there are is the caller's
+choice (``jax.config.update("jax_num_cpu_devices", n)``, ``jax.distributed.initialize``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+AXIS = "swarm"
+
+
+def swarm_mesh() -> Mesh | None:
+    """Returns the 1-D mesh ``("swarm",)`` of all global devices, or None on a single device."""
+    devices = jax.devices()
+    if len(devices) <= 1:
+        return None
+    return Mesh(np.asarray(devices), (AXIS,))
+
+
+def shard_rows(x: jax.Array, mesh: Mesh) -> jax.Array:
+    """Returns ``x`` constrained to have its leading axis split over ``mesh`` (inside jit).
+
+    The leading size must be a multiple of ``mesh.size``. Under ``jax.vmap`` the batching rule
+    of ``with_sharding_constraint`` leaves the batch axis unconstrained.
+    """
+    spec = PartitionSpec(AXIS, *([None] * (x.ndim - 1)))
+    return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+
+
+def replicate(tree: Any, mesh: Mesh) -> Any:
+    """Returns ``tree`` with every leaf constrained to be whole on every device of ``mesh``."""
+    return jax.lax.with_sharding_constraint(tree, NamedSharding(mesh, PartitionSpec()))
+
+
+def _to_global(x: Any, sharding: NamedSharding) -> Any:
+    if isinstance(x, jax.core.Tracer):
+        return x  # inside an outer transformation: its caller's inputs are the ones to convert
+    if isinstance(x, jax.Array) and x.sharding.device_set == sharding.device_set:
+        return x  # already a global array over the mesh
+    if isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        data = jax.make_array_from_process_local_data(sharding, np.asarray(jax.random.key_data(x)))
+        return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+    if isinstance(x, (jax.Array, np.ndarray, np.generic)):
+        return jax.make_array_from_process_local_data(sharding, np.asarray(x))
+    return x  # Python scalars and static fields: the same in every process by construction
+
+
+def global_inputs(tree: Any) -> Any:
+    """Returns ``tree`` with its array leaves as global arrays replicated over ``swarm_mesh()``
+    when several ``jax.distributed`` processes run; unchanged in a single process.
+
+    Multi-controller JAX wants a jitted computation over devices of several processes to be given
+    global arrays; every process must pass the same values (the same program, the same key).
+    """
+    mesh = swarm_mesh()
+    if mesh is None or jax.process_count() == 1:
+        return tree
+    sharding = NamedSharding(mesh, PartitionSpec())
+    return jax.tree.map(lambda x: _to_global(x, sharding), tree)

@@ -1,0 +1,127 @@
+"""The swarm on several devices and processes: the CLI's one device per core, and a tune_sweep
+run by two ``jax.distributed`` CPU processes, each equal bit for bit to one device (same key).
+
+Device counts are fixed when JAX starts, so every multi-device run is a subprocess; the
+one-device references run in the test process, at the shapes test_tune compiles (T = 0.5 s,
+6 particles × 3 iterations), so they share its programs.
+"""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxforce as jf
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _env(**extra):
+    """The test process's environment (conftest's XLA flags and compilation cache) minus any
+    forced device count, with the checkout importable and the CPU as the platform."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "force_host_platform_device_count" not in f]
+    env["XLA_FLAGS"] = " ".join(flags)
+    env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _result_line(stdout):
+    line = [ln for ln in stdout.splitlines() if ln.startswith("RESULT")][-1]
+    return json.loads(line[len("RESULT") :])
+
+
+def test_cli_makes_one_cpu_device_per_core_and_keeps_an_xla_flags_count():
+    script = "from jaxforce import cli; cli._use_cpu_devices(None); import jax; print(jax.device_count())"
+    run = [sys.executable, "-c", script]
+    default = subprocess.run(run, env=_env(), capture_output=True, text=True, timeout=120)
+    assert default.returncode == 0, default.stderr
+    assert int(default.stdout) == len(os.sched_getaffinity(0))
+    flagged = _env()
+    flagged["XLA_FLAGS"] += " --xla_force_host_platform_device_count=3"
+    kept = subprocess.run(run, env=flagged, capture_output=True, text=True, timeout=120)
+    assert kept.returncode == 0, kept.stderr
+    assert int(kept.stdout) == 3
+
+
+def test_cli_tune_on_four_cpu_devices_equals_one_device():
+    # 6 particles on 4 devices: the swarm is padded to 8 for the evaluation.
+    argv = ["tune", "--cpu-devices", "4", "--particles", "6", "--iters", "3", "--duration", "0.5"]
+    argv += ["--k-env", "800", "--seed", "2", "--json", "--quiet"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxforce", *argv], env=_env(), capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["devices"] == 4
+
+    one = jf.tune(jf.Task(k_env=800.0, duration=0.5), jax.random.key(2), 6, 3)
+    assert jax.device_count() == 1
+    p = data["params"]
+    np.testing.assert_array_equal(np.float32([p["m"], p["b"], p["k"]]), np.asarray(one.params))
+    np.testing.assert_array_equal(np.float32(data["history_gbest"]), np.asarray(one.swarm.history_gbest))
+
+
+_SWEEP_PROCESS = textwrap.dedent("""
+    import json, sys
+    import jax
+    jax.config.update("jax_num_cpu_devices", 1)
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(sys.argv[1], num_processes=2, process_id=int(sys.argv[2]))
+    import jax.numpy as jnp
+    import jaxforce as jf
+
+    r = jf.tune_sweep(jf.Task(duration=0.5), jnp.array([500.0, 2000.0]), jax.random.key(0), 6, 3)
+    out = dict(processes=jax.process_count(), devices=jax.device_count(),
+               local_devices=jax.local_device_count(), params=r.params.tolist(),
+               fitness=r.fitness.tolist(), history_gbest=r.swarm.history_gbest.tolist(),
+               history_positions=r.swarm.history_positions.tolist())
+    print("RESULT" + json.dumps(out), flush=True)
+    jax.distributed.shutdown()
+""")
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_tune_sweep_over_two_distributed_processes_equals_one_process():
+    coordinator = f"localhost:{_free_port()}"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _SWEEP_PROCESS, coordinator, str(i)],
+            env=_env(),
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    try:
+        outputs = [p.communicate(timeout=600) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    for p, (_, err) in zip(procs, outputs):
+        assert p.returncode == 0, err[-3000:]
+    results = [_result_line(out) for out, _ in outputs]
+    for r in results:  # one device per process, the mesh over both, the whole result in each
+        assert (r["processes"], r["devices"], r["local_devices"]) == (2, 2, 1)
+
+    one = jf.tune_sweep(jf.Task(duration=0.5), jnp.array([500.0, 2000.0]), jax.random.key(0), 6, 3)
+    for r in results:
+        np.testing.assert_array_equal(np.float32(r["params"]), np.asarray(one.params))
+        np.testing.assert_array_equal(np.float32(r["fitness"]), np.asarray(one.fitness))
+        np.testing.assert_array_equal(np.float32(r["history_gbest"]), np.asarray(one.swarm.history_gbest))
+        np.testing.assert_array_equal(
+            np.float32(r["history_positions"]), np.asarray(one.swarm.history_positions)
+        )
