@@ -157,25 +157,27 @@ def _cores() -> int:
     return os.cpu_count() or 1
 
 
-def _use_cpu_devices(n: int | None) -> None:
-    """Asks JAX for ``n`` host CPU devices (None: one per core, unless XLA_FLAGS already says how
-    many), so that ``pso.minimize`` splits each evaluation of the swarm over every core. For this
-    process only (``import jaxforce`` never does); it must come before JAX's backend starts, and a
-    backend already running (``main`` called again in one process) keeps its devices."""
+def _use_cpu_devices(n: int | None, one_per_core: bool) -> None:
+    """Asks JAX for ``n`` host CPU devices, so that ``pso.minimize`` splits each evaluation of the
+    swarm over every core. ``n`` None: one per core when ``one_per_core`` (the process is the
+    command; a Python caller of ``main(argv)`` keeps its own setting) and XLA_FLAGS does not
+    already say how many. For this process only (``import jaxforce`` never does); it must come
+    before JAX's backend starts, and a backend already running keeps its devices."""
     import jax
 
     explicit = n is not None
     if n is None:
-        if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        if not one_per_core or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
             return
         n = _cores()
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:
-        if explicit:
+        running = len(jax.devices("cpu"))
+        if explicit and running != n:
             raise _Usage(
-                f"argument --cpu-devices: JAX already runs in this process with "
-                f"{len(jax.devices('cpu'))} CPU devices; it takes the count before it starts"
+                f"argument --cpu-devices: JAX already runs in this process, on {running} CPU "
+                "device(s); the count is taken before it starts"
             ) from None
 
 
@@ -660,12 +662,14 @@ def _require_backend() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the ``jaxforce`` command line; returns the exit status: 0, 1 (the run could not be
     done or failed), 2 (bad arguments) or 130 (interrupted). Errors are one line on stderr;
-    ``--debug`` adds the traceback."""
+    ``--debug`` adds the traceback. ``argv`` None (the console script, ``python -m jaxforce``)
+    reads ``sys.argv`` and makes one CPU device per core unless ``--cpu-devices`` says otherwise;
+    an explicit ``argv`` (a Python caller) leaves the device count alone unless it is given."""
     parser = build_parser()
     args = parser.parse_args(argv)
     prog = f"{parser.prog} {args.command}"
     try:
-        _use_cpu_devices(args.cpu_devices)
+        _use_cpu_devices(args.cpu_devices, one_per_core=argv is None)
         _use_compilation_cache(not args.no_cache)
         _require_backend()
         return _COMMANDS[args.command](args)

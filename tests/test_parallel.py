@@ -16,6 +16,7 @@ import textwrap
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxforce as jf
 
@@ -38,7 +39,10 @@ def _result_line(stdout):
 
 
 def test_cli_makes_one_cpu_device_per_core_and_keeps_an_xla_flags_count():
-    script = "from jaxforce import cli; cli._use_cpu_devices(None); import jax; print(jax.device_count())"
+    script = (
+        "from jaxforce import cli; cli._use_cpu_devices(None, one_per_core=True); "
+        "import jax; print(jax.device_count())"
+    )
     run = [sys.executable, "-c", script]
     default = subprocess.run(run, env=_env(), capture_output=True, text=True, timeout=120)
     assert default.returncode == 0, default.stderr
@@ -48,6 +52,17 @@ def test_cli_makes_one_cpu_device_per_core_and_keeps_an_xla_flags_count():
     kept = subprocess.run(run, env=flagged, capture_output=True, text=True, timeout=120)
     assert kept.returncode == 0, kept.stderr
     assert int(kept.stdout) == 3
+
+
+def test_cli_cpu_devices_in_a_process_whose_jax_runs_exits_2_naming_it(capsys):
+    from jaxforce.cli import main
+
+    jax.devices()  # the backend runs: its device count is fixed
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--cpu-devices", "3", "--m", "1", "--b", "1", "--k", "1"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2
+    assert err.count("\n") == 1 and "argument --cpu-devices" in err and "already runs" in err
 
 
 def test_cli_tune_on_four_cpu_devices_equals_one_device():
