@@ -23,11 +23,14 @@ import jaxforce as jf
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _env(**extra):
-    """The test process's environment (conftest's XLA flags and compilation cache) minus any
-    forced device count, with the checkout importable and the CPU as the platform."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
+def _env(devices=None):
+    """The test process's environment (conftest's XLA flags and compilation cache) with the
+    checkout importable, the CPU as the platform and XLA_FLAGS forcing ``devices`` host devices
+    (None: no count)."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
     flags = [f for f in env.get("XLA_FLAGS", "").split() if "force_host_platform_device_count" not in f]
+    if devices is not None:
+        flags.append(f"--xla_force_host_platform_device_count={devices}")
     env["XLA_FLAGS"] = " ".join(flags)
     env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
     return env
@@ -47,9 +50,7 @@ def test_cli_makes_one_cpu_device_per_core_and_keeps_an_xla_flags_count():
     default = subprocess.run(run, env=_env(), capture_output=True, text=True, timeout=120)
     assert default.returncode == 0, default.stderr
     assert int(default.stdout) == len(os.sched_getaffinity(0))
-    flagged = _env()
-    flagged["XLA_FLAGS"] += " --xla_force_host_platform_device_count=3"
-    kept = subprocess.run(run, env=flagged, capture_output=True, text=True, timeout=120)
+    kept = subprocess.run(run, env=_env(devices=3), capture_output=True, text=True, timeout=120)
     assert kept.returncode == 0, kept.stderr
     assert int(kept.stdout) == 3
 
@@ -63,6 +64,33 @@ def test_cli_cpu_devices_in_a_process_whose_jax_runs_exits_2_naming_it(capsys):
     err = capsys.readouterr().err
     assert exit_.value.code == 2
     assert err.count("\n") == 1 and "argument --cpu-devices" in err and "already runs" in err
+
+
+_MEMORY_ON_TWO_DEVICES = textwrap.dedent("""
+    import jax, jax.numpy as jnp, numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    from jaxforce.experiments import runtime
+
+    whole = NamedSharding(Mesh(np.asarray(jax.devices()), ("swarm",)), PartitionSpec())
+    compiled = jax.jit(lambda x: jnp.ones((1000, 1000)) * x, out_shardings=whole).lower(1.0).compile()
+    runtime.available_memory = lambda: 6 * 10**6  # room for one device's 4 MB, not for two
+    try:
+        runtime.check_memory(compiled, "two copies")
+    except MemoryError as e:
+        print("RESULT" + str(e))
+""")
+
+
+def test_memory_check_counts_every_cpu_device_in_the_host_ram():
+    proc = subprocess.run(
+        [sys.executable, "-c", _MEMORY_ON_TWO_DEVICES],
+        env=_env(devices=2),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "RESULTtwo copies needs 0.008 GB" in proc.stdout
 
 
 def test_cli_tune_on_four_cpu_devices_equals_one_device():

@@ -192,8 +192,11 @@ def check_memory(compiled: Any, label: str) -> None:
         need = (
             m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
         )
+        devices = compiled.runtime_executable().local_devices()
     except (AttributeError, NotImplementedError, jax.errors.JaxRuntimeError):
         return
+    if devices and devices[0].platform == "cpu":
+        need *= len(devices)  # the estimate is per device, and CPU devices share the host's RAM
     have = available_memory()
     if have is not None and need > have:
         raise MemoryError(
