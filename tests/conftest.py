@@ -66,6 +66,8 @@ XDIST_GROUPS = {
     "test_experiments.py": "reproduction",
     "test_claims.py": "reproduction",
     "test_studies.py": "reproduction",
+    "test_tune.py": "tune",
+    "test_parallel.py": "tune",
 }
 
 
