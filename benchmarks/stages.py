@@ -267,7 +267,7 @@ def markdown(records: dict, loop_rates: dict, models: list[dict], measured_gpu: 
             )
         out += [
             "",
-            f"Elementwise peak, {dtype} run (float32 `x = a*x + b`, {FMA_CHAIN} per chain, "
+            f"Elementwise peak, {dtype} run (`x = a*x + b` in {dtype}, {FMA_CHAIN} per chain, "
             "independent chains per element; the best is the peak):",
             "",
             "| devices | chains | elements | GFLOP/s | cores busy |",

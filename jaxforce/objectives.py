@@ -58,7 +58,10 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
     """Returns the ``RunMetrics`` of the closed loop for impedance params (m, b, k), in one scan.
 
     The same rollout as ``simulate.ise`` (dtype of ``params``, records dropped by the scan); the
-    extra figures ride in the carry. Works under jit, vmap and forward-mode differentiation.
+    extra figures ride in the carry. Works under jit, vmap and forward-mode differentiation. The
+    step is traced with the derivative programs' fusion cuts (``loop.step(cut_fusions=True)``),
+    which keep JAX's own derivatives of it quick to compile; ISE alone takes the faster forward
+    program and its own derivative rule.
     """
     params = jnp.asarray(params)
     dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)
@@ -70,7 +73,8 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
 
     def body(carry, k):
         state, acc = carry
-        new, rec = loop.step(task, consts, state, k)
+        # the derivative program's cuts: refinement differentiates this scan by JAX's own AD
+        new, rec = loop.step(task, consts, state, k, True)
         err = jnp.abs(rec.f_ref - rec.f) * task.dt
         acc = _Acc(
             acc.iae + err,

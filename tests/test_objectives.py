@@ -28,7 +28,8 @@ def test_run_metrics_match_the_stored_trajectory(swarm_metrics):
         traj = jax.tree.map(np.asarray, jf.simulate(PARAMS[i], SHORT))
         err = np.abs(traj.f_ref.astype(float) - traj.f)
         dt = SHORT.dt
-        np.testing.assert_allclose(m.ise[i], float(jf.ise(PARAMS[i], SHORT)), rtol=1e-5)
+        # float32, two programs (run_metrics keeps the derivative cuts, ise the forward shares)
+        np.testing.assert_allclose(m.ise[i], float(jf.ise(PARAMS[i], SHORT)), rtol=1e-4)
         np.testing.assert_allclose(m.iae[i], np.sum(err) * dt, rtol=1e-4)
         np.testing.assert_allclose(m.itae[i], np.sum(traj.t * err) * dt, rtol=1e-4)
         np.testing.assert_allclose(m.peak_force[i], np.max(traj.f), rtol=1e-6)

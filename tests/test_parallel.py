@@ -1,5 +1,6 @@
 """The swarm on several devices and processes: the CLI's one device per core, and a tune_sweep
-run by two ``jax.distributed`` CPU processes, each equal bit for bit to one device (same key).
+run by two ``jax.distributed`` CPU processes, equal bit for bit to one device (same key; the
+sharded swarm on several devices of one process is checked in test_pso).
 
 Device counts are fixed when JAX starts, so every multi-device run is a subprocess; the
 one-device references run in the test process, at the shapes test_tune compiles (T = 0.5 s,
@@ -91,24 +92,6 @@ def test_memory_check_counts_every_cpu_device_in_the_host_ram():
     )
     assert proc.returncode == 0, proc.stderr
     assert "RESULTtwo copies needs 0.008 GB" in proc.stdout
-
-
-def test_cli_tune_on_four_cpu_devices_equals_one_device():
-    # 6 particles on 4 devices: the swarm is padded to 8 for the evaluation.
-    argv = ["tune", "--cpu-devices", "4", "--particles", "6", "--iters", "3", "--duration", "0.5"]
-    argv += ["--k-env", "800", "--seed", "2", "--json", "--quiet"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "jaxforce", *argv], env=_env(), capture_output=True, text=True, timeout=600
-    )
-    assert proc.returncode == 0, proc.stderr
-    data = json.loads(proc.stdout)
-    assert data["devices"] == 4
-
-    one = jf.tune(jf.Task(k_env=800.0, duration=0.5), jax.random.key(2), 6, 3)
-    assert jax.device_count() == 1
-    p = data["params"]
-    np.testing.assert_array_equal(np.float32([p["m"], p["b"], p["k"]]), np.asarray(one.params))
-    np.testing.assert_array_equal(np.float32(data["history_gbest"]), np.asarray(one.swarm.history_gbest))
 
 
 _SWEEP_PROCESS = textwrap.dedent("""
