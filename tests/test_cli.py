@@ -154,7 +154,7 @@ def test_tune_json_reports_params_fitness_and_timing_and_fills_the_compilation_c
     assert all(0.1 <= v <= 1000 for v in data["params"].values())
     assert data["fitness"] == min(data["history_gbest"])
     assert len(data["history_gbest"]) == 3
-    assert data["devices"] == 1  # main(argv) from Python keeps its caller's device count
+    assert data["devices"] == len(os.sched_getaffinity(0))  # the command: one CPU device per core
     assert data["compile_s"] > 0 and data["run_s"] > 0 and data["particles_per_s"] > 0
 
 

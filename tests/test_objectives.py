@@ -28,13 +28,14 @@ def test_run_metrics_match_the_stored_trajectory(swarm_metrics):
         traj = jax.tree.map(np.asarray, jf.simulate(PARAMS[i], SHORT))
         err = np.abs(traj.f_ref.astype(float) - traj.f)
         dt = SHORT.dt
-        # float32, two programs (run_metrics keeps the derivative cuts, ise the forward shares)
+        # float32, two programs below (run_metrics keeps the derivative cuts, ise and simulate
+        # the forward shares): equal to about 1e-5
         np.testing.assert_allclose(m.ise[i], float(jf.ise(PARAMS[i], SHORT)), rtol=1e-4)
         np.testing.assert_allclose(m.iae[i], np.sum(err) * dt, rtol=1e-4)
         np.testing.assert_allclose(m.itae[i], np.sum(traj.t * err) * dt, rtol=1e-4)
-        np.testing.assert_allclose(m.peak_force[i], np.max(traj.f), rtol=1e-6)
-        np.testing.assert_allclose(m.steady_force[i], np.mean(traj.f[-len(traj.t) // 10 :]), rtol=1e-5)
-        np.testing.assert_allclose(m.final_force[i], traj.f[-1], rtol=1e-6)
+        np.testing.assert_allclose(m.peak_force[i], np.max(traj.f), rtol=1e-4)
+        np.testing.assert_allclose(m.steady_force[i], np.mean(traj.f[-len(traj.t) // 10 :]), rtol=1e-4)
+        np.testing.assert_allclose(m.final_force[i], traj.f[-1], rtol=1e-4)
         ref = jf.metrics(traj)
         np.testing.assert_allclose(m.overshoot_pct[i], float(ref["overshoot_pct"]), rtol=1e-4, atol=1e-6)
     assert m.overshoot_pct[0] > 5.0  # the stiff gains overshoot: the penalty below has work to do
