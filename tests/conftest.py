@@ -68,6 +68,10 @@ XDIST_GROUPS = {
     "test_studies.py": "reproduction",
     "test_tune.py": "tune",
     "test_parallel.py": "tune",
+    "test_robust.py": "tune",
+    "test_benchmarks.py": "paper-float64",
+    "test_loop_regression.py": "paper-float64",
+    "test_notebooks.py": "notebooks",
 }
 
 

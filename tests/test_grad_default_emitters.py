@@ -1,7 +1,7 @@
 """Differentiation through the closed loop compiles with XLA's default settings.
 
 This test removes XLA_FLAGS (and the suite's compilation cache) in a fresh process, so it checks
-the program as users get it by default: ``jax.grad`` of ``jf.ise`` (reverse mode, through
+the program as users get it by default: ``jax.value_and_grad`` of ``jf.ise`` (reverse mode, through
 ``ise``'s forward-sensitivity rule; forward mode is checked in ``test_simulate.py``). Without
 the fusion cuts of ``jaxforce._barrier`` and that rule, reverse mode took more than 15 minutes
 to compile. No timing is asserted (the machine may be shared); the gradient is checked against
@@ -28,14 +28,15 @@ WORKER = textwrap.dedent("""
     task = jf.Task(duration=0.3)
     p = jnp.array([0.1, 13.0, 0.8])
     t0 = time.perf_counter()
-    g = jax.grad(lambda q: jf.ise(q, task))(p)
+    value, g = jax.value_and_grad(lambda q: jf.ise(q, task))(p)
     g.block_until_ready()
     t_grad = time.perf_counter() - t0
     h = 1e-6 * p
-    # the finite differences by the forward program (one more compile, reused for all six points)
-    vals = [float(jf.ise(q, task)) for q in (*(p + jnp.diag(h)), *(p - jnp.diag(h)), p)]
+    # the finite differences by the values of the same compiled program (one compile in all)
+    vals = [float(jax.value_and_grad(lambda q: jf.ise(q, task))(q)[0])
+            for q in (*(p + jnp.diag(h)), *(p - jnp.diag(h)))]
     fd = [(vals[i] - vals[i + 3]) / (2 * float(h[i])) for i in range(3)]
-    print("RESULT " + json.dumps({"grad": [float(v) for v in g], "fd": fd, "ise": vals[6],
+    print("RESULT " + json.dumps({"grad": [float(v) for v in g], "fd": fd, "ise": float(value),
                                   "grad_first_call_s": t_grad}))
 """)
 

@@ -8,7 +8,6 @@ an independent truth — the physics tests in ``test_simulate.py`` are.
 import json
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -19,5 +18,6 @@ DATA = json.loads((Path(__file__).parent / "data" / "loop_regression.json").read
 
 def test_paper_task_ise_matches_the_pinned_regression_values_in_float64(x64):
     params = jnp.array(DATA["params"], jnp.float64)
-    ise = jax.vmap(lambda p: jf.ise(p, jf.Task()))(params)
-    np.testing.assert_allclose(np.asarray(ise), DATA["ise"]["paper"], rtol=1e-12)
+    # one particle at a time: the program test_benchmarks compiles for the paper's case
+    ise = [float(jf.ise(p, jf.Task())) for p in params]
+    np.testing.assert_allclose(ise, DATA["ise"]["paper"], rtol=1e-12)

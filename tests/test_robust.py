@@ -9,8 +9,8 @@ import pytest
 import jaxforce as jf
 from jaxforce import robust
 
-TASK = jf.Task(duration=0.6)
-PSO = {"n_particles": 4, "iters": 2}
+TASK = jf.Task(duration=0.5)  # test_tune's horizon and swarm: its tune and sweep programs are shared
+PSO = {"n_particles": 6, "iters": 3}
 
 
 @pytest.mark.parametrize("objective", ["mean", "worst", "cvar"])
@@ -57,6 +57,6 @@ def test_environments_broadcast_scalars_and_reject_mismatched_lengths():
 
 
 def test_gain_schedule_is_one_sweep_sorted_by_stiffness():
-    sched = robust.gain_schedule(TASK, [2000.0, 500.0], jax.random.key(0), n_particles=2, iters=1)
+    sched = robust.gain_schedule(TASK, [2000.0, 500.0], jax.random.key(0), **PSO)
     np.testing.assert_array_equal(np.asarray(sched.k_grid), [500.0, 2000.0])
     assert sched.params.shape == (2, 3) and np.all(np.isfinite(np.asarray(sched.params)))

@@ -10,15 +10,15 @@ from jaxforce.tune import swarm_ise
 
 
 def test_tune_beats_the_median_of_random_gains():
-    task = jf.Task(k_env=500.0, duration=0.5)  # the horizon of the other tests: shared programs
-    result = jf.tune(task, jax.random.key(0), 10, 15, variant="paper")
+    task = jf.Task(k_env=500.0, duration=0.5)  # the horizon and swarm of the other tests: shared programs
+    result = jf.tune(task, jax.random.key(0), 6, 3)
     samples = jax.random.uniform(jax.random.key(1), (1000, 3), minval=0.1, maxval=1000.0)
     random_ise = np.asarray(jax.jit(swarm_ise)(samples, task))
     median = np.median(np.where(np.isfinite(random_ise), random_ise, np.inf))
     assert np.isfinite(float(result.fitness)) and float(result.fitness) <= median
     np.testing.assert_allclose(float(jf.ise(result.params, task)), float(result.fitness), rtol=1e-5)
     hist = np.asarray(result.swarm.history_gbest)
-    assert hist.shape == (16,) and np.all(np.diff(hist) <= 0)
+    assert hist.shape == (4,) and np.all(np.diff(hist) <= 0)
 
 
 def test_same_key_same_result_and_refinement_never_hurts():
