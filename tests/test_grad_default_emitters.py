@@ -31,7 +31,7 @@ WORKER = textwrap.dedent("""
     value, g = jax.value_and_grad(lambda q: jf.ise(q, task))(p)
     g.block_until_ready()
     t_grad = time.perf_counter() - t0
-    h = 1e-6 * p
+    h = 1e-5 * p  # FD error ~4e-6 relative on the smallest component (1e-6: 6e-5, rounding)
     # the finite differences by the values of the same compiled program (one compile in all)
     vals = [float(jax.value_and_grad(lambda q: jf.ise(q, task))(q)[0])
             for q in (*(p + jnp.diag(h)), *(p - jnp.diag(h)))]
