@@ -123,14 +123,17 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
     params, task = _in_run_dtype(params, task)
     basis = jnp.eye(params.shape[0], dtype=params.dtype)
     consts = loop.prepare(params, task)
-    c_floats, c_others, c_spec = _split(consts)
-    s_floats, s_others, s_spec = _split(loop.init(params, task, consts))
+    _, c_others, c_spec = _split(consts)
+    _, s_others, s_spec = _split(loop.init(params, task, consts))
 
     def start(p: jax.Array) -> tuple[list, list]:
         c = loop.prepare(p, task)
         return _split(c)[0], _split(loop.init(p, task, c))[0]
 
-    _, (dc, ds) = jax.vmap(lambda e: jax.jvp(start, (params,), (e,)), out_axes=(None, 0))(basis)
+    # The start's floats come from its JVP, so the program computes them once (the direct
+    # call above only supplies the structure and the non-floating leaves).
+    start_jvp = lambda e: jax.jvp(start, (params,), (e,))  # noqa: E731
+    (c_floats, s_floats), (dc, ds) = jax.vmap(start_jvp, out_axes=(None, 0))(basis)
 
     def body(carry: tuple, k: jax.Array) -> tuple[tuple, None]:
         floats, others, d_floats = carry
