@@ -18,9 +18,11 @@ compilation cache switched off, x64 set before anything is traced):
   (trace, lower and the XLA compile or the cache load), ``first_call_s`` the process wall time.
   float32 only (the command's dtype).
 
-For the jitted cases the times are split into ``lower_s`` (trace + lower to StableHLO),
+For the jitted cases the times are split into ``lower_s`` (trace + lower to StableHLO; of it
+``trace_s``, the trace to a jaxpr of ``equations`` equations, sub-jaxprs included),
 ``compile_s`` (XLA) and ``run_s`` (the first execution); ``first_call_s`` is their sum, what a
-user waits for on the first call. ``tune`` cases are timed as one first call, and
+user waits for on the first call; ``hlo_instructions`` and ``hlo_fusions`` give the size of the
+optimised program. ``tune`` cases are timed as one first call, and
 ``second_call_s`` (same arguments, cached) gives the run time alone. ``cpu_s`` is the CPU time
 of the worker for the first call (all threads): on a shared machine it moves less than wall time.
 
@@ -44,6 +46,7 @@ import datetime
 import json
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -77,12 +80,16 @@ RESULT_KEYS = (
     "emitters",
     "duration",
     "ok",
+    "trace_s",
     "lower_s",
     "compile_s",
     "run_s",
     "first_call_s",
     "second_call_s",
     "cpu_s",
+    "equations",
+    "hlo_instructions",
+    "hlo_fusions",
     "value",
     "error",
 )
@@ -125,7 +132,9 @@ def _worker(spec: dict) -> dict:
     c0, t0 = time.process_time(), time.perf_counter()
     if case in jitted:
         fn, arg = jitted[case]
-        lowered = jax.jit(fn).lower(arg)
+        traced = jax.jit(fn).trace(arg)
+        tt = time.perf_counter()
+        lowered = traced.lower()
         t1 = time.perf_counter()
         compiled = lowered.compile()
         t2 = time.perf_counter()
@@ -135,6 +144,7 @@ def _worker(spec: dict) -> dict:
         t4 = time.perf_counter()
         jax.block_until_ready(compiled(arg))
         out["second_call_s"] = time.perf_counter() - t4
+        out.update(trace_s=tt - t0, equations=_equations(traced.jaxpr.jaxpr), **_hlo_sizes(compiled))
     elif case in ("tune", "tune_refine"):
         key = jax.random.PRNGKey(0)
         kwargs = {"refine_steps": 10} if case == "tune_refine" else {}
@@ -153,6 +163,28 @@ def _worker(spec: dict) -> dict:
     first = np.asarray(leaves[0]).ravel()
     out["value"] = float(first[0]) if first.size else None
     return out
+
+
+def _equations(jaxpr) -> int:
+    """Returns the number of equations of ``jaxpr``, those of its sub-jaxprs (scan bodies, inner
+    jits, custom rules' primal functions) included."""
+    from jax.extend import core
+
+    n = len(jaxpr.eqns)
+    for eqn in jaxpr.eqns:
+        for sub in core.jaxprs_in_params(eqn.params):
+            n += _equations(sub)
+    return n
+
+
+def _hlo_sizes(compiled) -> dict:
+    """Returns the instructions and the fusion calls of the optimised HLO (the size XLA's
+    backend compiles: its fixed cost per fusion dominates with the default emitters)."""
+    text = compiled.as_text()
+    return {
+        "hlo_instructions": len(re.findall(r"^\s+\S+ = ", text, re.M)),
+        "hlo_fusions": len(re.findall(r" fusion\(", text)),
+    }
 
 
 # ----------------------------------------------------------------------------------------------
