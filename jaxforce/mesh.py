@@ -17,12 +17,24 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 AXIS = "swarm"
+# A swarm with fewer particles per device than this runs whole on one device (in one process):
+# a step of the closed loop then costs about the same for 8 particles as for 16 (XLA CPU's
+# fixed cost per kernel), so splitting it only adds threads that contend for the cores.
+MIN_PARTICLES_PER_DEVICE = 16
 
 
-def swarm_mesh() -> Mesh | None:
-    """Returns the 1-D mesh ``("swarm",)`` of all global devices, or None on a single device."""
+def swarm_mesh(n_particles: int | None = None) -> Mesh | None:
+    """Returns the 1-D mesh ``("swarm",)`` of all global devices, or None on a single device.
+
+    Also None, in a single process, for a swarm of ``n_particles`` smaller than
+    ``MIN_PARTICLES_PER_DEVICE`` per device: it runs whole on the default device. Under
+    ``jax.distributed`` every swarm is split, so that each process gets the whole result.
+    """
     devices = jax.devices()
     if len(devices) <= 1:
+        return None
+    small = n_particles is not None and n_particles < MIN_PARTICLES_PER_DEVICE * len(devices)
+    if small and jax.process_count() == 1:
         return None
     return Mesh(np.asarray(devices), (AXIS,))
 

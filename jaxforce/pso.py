@@ -2,7 +2,8 @@
 
 The optimiser knows nothing about robots (like evosax/optax): it takes a fitness function of the
 whole swarm, ``fitness_fn(positions (n, d), *args) -> (n,)``, called once per iteration, and a box
-``[lower, upper]``; on several devices each evaluation is split over all of them (``_evaluate``).
+``[lower, upper]``; on several devices each evaluation is split over all of them (``_evaluate``),
+unless the swarm is too small for that to pay (``mesh.swarm_mesh``).
 Two update rules are provided (paper section II.G, eq. 19-22):
 
 * ``variant="paper"``: eq. 19-22 exactly as printed (see :func:`paper_config`);
@@ -145,14 +146,14 @@ def _search_box(
 
 def _evaluate(fitness_fn: FitnessFn, params: jax.Array, args: Any) -> jax.Array:
     """Returns the (n,) fitness of the (n, d) ``params``, split over every device when there are
-    several (``mesh.swarm_mesh``).
+    several and the swarm is not too small to split (``mesh.swarm_mesh``).
 
     The swarm is padded to a multiple of the device count with copies of particle 0, so any swarm
-    size spreads over all devices; the padding's fitness is dropped and the rest is gathered whole
-    on every device, so everything after the evaluation runs as on one device.
+    size that is split spreads over all devices; the padding's fitness is dropped and the rest is
+    gathered whole on every device, so everything after the evaluation runs as on one device.
     """
     n = params.shape[0]
-    devices = mesh.swarm_mesh()
+    devices = mesh.swarm_mesh(n)
     if devices is None:
         return _checked_fitness(fitness_fn(params, *args), n)
     pad = -n % devices.size
@@ -340,7 +341,7 @@ def step(
     lo, hi = _search_box(lower, upper, log_space, dtype)
     lower_p, upper_p = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
     first = state.iteration < 0
-    devices = mesh.swarm_mesh()
+    devices = mesh.swarm_mesh(n)
 
     def advance(s: SwarmState) -> SwarmState:
         key, k_r1, k_r2, k_bound = jax.random.split(s.key, 4)
@@ -468,7 +469,7 @@ def _minimize(
         history_positions=hist_pos,
         state=state,
     )
-    devices = mesh.swarm_mesh()
+    devices = mesh.swarm_mesh(n_particles)
     # Whole on every device: under jax.distributed each process can read every field.
     return result if devices is None else mesh.replicate(result, devices)
 
@@ -525,10 +526,12 @@ def minimize(
 
     On several devices (``jax.devices()``: this process's, or under ``jax.distributed`` every
     process's) each evaluation splits the swarm over all of them (``mesh.swarm_mesh``), also
-    under ``vmap``: ``fitness_fn`` then sees the swarm padded to a multiple of the device count
-    with copies of particle 0, whose fitness is dropped. Everything else runs replicated, so the
-    result is the same as on one device for the same key, and under ``jax.distributed`` every
-    process gets all of it (inputs are made global arrays first; pass the same in each process).
+    under ``vmap``, unless, in one process, it has fewer than ``mesh.MIN_PARTICLES_PER_DEVICE``
+    particles per device (it then runs whole on one device): ``fitness_fn`` then sees the swarm
+    padded to a multiple of the device count with copies of particle 0, whose fitness is dropped.
+    Everything else runs replicated, so the result is the same as on one device for the same key,
+    and under ``jax.distributed`` every process gets all of it (inputs are made global arrays
+    first; pass the same in each process).
     """
     _check_choice("variant", variant, VARIANTS)
     _check_int("n_particles", n_particles, 1)

@@ -64,15 +64,20 @@ def rollout(params: jax.Array, task: Task, records: bool = True) -> tuple[loop.L
     ``records=False`` drops the records (None), so memory does not grow with the horizon.
     """
     params, task = _in_run_dtype(params, task)
-    dtype = params.dtype
     consts = loop.prepare(params, task)
 
-    def body(state, k):
+    def body(carry: tuple, _: None) -> tuple[tuple, loop.Record | None]:
+        state, k = carry
         new, record = loop.step(task, consts, state, k)
-        return new, record if records else None
+        return (new, k + 1), record if records else None
 
-    steps = jnp.arange(task.n_steps, dtype=dtype)
-    return jax.lax.scan(body, loop.init(params, task, consts), steps)
+    # The step index rides in the carry (exact: integers in the float dtype) rather than being
+    # read from an (n_steps,) array: then every buffer of a small swarm's step is small, and XLA
+    # CPU runs the step's kernels one after another on the calling thread (its thunk executor's
+    # small-buffer rule) instead of scheduling each on its thread pool, ~2x faster for 10 particles.
+    start = (loop.init(params, task, consts), jnp.zeros((), params.dtype))
+    (final, _), rec = jax.lax.scan(body, start, None, length=task.n_steps)
+    return final, rec
 
 
 def _fitness(final: loop.LoopState) -> jax.Array:

@@ -46,9 +46,19 @@ class TuneResult(NamedTuple):
         return jnp.isposinf(jnp.asarray(self.pso_fitness))
 
 
+LANES = 8  # float32 lanes of XLA CPU's vector loops (AVX2); a remainder runs one particle at a time
+
+
 def swarm_ise(positions: jax.Array, task: Task) -> jax.Array:
-    """Returns the (n,) ISE of every particle, in one ``jax.vmap`` call of the closed loop."""
-    return jax.vmap(_ise, in_axes=(0, None))(positions, task)
+    """Returns the (n,) ISE of every particle, in one ``jax.vmap`` call of the closed loop.
+
+    The swarm is padded to a multiple of ``LANES`` particles with copies of the first (dropped):
+    each particle's loop runs alone, so this changes no value, and on a CPU 16 particles cost less
+    per step than 10 (the paper's 10 × 15 tune: ~10 % less time).
+    """
+    n = positions.shape[0]
+    pad = jnp.broadcast_to(positions[:1], (-n % LANES, *positions.shape[1:]))
+    return jax.vmap(_ise, in_axes=(0, None))(jnp.concatenate([positions, pad]), task)[:n]
 
 
 @functools.lru_cache(maxsize=64)
@@ -145,7 +155,9 @@ def tune(
 
     ``restarts > 1`` runs that many independent swarms (keys ``jax.random.split(key, restarts)``)
     in one vmap and keeps the best; ``swarm`` is the winner's history. On several devices every
-    swarm's evaluation is split over all of them (``pso.minimize``), with the same result.
+    swarm's evaluation is split over all of them (``pso.minimize``; in one process, not a
+    swarm of fewer than ``mesh.MIN_PARTICLES_PER_DEVICE`` particles per device), with the same
+    result.
 
     ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"`` (``objectives.OBJECTIVES``) or any
     hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
@@ -230,6 +242,6 @@ def _sweep(
     task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int, iters: int, options: tuple
 ) -> TuneResult:
     result = jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **dict(options)))(k_envs)
-    devices = mesh.swarm_mesh()
+    devices = mesh.swarm_mesh(n_particles)
     # Whole on every device: under jax.distributed each process can read every row.
     return result if devices is None else mesh.replicate(result, devices)

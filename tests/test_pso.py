@@ -379,12 +379,14 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent("""
                             args=(jnp.array([1.0, -2.0, 0.5]),))
 
     out = {"devices": jax.device_count()}
-    for n in (8, 7):  # 7: padded to 8 for the evaluation
+    for n in (34, 33, 8):  # 33: padded to 34 for the evaluation; 8: too few to split
+        if n == 8:
+            out["seen"], seen = sorted(set(seen)), []
         res = run(jax.random.key(3), n, 20, inspected_sphere)
         out[n] = dict(best_fitness=res.best_fitness.tolist(), best_position=res.best_position.tolist(),
                       history_gbest=res.history_gbest.tolist(), history_mean=res.history_mean.tolist(),
                       history_positions=res.history_positions.tolist())
-    out["seen"] = sorted(set(seen))
+    out["seen_small"] = sorted(set(seen))
     restarts = jax.vmap(lambda k: run(k, 7, 5))(jax.random.split(jax.random.key(1), 3))
     out["restarts"] = restarts.history_positions.tolist()
     print("RESULT" + json.dumps(out))
@@ -407,10 +409,12 @@ def test_two_host_devices_split_any_swarm_and_match_one_device_bit_for_bit():
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")][-1]
     out = json.loads(line[len("RESULT") :])
     assert out["devices"] == 2
-    # every evaluation (8 particles, and 7 padded to 8) was split 4 + 4 over the two devices
-    assert out["seen"] == [[2, [4, 3]]]
+    # every evaluation (34 particles, and 33 padded to 34) was split 17 + 17 over the two devices,
+    # a swarm of 8 (fewer than mesh.MIN_PARTICLES_PER_DEVICE per device) ran whole on one
+    assert out["seen"] == [[2, [17, 3]]]
+    assert out["seen_small"] == [[1, [8, 3]]]
 
-    for n in (8, 7):
+    for n in (34, 33, 8):
         single = pso.minimize(sphere, jax.random.key(3), LO3, HI3, n, 20, args=(CENTRE,))
         for name in ("best_fitness", "best_position", "history_gbest", "history_mean", "history_positions"):
             np.testing.assert_array_equal(np.float32(out[str(n)][name]), np.asarray(getattr(single, name)))
