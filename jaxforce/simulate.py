@@ -66,7 +66,7 @@ def rollout(params: jax.Array, task: Task, records: bool = True) -> tuple[loop.L
     params, task = _in_run_dtype(params, task)
     consts = loop.prepare(params, task)
 
-    def body(carry: tuple, _: None) -> tuple[tuple, loop.Record | None]:
+    def body(carry, _):
         state, k = carry
         new, record = loop.step(task, consts, state, k)
         return (new, k + 1), record if records else None
