@@ -8,6 +8,7 @@ import pytest
 
 import jaxforce as jf
 from jaxforce.simulate import _ise, _simulate
+from jaxforce.tune import swarm_ise
 
 SHORT = jf.Task(duration=0.4)  # contact starts at ~0.17 s
 GOOD = np.array([0.1, 13.0, 0.8])  # near the PSO optimum at k_env = 500
@@ -84,12 +85,13 @@ def test_stiff_inner_loop_matches_the_closed_form_second_order_response(x64):
 
 def test_vmapped_ise_equals_the_loop_and_float32_is_close(x64):
     P = np.exp(np.random.default_rng(0).uniform(np.log(0.1), np.log(200.0), (64, 3)))
-    batched = np.asarray(jax.jit(jax.vmap(_ise, (0, None)))(jnp.asarray(P), SHORT))
-    looped = np.array([float(jf.ise(p, SHORT)) for p in P])
+    # swarm_ise pads 61 particles to 64 (tune.LANES) with copies of the first: no value changes
+    batched = np.asarray(jax.jit(swarm_ise)(jnp.asarray(P[:61]), SHORT))
+    looped = np.array([float(jf.ise(p, SHORT)) for p in P[:61]])
     np.testing.assert_allclose(batched, looped, rtol=1e-10)
     finite = np.isfinite(looped)
     assert finite.sum() > 32
-    f32 = np.asarray(jax.jit(jax.vmap(_ise, (0, None)))(jnp.asarray(P, jnp.float32), SHORT))
+    f32 = np.asarray(jax.jit(swarm_ise)(jnp.asarray(P[:61], jnp.float32), SHORT))
     assert f32.dtype == np.float32
     ok = finite & (looped < 1e4)
     np.testing.assert_allclose(f32[ok], looped[ok], rtol=1e-2)

@@ -59,16 +59,3 @@ def test_restarts_return_the_best_of_independent_swarms_with_split_keys():
     np.testing.assert_allclose(float(both.fitness), float(best.fitness), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(both.params), np.asarray(best.params), rtol=1e-6)
     assert float(both.fitness) <= min(float(r.fitness) for r in singles)
-
-
-def test_a_small_swarm_program_gives_the_large_swarm_programs_ise_in_float64(x64):
-    # 6 particles: padded to 8, every buffer small, XLA CPU runs the step's kernels one by one;
-    # the same particles among 80: the thunk executor's parallel schedule. Same physics.
-    task = jf.Task(duration=0.5)
-    rng = np.random.default_rng(0)
-    params = np.concatenate([[[1.0, 60.0, 10.0]], 10 ** rng.uniform(-1, 3, (5, 3))])
-    small = np.asarray(jax.jit(swarm_ise)(jnp.asarray(params), task))
-    large = np.asarray(jax.jit(swarm_ise)(jnp.asarray(np.resize(params, (80, 3))), task))
-    assert small.dtype == np.float64 and np.isfinite(small[0])
-    np.testing.assert_allclose(small, large[:6], rtol=1e-6)
-    np.testing.assert_allclose(np.resize(small, 80), large, rtol=1e-6)
