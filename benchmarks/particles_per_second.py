@@ -29,9 +29,11 @@ process (roofline fraction = achieved / peak GFLOP/s), and from the whole step's
 a GPU cost model (``stages.H100``) that a first GPU run can be checked against.
 
 JAX workers run with ``--cpu-devices`` host CPU devices (default one per core,
-``jax_num_cpu_devices``) and shard the swarm axis over as many of them as divide the swarm
-(``jax.sharding``; recorded as ``devices``); XLA's cost analysis of a sharded program is one
-device's part, so it is multiplied by the devices. The NumPy and Pinocchio baselines run
+``jax_num_cpu_devices``) and evaluate the swarm as ``tune`` does, through ``pso._evaluate``:
+padded and split over every device (``jaxforce.mesh``; a swarm of fewer than 16 particles per
+device runs whole on one), recorded as ``devices``; XLA's cost analysis of a sharded program is
+one device's part, so it is multiplied by the devices. The stage table and the elementwise peak
+place their inputs on the devices themselves. The NumPy and Pinocchio baselines run
 ``--numpy-steps`` (default 200) steps: a Python loop over time whose cost per step does not
 depend on the horizon.
 
@@ -258,20 +260,26 @@ def worker_info(spec):
 
 
 def worker_vmap(spec):
-    """One swarm size: compile, first call, steady state, memory and XLA cost of ``swarm_ise``."""
+    """One swarm size: compile, first call, steady state, memory and XLA cost of one PSO swarm
+    evaluation (``pso._evaluate`` of ``swarm_ise``: split over the devices exactly as in ``tune``)."""
     jax, jnp, devices = _setup_jax(spec)
+    from jaxforce import mesh, pso
     from jaxforce.tune import swarm_ise
 
     n, steps = spec["size"], spec["steps"]
     task = _task(spec)
     dtype = jnp.dtype(spec["dtype"])
     positions = jnp.asarray(particles(n), dtype)
-    mesh, n_dev = _swarm_mesh(devices, n)  # the swarm axis over every device that divides it
-    positions = _put_swarm(positions, mesh, n)
+    swarm = mesh.swarm_mesh(n)
+    n_dev = 1 if swarm is None else swarm.size
     record = {"dtype": spec["dtype"], "size": n, "steps": steps, "devices": n_dev, "sharded": n_dev > 1}
+
+    def evaluate(positions, task):
+        return pso._evaluate(swarm_ise, positions, (task,))
+
     rss_before = rss_mib()
     t0 = time.perf_counter()
-    compiled = jax.jit(swarm_ise).lower(positions, task).compile()
+    compiled = jax.jit(evaluate).lower(positions, task).compile()
     compile_s = time.perf_counter() - t0
     peak_after_compile = peak_rss_mib()
     rss_after_compile = rss_mib()

@@ -76,7 +76,7 @@ def _run_bench(*args, timeout=240):
 def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
     proc = _run_bench(
         "--sizes",
-        "4",
+        "32",
         "--steps",
         "50",
         "--dtypes",
@@ -115,12 +115,13 @@ def test_benchmark_tiny_mode_writes_a_valid_record(tmp_path):
     assert machine["jax"] == jax.__version__ and machine["cpu_count"] >= 1
     assert machine["platform"] and machine["device"] and len(machine["loadavg_start"]) == 3
     assert machine["device_count"] == 2
-    assert record["config"]["sizes"] == [4] and record["config"]["steps"] == 50
+    assert record["config"]["sizes"] == [32] and record["config"]["steps"] == 50
 
     vmap = record["results"]["vmap"]
-    assert [(r["dtype"], r["size"], r["steps"]) for r in vmap] == [("float32", 4, 50)]
+    assert [(r["dtype"], r["size"], r["steps"]) for r in vmap] == [("float32", 32, 50)]
     for r in vmap:
-        assert r["devices"] == 2 and r["sharded"]  # the swarm of 4 over both host devices
+        # the swarm of 32 over both host devices, as tune splits it (16 per device, mesh's minimum)
+        assert r["devices"] == 2 and r["sharded"]
         assert r["out_dtype"] == "float32" and r["repeats"] == 2 and len(r["times_s"]) == 2
         assert r["compile_s"] > 0 and r["median_s"] > 0 and r["peak_rss_mib"] > 0
         np.testing.assert_allclose(r["particle_steps_per_s"], r["size"] * 50 / r["median_s"])
