@@ -140,8 +140,8 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
     start_jvp = lambda e: jax.jvp(start, (params,), (e,))  # noqa: E731
     (c_floats, s_floats), (dc, ds) = jax.vmap(start_jvp, out_axes=(None, 0))(basis)
 
-    def body(carry: tuple, k: jax.Array) -> tuple[tuple, None]:
-        floats, others, d_floats = carry
+    def body(carry: tuple, _: None) -> tuple[tuple, None]:
+        floats, others, d_floats, k = carry
 
         def step(cf: list, sf: list) -> tuple[list, list]:
             new, _ = loop.step(task, _merge(cf, c_others, c_spec), _merge(sf, others, s_spec), k, True)
@@ -152,10 +152,11 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
             lambda tc, ts: jax.jvp(step, (c_floats, floats), (tc, ts), has_aux=True),
             out_axes=(None, 0, None),
         )(dc, d_floats)
-        return (new_f, new_o, d_new), None
+        return (new_f, new_o, d_new, k + 1), None
 
-    steps = jnp.arange(task.n_steps, dtype=params.dtype)
-    (floats, others, d_floats), _ = jax.lax.scan(body, (s_floats, s_others, ds), steps)
+    # the step index rides in the carry, as in ``rollout`` (small buffers, see there)
+    start_carry = (s_floats, s_others, ds, jnp.zeros((), params.dtype))
+    (floats, others, d_floats, _), _ = jax.lax.scan(body, start_carry, None, length=task.n_steps)
     fitness = lambda sf: _fitness(_merge(sf, others, s_spec))  # noqa: E731
     value, row = jax.vmap(lambda t: jax.jvp(fitness, (floats,), (t,)), out_axes=(None, 0))(d_floats)
     return value, row
