@@ -10,6 +10,8 @@ compilation cache switched off, x64 set before anything is traced):
 - ``jacfwd``: ``jax.jacfwd`` of ``ise`` (three directions);
 - ``grad``: ``jax.grad`` of ``ise`` (reverse mode through the scan);
 - ``grad_vmap``: ``jax.vmap(jax.grad(ise))`` over ``--batch`` parameter sets;
+- ``jvp_vmap``: ``jax.jvp`` of ``ise`` under ``jax.vmap`` over the same sets (``jacfwd`` under
+  ``vmap`` compiles the same forward-sensitivity scan);
 - ``tune``: ``jaxforce.tune(task, key)`` with its defaults (``tune.N_PARTICLES`` x ``tune.ITERS``);
 - ``tune_refine``: the same with ``refine_steps=10`` (gradient refinement after the PSO);
 - ``cli_tune`` / ``cli_tune_cached``: ``jaxforce tune --json`` run twice, each in a new process,
@@ -64,6 +66,7 @@ CASES = (
     "jacfwd",
     "grad",
     "grad_vmap",
+    "jvp_vmap",
     "tune",
     "tune_refine",
     "cli_tune",
@@ -128,6 +131,7 @@ def _worker(spec: dict) -> dict:
         "jacfwd": (jax.jacfwd(ise), p),
         "grad": (jax.grad(ise), p),
         "grad_vmap": (jax.vmap(jax.grad(ise)), batch),
+        "jvp_vmap": (jax.vmap(lambda q: jax.jvp(ise, (q,), (jnp.ones_like(q),))), batch),
     }
     c0, t0 = time.process_time(), time.perf_counter()
     if case in jitted:

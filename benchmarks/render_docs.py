@@ -39,7 +39,16 @@ BENCH_RESULTS = ROOT / "benchmarks" / "results"
 COMPILE_JSON = Path("benchmarks") / "results" / "compile" / "compile_times.json"
 COMPILE_CLASSIC_JSON = COMPILE_JSON.with_name("compile_times_classic.json")
 # What the README quotes; RESULTS.md has every case.
-README_COMPILE_CASES = ("ise", "jvp", "grad", "grad_vmap", "tune_refine", "cli_tune", "cli_tune_cached")
+README_COMPILE_CASES = (
+    "ise",
+    "jvp",
+    "grad",
+    "grad_vmap",
+    "jvp_vmap",
+    "tune_refine",
+    "cli_tune",
+    "cli_tune_cached",
+)
 TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 
 

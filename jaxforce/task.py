@@ -149,7 +149,9 @@ class Wall:
         _check_vector("wall_normal", n, (3,), False, allowed, traced)
         xp, x = _xp(n), _values(n)
         tol = 1e-6 if is_concrete(n) else 10 * float(jnp.finfo(x.dtype).eps)
-        require(xp.abs(xp.sqrt(xp.sum(x * x)) - 1.0) <= tol, f"Task.wall_normal must be {allowed}", n, traced)
+        with np.errstate(over="ignore"):  # a huge finite component: |n| = inf, refused below
+            unit = xp.abs(xp.sqrt(xp.sum(x * x)) - 1.0) <= tol
+        require(unit, f"Task.wall_normal must be {allowed}", n, traced)
         _check_number("x_wall", self.offset, None, False, "a finite number (m)", traced)
         _check_number("k_env", self.k_env, 0.0, False, "a finite number >= 0 (N/m)", traced)
         _check_number("b_env", self.b_env, 0.0, False, "a finite number >= 0 (N s/m)", traced)
