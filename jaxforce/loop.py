@@ -29,7 +29,8 @@ state and shared by sensing, control and plant when the plant is the controller'
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -322,6 +323,25 @@ def step(
     """
     with cuts(opaque_one(k, k.dtype), everywhere=cut_fusions):
         return _step(task, consts, s, k)
+
+
+def scan_steps(body: Callable, carry: Any, task: Task, dtype: Any) -> tuple[Any, Any]:
+    """Returns ``lax.scan`` of ``body(carry, k) -> (carry, out)`` over k = 0 … n_steps − 1.
+
+    The step index k (exact integers in ``dtype``) rides in the scan's carry rather than being
+    read from an (n_steps,) array: then every buffer of a small swarm's step is small, and XLA
+    CPU's thunk executor runs the step's kernels one after another on the calling thread (it
+    does so only when every buffer is at most 512 bytes) instead of scheduling each on its thread
+    pool, about twice as fast for 10 particles.
+    """
+
+    def indexed(c: tuple, _: None) -> tuple[tuple, Any]:
+        inner, k = c
+        inner, out = body(inner, k)
+        return (inner, k + 1), out
+
+    (carry, _), outs = jax.lax.scan(indexed, (carry, jnp.zeros((), dtype)), None, length=task.n_steps)
+    return carry, outs
 
 
 def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:

@@ -71,8 +71,8 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
     n = task.n_steps
     tail = max(1, n // 10)
 
-    def body(carry, _):
-        state, acc, k = carry
+    def body(carry, k):
+        state, acc = carry
         # the derivative program's cuts: refinement differentiates this scan by JAX's own AD
         new, rec = loop.step(task, consts, state, k, True)
         err = jnp.abs(rec.f_ref - rec.f) * task.dt
@@ -83,13 +83,11 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
             acc.tail_sum + jnp.where(k >= n - tail, rec.f, 0.0),
             rec.f,
         )
-        return (new, acc, k + 1), None
+        return (new, acc), None
 
     zero = jnp.zeros((), dtype)
     acc0 = _Acc(zero, zero, jnp.asarray(-jnp.inf, dtype), zero, zero)
-    # the step index rides in the carry, as in ``simulate.rollout`` (small buffers, see there)
-    start = (loop.init(params, task, consts), acc0, jnp.zeros((), dtype))
-    (final, acc, _), _ = jax.lax.scan(body, start, None, length=n)
+    (final, acc), _ = loop.scan_steps(body, (loop.init(params, task, consts), acc0), task, dtype)
     f_d = jnp.asarray(task.f_desired, dtype)
     return RunMetrics(
         ise=final.ise,

@@ -66,18 +66,11 @@ def rollout(params: jax.Array, task: Task, records: bool = True) -> tuple[loop.L
     params, task = _in_run_dtype(params, task)
     consts = loop.prepare(params, task)
 
-    def body(carry, _):
-        state, k = carry
+    def body(state, k):
         new, record = loop.step(task, consts, state, k)
-        return (new, k + 1), record if records else None
+        return new, record if records else None
 
-    # The step index rides in the carry (exact: integers in the float dtype) rather than being
-    # read from an (n_steps,) array: then every buffer of a small swarm's step is small, and XLA
-    # CPU runs the step's kernels one after another on the calling thread (its thunk executor's
-    # small-buffer rule) instead of scheduling each on its thread pool, ~2x faster for 10 particles.
-    start = (loop.init(params, task, consts), jnp.zeros((), params.dtype))
-    (final, _), rec = jax.lax.scan(body, start, None, length=task.n_steps)
-    return final, rec
+    return loop.scan_steps(body, loop.init(params, task, consts), task, params.dtype)
 
 
 def _fitness(final: loop.LoopState) -> jax.Array:
@@ -140,8 +133,8 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
     start_jvp = lambda e: jax.jvp(start, (params,), (e,))  # noqa: E731
     (c_floats, s_floats), (dc, ds) = jax.vmap(start_jvp, out_axes=(None, 0))(basis)
 
-    def body(carry: tuple, _: None) -> tuple[tuple, None]:
-        floats, others, d_floats, k = carry
+    def body(carry: tuple, k: jax.Array) -> tuple[tuple, None]:
+        floats, others, d_floats = carry
 
         def step(cf: list, sf: list) -> tuple[list, list]:
             new, _ = loop.step(task, _merge(cf, c_others, c_spec), _merge(sf, others, s_spec), k, True)
@@ -152,11 +145,9 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
             lambda tc, ts: jax.jvp(step, (c_floats, floats), (tc, ts), has_aux=True),
             out_axes=(None, 0, None),
         )(dc, d_floats)
-        return (new_f, new_o, d_new, k + 1), None
+        return (new_f, new_o, d_new), None
 
-    # the step index rides in the carry, as in ``rollout`` (small buffers, see there)
-    start_carry = (s_floats, s_others, ds, jnp.zeros((), params.dtype))
-    (floats, others, d_floats, _), _ = jax.lax.scan(body, start_carry, None, length=task.n_steps)
+    (floats, others, d_floats), _ = loop.scan_steps(body, (s_floats, s_others, ds), task, params.dtype)
     fitness = lambda sf: _fitness(_merge(sf, others, s_spec))  # noqa: E731
     value, row = jax.vmap(lambda t: jax.jvp(fitness, (floats,), (t,)), out_axes=(None, 0))(d_floats)
     return value, row
