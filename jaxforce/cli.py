@@ -133,7 +133,9 @@ def cache_dir() -> Path:
 
 def _use_compilation_cache(enabled: bool) -> None:
     """Points JAX's persistent compilation cache at ``cache_dir()`` for this process (the command
-    only; ``import jaxforce`` never does), so a second run loads its compiled programs from disk.
+    only; ``import jaxforce`` never does), and keeps the traced programs in it
+    (``experiments.programs``), so a second run loads its programs from disk instead of tracing
+    and compiling them.
     A directory JAX_COMPILATION_CACHE_DIR already names is kept; ``--no-cache`` turns it off."""
     import jax
 
@@ -148,6 +150,10 @@ def _use_compilation_cache(enabled: bool) -> None:
     jax.config.update("jax_compilation_cache_dir", path)
     # Every program the command compiles is worth keeping (JAX's default keeps those > 1 s).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # ... and its traced programs too, so that a second run does not trace them again.
+    from jaxforce.experiments import CACHE
+
+    CACHE.store = Path(path) / "jaxforce-programs"
 
 
 def _cores() -> int:

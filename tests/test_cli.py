@@ -156,6 +156,17 @@ def test_tune_json_reports_params_fitness_and_timing_and_fills_the_compilation_c
     assert len(data["history_gbest"]) == 3
     assert data["devices"] == len(os.sched_getaffinity(0))  # the command: one CPU device per core
     assert data["compile_s"] > 0 and data["run_s"] > 0 and data["particles_per_s"] > 0
+    # The traced program was stored too: a second process loads it (not traced, nor rewritten)
+    # and gives the same tune bit for bit.
+    (program,) = (tmp_path / "cache" / "jaxforce-programs").glob("*.jaxforce-program")
+    written = program.stat().st_mtime_ns
+    status, again, err = run_cli(argv, env)
+    assert status == 0, err
+    assert program.stat().st_mtime_ns == written
+    again = json.loads(again)
+    assert {k: again[k] for k in ("params", "fitness", "history_gbest")} == {
+        k: data[k] for k in ("params", "fitness", "history_gbest")
+    }
 
 
 def test_tune_prints_progress_and_a_summary():

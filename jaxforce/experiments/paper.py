@@ -58,11 +58,17 @@ def tune_grid(
     cache: CompileCache = CACHE,
 ) -> tuple[TuneResult, Timing]:
     """Returns (TuneResult with leading axes (restart, k_env), Timing): every restart × stiffness
-    tuned in one jitted call (``jax.vmap`` over keys of ``tune_sweep``, a ``vmap`` over k_env)."""
+    tuned in one jitted call (``jax.vmap`` over keys of ``tune_sweep``, a ``vmap`` over k_env).
+
+    An active ``progress`` hears of every PSO iteration through a host callback, unless the
+    cache keeps its programs in a ``store`` (the command's default): a program with a host
+    callback can be neither stored nor loaded from XLA's persistent cache, so a second run would
+    trace and compile it again; progress then comes per call ("running …", "done in …").
+    """
     progress = progress or Progress()
     k_arr = jnp.asarray(k_envs, dtype=jnp.result_type(float))
     n_tunes = int(keys.shape[0]) * int(k_arr.shape[0])
-    callback = cache.pso_callback if progress.active else None
+    callback = cache.pso_callback if progress.active and cache.store is None else None
 
     def grid(task: Task, k_envs: jax.Array, keys: jax.Array) -> TuneResult:
         return jax.vmap(
@@ -76,14 +82,15 @@ def tune_grid(
         f"{n_particles} particles × {iters} iterations"
     )
     return cache.run(
-        ("grid", n_particles, iters, variant, progress.active),
+        ("grid", n_particles, iters, variant, callback is not None),
         grid,
         (task, k_arr, keys),
         progress,
         label,
-        n_tunes * (iters + 1),
+        n_tunes * (iters + 1) if callback is not None else 0,
         n_tunes,
         n_tunes * n_particles * (iters + 1),
+        exportable=callback is None,
     )
 
 

@@ -14,12 +14,14 @@ import platform
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxforce.experiments import programs
 from jaxforce.experiments.results import Environment, Timing
 
 
@@ -116,9 +118,11 @@ class CompileCache:
     so the compiled code never changes with the progress sink, which is looked up at call time.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, store: Path | None = None) -> None:
         self._compiled: dict[tuple, Any] = {}
         self._active: list[Progress] = []
+        # Where traced programs are kept between processes (``programs``); None: not kept.
+        self.store = store
 
     def __len__(self) -> int:
         return len(self._compiled)
@@ -138,15 +142,23 @@ class CompileCache:
         total_evaluations: int = 0,
         n_tunes: int = 0,
         simulations: int = 0,
+        exportable: bool = True,
     ) -> tuple[Any, Timing]:
-        """Returns (fn(*args) on the host as NumPy, Timing), compiling once per name and signature."""
+        """Returns (fn(*args) on the host as NumPy, Timing), compiling once per name and signature.
+
+        With a ``store``, an ``exportable`` program (no host callback) is traced once per store,
+        not once per process: ``name`` and the arguments must then decide it (``programs``)."""
         key = (name, _signature(args))
         compiled, compile_s, reused = self._compiled.get(key), 0.0, True
         if compiled is None:
             reused = False
             progress.stage(f"compiling {label} (once per shape; tens of seconds on a CPU) ...")
             t0 = time.perf_counter()
-            compiled = jax.jit(fn).lower(*args).compile()
+            compiled = None
+            if self.store is not None and exportable:
+                compiled = programs.compile_stored(self.store, name, fn, args)
+            if compiled is None:
+                compiled = jax.jit(fn).lower(*args).compile()
             compile_s = time.perf_counter() - t0
             check_memory(compiled, label)
             self._compiled[key] = compiled
