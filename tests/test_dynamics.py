@@ -93,8 +93,9 @@ def test_rnea_equals_euler_lagrange(x64, name):
             return jax.grad(_lagrangian, 2)(robot, q, qd)
 
         H = jax.jacfwd(dL_dqd, 1)(q, qd)
-        mixed = jax.jacfwd(dL_dqd, 0)(q, qd)
-        return H @ qdd + mixed @ qd - jax.grad(_lagrangian, 1)(robot, q, qd), H
+        # d/dt ∂L/∂q̇ = H q̈ + (∂²L/∂q̇∂q) q̇: one jvp of ∂L/∂q̇ along (q̇, q̈)
+        _, ddt = jax.jvp(dL_dqd, (q, qd), (qd, qdd))
+        return ddt - jax.grad(_lagrangian, 1)(robot, q, qd), H
 
     tau, H = jax.vmap(lagrange)(Q, QD, QDD)  # eager vmap: both states in one pass
     np.testing.assert_allclose(
