@@ -48,7 +48,9 @@ def _max_rotation_angle(R):
 
 
 def test_orientation_is_held_with_full_feedforward_and_swings_with_the_paper_wrist_gains(paper_run, x64):
-    full = jf.simulate(jnp.array([0.1, 13.0, 50.0]), jf.Task(duration=0.6, feedforward="full"))
+    # the horizon of the stiff-inner-loop test below (duration and feedforward are static, the
+    # gains are leaves): one compiled program for both
+    full = jf.simulate(jnp.array([0.1, 13.0, 50.0]), jf.Task(duration=1.0, feedforward="full"))
     assert _max_rotation_angle(_tool_rotations(full)) < 2e-3
     # With velocity feedforward the wrist (K1 = 10, K2 = 1: ω = 3.16 rad/s, ζ = 0.16) lags the
     # counter-rotation the approach needs and rings for seconds (decay time 1/(ζω) = 2 s). The tool
