@@ -140,7 +140,7 @@ def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
     assert "compiles" in err  # progress says that the first call compiles
 
 
-def test_tune_json_reports_params_fitness_and_timing_and_fills_the_compilation_cache(tmp_path):
+def test_tune_json_fills_the_cache_and_a_second_run_loads_it_with_the_same_result_and_progress(tmp_path):
     # The command's own per-user cache (not conftest's): JAXFORCE_CACHE_DIR names it.
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["JAXFORCE_CACHE_DIR"] = str(tmp_path / "cache")
@@ -167,14 +167,14 @@ def test_tune_json_reports_params_fitness_and_timing_and_fills_the_compilation_c
     assert {k: again[k] for k in ("params", "fitness", "history_gbest")} == {
         k: data[k] for k in ("params", "fitness", "history_gbest")
     }
-
-
-def test_tune_prints_progress_and_a_summary():
-    status, out, err = run_cli(["tune", "--k-env", "1200", *QUICK_TUNE])
+    # Without --quiet and --json (another stiffness, a leaf: the same program): progress on
+    # stderr and a summary on stdout.
+    status, out, err = run_cli(["tune", "--k-env", "1200", *QUICK_TUNE], env)
     assert status == 0, err
     assert err.startswith("compiling standard PSO")
     assert "running standard PSO" in err
     assert "tuned (m, b, k) = (" in out and "particle simulations/s" in out
+    assert len(list(program.parent.iterdir())) == 1
 
 
 def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, monkeypatch, capsys):
