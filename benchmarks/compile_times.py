@@ -19,6 +19,10 @@ compilation cache switched off, x64 set before anything is traced):
   second loads its programs from it. ``compile_s`` is what the command reports as compiling
   (trace, lower and the XLA compile or the cache load), ``first_call_s`` the process wall time.
   float32 only (the command's dtype).
+- ``cli_reproduce`` / ``cli_reproduce_cached``: the same for ``jaxforce reproduce`` at the quick
+  sizes (4 particles × 2 iterations, 2 restarts; what it compiles does not depend on them):
+  ``compile_s`` is the sum over its programs (``timings`` in its results.json), ``value`` the
+  standard PSO's best ISE at the first stiffness.
 
 For the jitted cases the times are split into ``lower_s`` (trace + lower to StableHLO; of it
 ``trace_s``, the trace to a jaxpr of ``equations`` equations, sub-jaxprs included),
@@ -71,6 +75,8 @@ CASES = (
     "tune_refine",
     "cli_tune",
     "cli_tune_cached",
+    "cli_reproduce",
+    "cli_reproduce_cached",
 )
 TINY_CASES = ("ise",)
 DTYPES = ("float64", "float32")
@@ -206,8 +212,21 @@ def _env(emitters: str) -> dict:
     return env
 
 
-def _cli_command(duration: float) -> list[str]:
+def _cli_command(case: str, duration: float, out_dir: str) -> list[str]:
+    if case.startswith("cli_reproduce"):  # the quick sizes (compiling does not depend on them)
+        sizes = ["--particles", "4", "--iters", "2", "--seeds", "2"]
+        out = ["--duration", str(duration), "--out", out_dir]
+        return [sys.executable, "-m", "jaxforce", "reproduce", *sizes, *out]
     return [sys.executable, "-m", "jaxforce", "tune", "--quiet", "--json", "--duration", str(duration)]
+
+
+def _reproduce_compile_s(out_dir: str) -> tuple[float, float, float]:
+    """Returns (compile s summed over the programs, run s summed, fitness of the standard
+    PSO's best restart at the first stiffness) from a reproduction's results.json."""
+    data = json.loads((Path(out_dir) / "results.json").read_text())
+    parts = [v for v in data["timings"].values() if isinstance(v, dict)]
+    best = data["rows"][0]["standard"]["best_ise"]
+    return sum(p["compile_s"] for p in parts), sum(p["run_s"] for p in parts), best
 
 
 def run_case(
@@ -217,8 +236,10 @@ def run_case(
     rec = {k: None for k in RESULT_KEYS}
     rec.update(case=case, dtype=dtype, emitters=emitters, duration=duration, ok=False)
     env = _env(emitters)
+    out_dir = ""
     if case.startswith("cli_"):
-        command = _cli_command(duration)
+        out_dir = tempfile.mkdtemp(prefix="jaxforce-cli-out-")
+        command = _cli_command(case, duration, out_dir)
         env["JAXFORCE_CACHE_DIR"] = cache
     else:
         command = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
@@ -235,10 +256,14 @@ def run_case(
         if proc.returncode != 0:
             rec["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1][:500]
             return rec
-        data = json.loads(proc.stdout)
         wall = time.perf_counter() - t0
-        rec.update(ok=True, compile_s=data["compile_s"], run_s=data["run_s"], first_call_s=wall)
-        rec.update(value=data["fitness"], process_s=wall)
+        if case.startswith("cli_reproduce"):
+            compile_s, run_s, value = _reproduce_compile_s(out_dir)
+        else:
+            data = json.loads(proc.stdout)
+            compile_s, run_s, value = data["compile_s"], data["run_s"], data["fitness"]
+        shutil.rmtree(out_dir, ignore_errors=True)
+        rec.update(ok=True, compile_s=compile_s, run_s=run_s, first_call_s=wall, value=value, process_s=wall)
         return rec
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:

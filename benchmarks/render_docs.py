@@ -4,7 +4,8 @@
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
   ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
   docs/results``); ``<!-- compile:table -->`` (the cases of ``README_COMPILE_CASES``) from
-  benchmarks/results/compile/compile_times.json (``python benchmarks/compile_times.py``);
+  benchmarks/results/compile/compile_times.json (``python benchmarks/compile_times.py``), its
+  ``cli_*`` rows from compile_times_cli.json (the command's cases run on their own);
   ``<!-- tuning:NAME -->`` from benchmarks/results/tuners/ (``benchmarks/tune_study.py``,
   ``benchmarks/tuners.py``) and ``<!-- objectives:table -->`` from docs/results/objectives.json
   (``benchmarks/objective_study.py``);
@@ -38,6 +39,9 @@ from jaxforce.experiments.render import render_readme, replace_blocks, reports  
 BENCH_RESULTS = ROOT / "benchmarks" / "results"
 COMPILE_JSON = Path("benchmarks") / "results" / "compile" / "compile_times.json"
 COMPILE_CLASSIC_JSON = COMPILE_JSON.with_name("compile_times_classic.json")
+# The command's cases, rerun on their own (``--cases cli_tune cli_tune_cached cli_reproduce
+# cli_reproduce_cached --out …/compile_times_cli.json``); their rows replace the main record's.
+COMPILE_CLI_JSON = COMPILE_JSON.with_name("compile_times_cli.json")
 # What the README quotes; RESULTS.md has every case.
 README_COMPILE_CASES = (
     "ise",
@@ -48,6 +52,8 @@ README_COMPILE_CASES = (
     "tune_refine",
     "cli_tune",
     "cli_tune_cached",
+    "cli_reproduce",
+    "cli_reproduce_cached",
 )
 TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 
@@ -101,7 +107,7 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = render_readme(text, root / "docs" / "results")
     arms_record = json.loads((root / "docs" / "results" / arms.JSON_NAME).read_text(encoding="utf-8"))
     new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
-    compile_record = json.loads((root / COMPILE_JSON).read_text(encoding="utf-8"))
+    compile_record = compile_records(root)
     table = compile_times.markdown(compile_record, README_COMPILE_CASES) + "\n"
     new = replace_blocks(new, {"table": table}, tag="compile")
     readme_tuning, results_tuning = tuning_blocks(root)
@@ -119,6 +125,14 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
     return out
+
+
+def compile_records(root: Path = ROOT) -> dict:
+    """Returns the compile-time record with its ``cli_*`` rows taken from the CLI record."""
+    record = json.loads((root / COMPILE_JSON).read_text(encoding="utf-8"))
+    cli = json.loads((root / COMPILE_CLI_JSON).read_text(encoding="utf-8"))
+    rows = [r for r in record["results"] if not r["case"].startswith("cli_")]
+    return dict(record, results=rows + cli["results"])
 
 
 def main(argv: list[str] | None = None) -> int:
