@@ -69,8 +69,13 @@ XDIST_GROUPS = {
     "test_tune.py": "tune",
     "test_parallel.py": "tune",
     "test_robust.py": "tune",
-    "test_benchmarks.py": "paper-float64",
-    "test_loop_regression.py": "paper-float64",
+    # test_simulate's SHORT horizon (float32 and float64) and the paper's float64 loop: on one
+    # worker, one after the other, so that no two workers compile the same program at once
+    "test_simulate.py": "short",
+    "test_errors.py": "short",
+    "test_objectives.py": "short",
+    "test_benchmarks.py": "short",
+    "test_loop_regression.py": "short",
     "test_notebooks.py": "notebooks",
 }
 

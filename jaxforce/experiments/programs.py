@@ -10,7 +10,7 @@ persistent cache; ``import jaxforce`` never does.
 A program is stored under a SHA-256 of everything that decides it: the caller's name for it (the
 function and its options), the arguments' pytree structure with every static field (a ``Task``'s
 robot tables in full), the arguments' shapes, dtypes and weak types, the jaxforce source files,
-the JAX, jaxlib and Python versions, the devices and process count, ``XLA_FLAGS`` and the JAX
+the JAX, jaxlib, NumPy, optax, chex and Python versions, the devices and process count, ``XLA_FLAGS`` and the JAX
 options that change a trace (x64, PRNG implementation, matmul precision, dtype promotion). An
 entry that cannot be read is rebuilt. Programs with host callbacks (progress updates) cannot be
 exported and are compiled as usual. Entries are pickles: the store must be as private as the
@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import importlib.metadata
 import os
 import pickle
 import sys
@@ -57,6 +58,13 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
+@functools.cache
+def _traced_dependencies() -> tuple:
+    """Versions of the other packages whose code is traced into the programs (optax's Adam in
+    the refinement, NumPy's constants)."""
+    return tuple((name, importlib.metadata.version(name)) for name in ("numpy", "optax", "chex"))
+
+
 def _is_key(x: Any) -> bool:
     return bool(jnp.issubdtype(jax.typeof(x).dtype, jax.dtypes.prng_key))
 
@@ -73,7 +81,7 @@ def program_key(name: tuple, args: tuple) -> str:
         [(a.shape, str(a.dtype), a.weak_type) for a in avals],
         committed,
         _source_digest(),
-        (jax.__version__, jaxlib.__version__, sys.version_info[:3]),
+        (jax.__version__, jaxlib.__version__, sys.version_info[:3], _traced_dependencies()),
         [(d.platform, d.device_kind, d.id) for d in jax.devices()],
         jax.process_count(),
         os.environ.get("XLA_FLAGS", ""),
