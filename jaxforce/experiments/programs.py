@@ -10,8 +10,9 @@ persistent cache; ``import jaxforce`` never does.
 A program is stored under a SHA-256 of everything that decides it: the caller's name for it (the
 function and its options), the arguments' pytree structure with every static field (a ``Task``'s
 robot tables in full), the arguments' shapes, dtypes and weak types, the jaxforce source files,
-the JAX, jaxlib, NumPy, optax, chex and Python versions, the devices and process count, ``XLA_FLAGS`` and the JAX
-options that change a trace (x64, PRNG implementation, matmul precision, dtype promotion). An
+the JAX, jaxlib, NumPy, optax, chex and Python versions, the devices and process count,
+``XLA_FLAGS`` and the JAX options that change a trace (x64, PRNG implementation, matmul
+precision, dtype promotion). An
 entry that cannot be read is rebuilt. Programs with host callbacks (progress updates) cannot be
 exported and are compiled as usual. Entries are pickles: the store must be as private as the
 compilation cache it sits in.
