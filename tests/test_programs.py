@@ -79,3 +79,20 @@ def test_a_damaged_entry_is_rebuilt_and_a_callback_program_compiles_as_usual(tmp
     out, _ = CompileCache(tmp_path / "cb").run(("cb",), with_callback, (jnp.float32(3.0),), Progress(), "cb")
     assert float(out) == 6.0 and seen == [3.0]
     assert not list((tmp_path / "cb").glob("*" + programs.SUFFIX))
+
+
+def test_preload_loads_stored_programs_side_by_side_for_the_runs_that_follow(tmp_path):
+    tasks = [jf.Task(duration=0.5), jf.Task(duration=0.6)]
+    traces = []
+    expected = [_run(tmp_path, t, traces)["x"] for t in tasks]  # stores both
+    cache = CompileCache(tmp_path)
+    # stand-in arguments of the same structure, shapes and dtypes; a third program is not stored
+    stand_in = jax.random.key(0)
+    cache.preload([(("demo",), (t, stand_in)) for t in tasks] + [(("other",), (tasks[0], stand_in))])
+    assert len(cache) == 2 and len(traces) == 2
+    for t, x in zip(tasks, expected):
+        out, timing = cache.run(("demo",), _fn(traces), (t, jax.random.key(7)), Progress(), "demo")
+        np.testing.assert_array_equal(out["x"], x)
+        assert not timing.reused and timing.compile_s > 0  # its share of the load
+    assert len(traces) == 2  # neither was traced
+    CompileCache().preload([(("demo",), (tasks[0], stand_in))] * 2)  # no store: nothing to do

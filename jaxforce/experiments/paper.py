@@ -47,6 +47,10 @@ from jaxforce.task import Task
 from jaxforce.tune import LOWER, UPPER, TuneResult, tune, tune_sweep
 
 
+def _grid_name(n_particles: int, iters: int, variant: str, with_progress: bool) -> tuple:
+    return ("grid", n_particles, iters, variant, with_progress)
+
+
 def tune_grid(
     task: Task,
     k_envs: Any,
@@ -82,7 +86,7 @@ def tune_grid(
         f"{n_particles} particles × {iters} iterations"
     )
     return cache.run(
-        ("grid", n_particles, iters, variant, callback is not None),
+        _grid_name(n_particles, iters, variant, callback is not None),
         grid,
         (task, k_arr, keys),
         progress,
@@ -179,6 +183,13 @@ def run(config: Config = Config(), progress: Progress | None = None, cache: Comp
     task = config.task()
     k_envs = np.asarray(config.k_envs, dtype=float)
     keys = config.restart_keys()
+    if cache.store is not None:  # a second run: load the stored programs side by side
+        k_arr = jnp.asarray(k_envs, dtype=jnp.result_type(float))
+        variants = dict.fromkeys(("standard", config.variant))
+        names = [_grid_name(config.n_particles, config.iters, v, False) for v in variants]
+        grids = [(name, (task, k_arr, keys)) for name in names]
+        rows = jnp.zeros((2 * len(k_envs), 3), k_arr.dtype), jnp.zeros(2 * len(k_envs), k_arr.dtype)
+        cache.preload([*grids, (("evaluate",), (*rows, task))])
     standard, t_standard = tune_grid(
         task, k_envs, keys, config.n_particles, config.iters, "standard", progress, cache
     )

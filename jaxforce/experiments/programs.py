@@ -155,15 +155,18 @@ def _write(path: Path, record: tuple) -> None:
         pass  # an unwritable store (or record) is no reason to fail the run: it compiles as before
 
 
-def compile_stored(store: Path, name: tuple, fn: Callable, args: tuple) -> StoredProgram | None:
+def compile_stored(store: Path, name: tuple, fn: Callable | None, args: tuple) -> StoredProgram | None:
     """Returns ``fn`` compiled for ``args`` from the program in ``store`` (exporting it there first
-    if it is missing), or None when ``fn`` cannot be exported."""
+    if it is missing), or None when ``fn`` cannot be exported. ``fn`` None only loads: None when
+    the program is not stored (``args`` then need only the shapes and dtypes of the real ones)."""
     leaves, in_tree = jax.tree.flatten(args)
     in_keys = [str(jax.random.key_impl(x)) if _is_key(x) else None for x in leaves]
     raw = _key_data(leaves, in_keys)
     path = Path(store) / (program_key(name, args) + SUFFIX)
     record = _read(path)
     if record is None:
+        if fn is None:
+            return None
         record = _export(fn, in_tree, in_keys, raw)
         if record is None:
             return None

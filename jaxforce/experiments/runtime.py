@@ -13,7 +13,8 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +124,7 @@ class CompileCache:
         self._active: list[Progress] = []
         # Where traced programs are kept between processes (``programs``); None: not kept.
         self.store = store
+        self._preloaded: dict[tuple, float] = {}  # key -> its share of the load's wall time
 
     def __len__(self) -> int:
         return len(self._compiled)
@@ -150,6 +152,9 @@ class CompileCache:
         not once per process: ``name`` and the arguments must then decide it (``programs``)."""
         key = (name, _signature(args))
         compiled, compile_s, reused = self._compiled.get(key), 0.0, True
+        if key in self._preloaded:
+            compile_s, reused = self._preloaded.pop(key), False
+            progress.stage(f"loaded {label} from the program store")
         if compiled is None:
             reused = False
             progress.stage(f"compiling {label} (once per shape; tens of seconds on a CPU) ...")
@@ -175,6 +180,25 @@ class CompileCache:
             progress.finish()
             self._active.pop()
         return out, Timing(compile_s, run_s, n_tunes, simulations, reused)
+
+    def preload(self, calls: Sequence[tuple[tuple, tuple]]) -> None:
+        """Loads the stored programs of ``calls`` ((name, args) of later ``run`` calls; args may be
+        stand-ins of the same structure, shapes and dtypes) side by side in threads: XLA
+        deserialises each executable in about a second, outside Python's lock. Programs missing
+        from the store are left to ``run``; without a ``store`` nothing happens. Each loaded
+        program's ``run`` reports an equal share of the load's wall time as its compile time."""
+        todo = [(n, a) for n, a in calls if (n, _signature(a)) not in self._compiled]
+        if self.store is None or len(todo) < 2:
+            return
+        store = self.store
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(len(todo)) as pool:
+            loaded = list(pool.map(lambda call: programs.compile_stored(store, call[0], None, call[1]), todo))
+        done = [(call, p) for call, p in zip(todo, loaded) if p is not None]
+        for (name, args), program in done:
+            key = (name, _signature(args))
+            self._compiled[key] = program
+            self._preloaded[key] = (time.perf_counter() - t0) / len(done)
 
 
 CACHE = CompileCache()
