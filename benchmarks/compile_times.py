@@ -17,7 +17,8 @@ compilation cache switched off, x64 set before anything is traced):
 - ``cli_tune`` / ``cli_tune_cached``: ``jaxforce tune --json`` run twice, each in a new process,
   sharing a fresh persistent compilation cache (the command's default): the first fills it, the
   second loads its programs from it. ``compile_s`` is what the command reports as compiling
-  (trace, lower and the XLA compile or the cache load), ``first_call_s`` the process wall time.
+  (trace, lower and the XLA compile; the second run reads its stored program back and loads the
+  executable), ``first_call_s`` the process wall time.
   float32 only (the command's dtype).
 - ``cli_reproduce`` / ``cli_reproduce_cached``: the same for ``jaxforce reproduce`` at the quick
   sizes (4 particles × 2 iterations, 2 restarts; what it compiles does not depend on them):

@@ -51,6 +51,18 @@ def _grid_name(n_particles: int, iters: int, variant: str, with_progress: bool) 
     return ("grid", n_particles, iters, variant, with_progress)
 
 
+def _grid_args(task: Task, k_envs: Any, keys: jax.Array) -> tuple:
+    return task, jnp.asarray(k_envs, dtype=jnp.result_type(float)), keys
+
+
+_EVALUATE = ("evaluate",)
+
+
+def _evaluate_args(params: Any, k_envs: Any, task: Task) -> tuple:
+    p = jnp.asarray(params, dtype=jnp.result_type(float))
+    return p, jnp.asarray(k_envs, dtype=p.dtype), task
+
+
 def tune_grid(
     task: Task,
     k_envs: Any,
@@ -70,8 +82,8 @@ def tune_grid(
     trace and compile it again; progress then comes per call ("running …", "done in …").
     """
     progress = progress or Progress()
-    k_arr = jnp.asarray(k_envs, dtype=jnp.result_type(float))
-    n_tunes = int(keys.shape[0]) * int(k_arr.shape[0])
+    args = _grid_args(task, k_envs, keys)
+    n_tunes = int(keys.shape[0]) * int(args[1].shape[0])
     callback = cache.pso_callback if progress.active and cache.store is None else None
 
     def grid(task: Task, k_envs: jax.Array, keys: jax.Array) -> TuneResult:
@@ -82,13 +94,13 @@ def tune_grid(
         )(keys)
 
     label = (
-        f"{variant} PSO, {keys.shape[0]} restarts × {k_arr.shape[0]} stiffnesses × "
+        f"{variant} PSO, {keys.shape[0]} restarts × {args[1].shape[0]} stiffnesses × "
         f"{n_particles} particles × {iters} iterations"
     )
     return cache.run(
         _grid_name(n_particles, iters, variant, callback is not None),
         grid,
-        (task, k_arr, keys),
+        args,
         progress,
         label,
         n_tunes * (iters + 1) if callback is not None else 0,
@@ -144,17 +156,10 @@ def evaluate(
 ) -> tuple[Trajectory, dict, Timing]:
     """Returns (trajectories, metrics, Timing) of row i = params[i] at k_envs[i], one vmapped call."""
     progress = progress or Progress()
-    p = jnp.asarray(params, dtype=jnp.result_type(float))
-    k = jnp.asarray(k_envs, dtype=p.dtype)
+    args = _evaluate_args(params, k_envs, task)
+    n = int(args[0].shape[0])
     (traj, m), timing = cache.run(
-        ("evaluate",),
-        _evaluate,
-        (p, k, task),
-        progress,
-        f"{p.shape[0]} closed-loop simulations",
-        0,
-        0,
-        int(p.shape[0]),
+        _EVALUATE, _evaluate, args, progress, f"{n} closed-loop simulations", 0, 0, n
     )
     return traj, m, timing
 
@@ -184,12 +189,13 @@ def run(config: Config = Config(), progress: Progress | None = None, cache: Comp
     k_envs = np.asarray(config.k_envs, dtype=float)
     keys = config.restart_keys()
     if cache.store is not None:  # a second run: load the stored programs side by side
-        k_arr = jnp.asarray(k_envs, dtype=jnp.result_type(float))
         variants = dict.fromkeys(("standard", config.variant))
-        names = [_grid_name(config.n_particles, config.iters, v, False) for v in variants]
-        grids = [(name, (task, k_arr, keys)) for name in names]
-        rows = jnp.zeros((2 * len(k_envs), 3), k_arr.dtype), jnp.zeros(2 * len(k_envs), k_arr.dtype)
-        cache.preload([*grids, (("evaluate",), (*rows, task))])
+        grids = [
+            (_grid_name(config.n_particles, config.iters, v, False), _grid_args(task, k_envs, keys))
+            for v in variants
+        ]
+        rows = np.zeros((2 * len(k_envs), 3)), np.zeros(2 * len(k_envs))  # the evaluation's shapes
+        cache.preload([*grids, (_EVALUATE, _evaluate_args(*rows, task))])
     standard, t_standard = tune_grid(
         task, k_envs, keys, config.n_particles, config.iters, "standard", progress, cache
     )

@@ -12,10 +12,9 @@ function and its options), the arguments' pytree structure with every static fie
 robot tables in full), the arguments' shapes, dtypes and weak types, the jaxforce source files,
 the JAX, jaxlib, NumPy, optax, chex and Python versions, the devices and process count,
 ``XLA_FLAGS`` and the JAX options that change a trace (x64, PRNG implementation, matmul
-precision, dtype promotion). An
-entry that cannot be read is rebuilt. Programs with host callbacks (progress updates) cannot be
-exported and are compiled as usual. Entries are pickles: the store must be as private as the
-compilation cache it sits in.
+precision, dtype promotion). An entry that cannot be read is rebuilt. Programs with host
+callbacks (progress updates) cannot be exported and are compiled as usual. Entries are pickles:
+the store must be as private as the compilation cache it sits in.
 """
 
 from __future__ import annotations
@@ -138,9 +137,7 @@ def _export(fn: Callable, in_tree: Any, in_keys: list, raw: list) -> tuple | Non
 def _read(path: Path) -> tuple | None:
     try:
         record = pickle.loads(path.read_bytes())
-    except FileNotFoundError:
-        return None
-    except Exception:  # a damaged or foreign entry: rebuilt and overwritten
+    except Exception:  # missing, or a damaged or foreign entry (rebuilt and overwritten)
         return None
     return record if isinstance(record, tuple) and len(record) == 3 else None
 
@@ -172,10 +169,11 @@ def compile_stored(store: Path, name: tuple, fn: Callable | None, args: tuple) -
             return None
         _write(path, record)
     exported, out_tree, out_keys = record
-    call = jax.jit(exported.call)
     if exported.nr_devices > 1:  # a swarm split over devices: inputs and results whole on each
         devices = Mesh(np.asarray(jax.devices()[: exported.nr_devices]), ("devices",))
         whole = NamedSharding(devices, PartitionSpec())
         call = jax.jit(exported.call, in_shardings=whole, out_shardings=whole)
+    else:
+        call = jax.jit(exported.call)
     compiled = call.lower(*raw).compile()
     return StoredProgram(compiled, in_keys, out_tree, out_keys)

@@ -4,7 +4,8 @@ Compilation is timed apart from execution with JAX's ahead-of-time API
 (``jax.jit(f).lower(...).compile()``). A ``CompileCache`` keeps the executables per name and
 argument signature, so a second run in the same process (a notebook, the test suite, the
 extended studies after the reproduction) does not compile again; ``CACHE`` is the process's
-default one.
+default one. With a ``store`` (the ``jaxforce`` command sets one) it also keeps the traced
+programs on disk for the next process (``programs``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ class Progress:
     ``active`` sinks get per-iteration PSO updates through ``jax.debug.callback``; silent ones
     compile without the callback, which also lets JAX's persistent compilation cache (when a
     user enables it) store the executable — executables with host callbacks are never cached.
+    With a program store (``CompileCache.store``) active sinks hear per call, not per iteration.
     """
 
     active = False
@@ -155,6 +157,7 @@ class CompileCache:
         if key in self._preloaded:
             compile_s, reused = self._preloaded.pop(key), False
             progress.stage(f"loaded {label} from the program store")
+            check_memory(compiled, label)
         if compiled is None:
             reused = False
             progress.stage(f"compiling {label} (once per shape; tens of seconds on a CPU) ...")
@@ -194,11 +197,12 @@ class CompileCache:
         t0 = time.perf_counter()
         with ThreadPoolExecutor(len(todo)) as pool:
             loaded = list(pool.map(lambda call: programs.compile_stored(store, call[0], None, call[1]), todo))
+        wall = time.perf_counter() - t0
         done = [(call, p) for call, p in zip(todo, loaded) if p is not None]
         for (name, args), program in done:
             key = (name, _signature(args))
             self._compiled[key] = program
-            self._preloaded[key] = (time.perf_counter() - t0) / len(done)
+            self._preloaded[key] = wall / len(done)
 
 
 CACHE = CompileCache()
