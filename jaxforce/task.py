@@ -17,7 +17,7 @@ The flat names of the paper's parameters work on construction, on reading and in
 
 Defaults: the paper's case (section III; ``docs/model.md``) for the PUMA 560, and for the other
 presets a reachable start point, a wall in front of it and joint gains listed in
-``ROBOT_DEFAULTS``.
+``ROBOT_DEFAULTS``; any other arm needs ``start``, ``wall_normal``, ``K1`` and ``K2`` given.
 """
 
 from __future__ import annotations
@@ -269,16 +269,24 @@ ROBOT_DEFAULTS = {
 }
 
 
-def robot_defaults(robot: Robot) -> dict:
-    """Returns the default start, wall normal and joint gains of ``Task(robot=robot)``."""
-    try:
+PRESET_FIELDS = ("start", "wall_normal", "K1", "K2")  # what ROBOT_DEFAULTS gives per robot
+
+
+def robot_defaults(robot: Robot, given: Any = ()) -> dict:
+    """Returns the default start, wall normal and joint gains of ``Task(robot=robot)``.
+
+    For a robot without presets (any arm but the ones in ``ROBOT_DEFAULTS``) it returns {} when
+    all four are in ``given``, else raises ValueError naming the missing ones.
+    """
+    if robot.name in ROBOT_DEFAULTS:
         return ROBOT_DEFAULTS[robot.name]
-    except KeyError:
+    missing = [name for name in PRESET_FIELDS if name not in given]
+    if missing:
         raise ValueError(
-            f"Task.robot: no default start point, wall and gains for robot {robot.name!r}; "
-            f"give start, wall_normal, K1 and K2 "
-            f"(known robots: {sorted(ROBOT_DEFAULTS)})"
-        ) from None
+            f"Task.robot: robot {robot.name!r} has no preset start point, wall and gains; "
+            f"give {', '.join(missing)} (presets exist for {sorted(ROBOT_DEFAULTS)})"
+        )
+    return {}
 
 
 @_pytree
@@ -335,10 +343,12 @@ class Task:
         robot = puma560() if robot is None else robot
         if not isinstance(robot, Robot):
             _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
-        defaults = robot_defaults(robot)
+        given = dict(kwargs)
+        if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal (and the offset)
+            given.setdefault("wall_normal", kwargs["wall"].normal)
+        defaults = {**robot_defaults(robot, given), **given}
         values = {f.name: f.default for f in dataclasses.fields(Task)}
-        normal = kwargs.get("wall_normal", defaults["wall_normal"])
-        start = kwargs.get("start", defaults["start"])
+        normal, start = defaults["wall_normal"], defaults["start"]
         x_wall = kwargs.get("x_wall")
         if (
             x_wall is None

@@ -1,5 +1,7 @@
 """Task validation: every invalid field raises a ValueError that names it and the allowed range."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -106,3 +108,70 @@ def test_x_goal_is_checked_along_a_tilted_wall_normal():
     assert float(t.x_goal) == -0.05
     with pytest.raises(ValueError, match=r"Task\.x_goal must be"):
         jf.Task(wall_normal=n, x_wall=-0.05, x_goal=-0.2)
+
+
+def _as_from_dh(robot, name):
+    return jf.from_dh(
+        robot.a,
+        robot.d,
+        robot.alpha,
+        robot.mass,
+        robot.com,
+        robot.inertia,
+        convention=robot.convention,
+        offset=robot.offset,
+        base=robot.base,
+        tool=robot.tool,
+        qlim=robot.qlim,
+        armature=robot.armature,
+        viscous=robot.viscous,
+        coulomb=robot.coulomb,
+        q_nominal=robot.q_nominal,
+        gravity=robot.gravity,
+        name=name,
+    )
+
+
+def _as_toolbox(robot, name, monkeypatch):
+    import sys
+    import types
+
+    from tests.test_kinematics import _fake_toolbox_robot
+
+    monkeypatch.setitem(sys.modules, "roboticstoolbox", types.ModuleType("roboticstoolbox"))
+    fake = _fake_toolbox_robot(robot)
+    fake.name = name
+    return jf.from_roboticstoolbox(fake)
+
+
+BUILDERS = {
+    "replace": lambda robot, name, mp: dataclasses.replace(robot, name=name),
+    "from_dh": lambda robot, name, mp: _as_from_dh(robot, name),
+    "from_roboticstoolbox": _as_toolbox,
+}
+
+
+@pytest.mark.parametrize("builder", sorted(BUILDERS))
+def test_a_task_builds_for_an_arm_without_presets(builder, monkeypatch):
+    ur5 = jf.ur5(armature=False)  # the toolbox stand-in carries no motor parameters
+    arm = BUILDERS[builder](ur5, "myarm", monkeypatch)
+    preset = jf.task.ROBOT_DEFAULTS["UR5"]
+    t = jf.Task(robot=arm, **preset)
+    truth = jf.Task(robot=ur5)  # the same tables under their preset name: an independent build
+    assert t.robot.name == "myarm"
+    for name in ("start", "K1", "K2", "wall_normal", "x_wall", "x_goal", "k_env"):
+        np.testing.assert_array_equal(getattr(t, name), getattr(truth, name), err_msg=name)
+    for x, y in zip(jax.tree.leaves(t.robot), jax.tree.leaves(ur5)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_an_arm_without_presets_names_exactly_the_missing_fields():
+    arm = dataclasses.replace(jf.ur5(), name="myarm")
+    preset = jf.task.ROBOT_DEFAULTS["UR5"]
+    with pytest.raises(ValueError, match=r"give start, wall_normal, K1, K2 \(presets"):
+        jf.Task(robot=arm)
+    with pytest.raises(ValueError, match=r"give wall_normal, K2 \(presets"):
+        jf.Task(robot=arm, start=preset["start"], K1=preset["K1"])
+    wall = jf.task.Wall(normal=preset["wall_normal"], offset=0.532)
+    with pytest.raises(ValueError, match=r"give K1 \(presets"):  # a Wall object gives the normal
+        jf.Task(robot=arm, start=preset["start"], K2=preset["K2"], wall=wall)
