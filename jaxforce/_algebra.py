@@ -16,7 +16,7 @@ import math
 import operator
 from collections.abc import Sequence
 from functools import reduce
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -75,7 +75,7 @@ def _is(x: Scalar, c: float) -> bool:
 def _strong_scalar(x: Scalar) -> Any:
     # The dtype of a traced, strongly typed scalar (the physics' working values), else None.
     if isinstance(x, jax.core.Tracer):
-        aval = x.aval
+        aval: Any = x.aval  # a ShapedArray for a traced array
         if aval.shape == () and not getattr(aval, "weak_type", False):
             return aval.dtype
     return None
@@ -168,7 +168,7 @@ def matTvec(R: Mat3, v: Vec3) -> Vec3:
 def matmul(A: Mat3, B: Mat3) -> Mat3:
     """Returns A B."""
     cols = tuple(zip(*B))
-    return tuple(tuple(dot(row, col) for col in cols) for row in A)
+    return cast(Mat3, tuple(tuple(dot(row, col) for col in cols) for row in A))
 
 
 def column(R: Mat3, j: int) -> Vec3:

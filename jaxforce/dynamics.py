@@ -10,6 +10,7 @@ robot has it, joint friction are included the way Robotics Toolbox's ``rne``/``i
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -163,7 +164,7 @@ def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
                 Io[b_][a_] = Io[a_][b_]
         mc, s, Io = share(cut((mc, s, Io)))
         z, mj = axes[j], moms[j]
-        L = A.vadd(A.matvec(tuple(tuple(r) for r in Io), z), A.cross(s, mj))
+        L = A.vadd(A.matvec(cast(A.Mat3, tuple(tuple(r) for r in Io)), z), A.cross(s, mj))
         h = A.vadd(A.cross(z, s), A.vscale(mc, mj))
         for i in range(j + 1):
             M[i][j] = A.add(A.dot(axes[i], L), A.dot(h, moms[i]))

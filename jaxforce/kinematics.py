@@ -9,6 +9,7 @@ configuration — batch them with ``jax.vmap``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -22,11 +23,14 @@ from jaxforce.robot import Robot
 Frame = tuple[A.Mat3, A.Vec3]  # (rotation rows, origin) of one frame in the world frame
 
 
-def _transform(T: jax.Array) -> Frame:
+def _transform(T: jax.Array | np.ndarray) -> Frame:
     """Returns the (R, p) tuples of a (4, 4) robot table (base or tool), NumPy 0/1 folded."""
-    return (
-        tuple(tuple(A.entry(T, r, c) for c in range(3)) for r in range(3)),
-        tuple(A.entry(T, r, 3) for r in range(3)),
+    return cast(
+        Frame,
+        (
+            tuple(tuple(A.entry(T, r, c) for c in range(3)) for r in range(3)),
+            tuple(A.entry(T, r, 3) for r in range(3)),
+        ),
     )
 
 
@@ -156,7 +160,7 @@ def ik_rp(
     posture = (
         n > 6 and q_posture is not None and not (isinstance(posture_gain, (int, float)) and posture_gain == 0)
     )
-    q_post = [q_posture[i] for i in range(n)] if posture else None
+    q_post: list[Any] = [q_posture[i] for i in range(n)] if posture else []
     k_post = [posture_gain[i] for i in range(n)] if posture and np.ndim(posture_gain) else [posture_gain] * n
 
     def body(q):
@@ -176,10 +180,10 @@ def ik_rp(
         for _ in range(iters):
             q = body(q)
         return q
-    q, _ = jax.lax.scan(
+    q_last, _ = jax.lax.scan(
         lambda q, _: (tuple(body(q)), None), tuple(q_init[i] for i in range(n)), None, length=iters
     )
-    return list(q)
+    return list(q_last)
 
 
 def _to_matrix(R: A.Mat3, p: A.Vec3, like: jax.Array) -> jax.Array:
@@ -188,7 +192,8 @@ def _to_matrix(R: A.Mat3, p: A.Vec3, like: jax.Array) -> jax.Array:
 
 
 def _split(T: jax.Array) -> tuple[A.Mat3, A.Vec3]:
-    return tuple(tuple(T[r, c] for c in range(3)) for r in range(3)), tuple(T[r, 3] for r in range(3))
+    rows = tuple(tuple(T[r, c] for c in range(3)) for r in range(3))
+    return cast(A.Mat3, rows), cast(A.Vec3, tuple(T[r, 3] for r in range(3)))
 
 
 def fk(robot: Robot, q: jax.Array) -> jax.Array:

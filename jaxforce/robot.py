@@ -20,7 +20,7 @@ toolbox's ``models.DH.UR5`` and ``models.DH.Panda``, release 1.5).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, NoReturn
 
 import jax
 import numpy as np
@@ -288,7 +288,7 @@ def panda(armature: bool = True) -> Robot:
     )
 
 
-def _fail(name: str, allowed: str, value: Any) -> None:
+def _fail(name: str, allowed: str, value: Any) -> NoReturn:
     raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
@@ -480,14 +480,14 @@ def with_payload(robot: Robot, mass: float, com: tuple[float, float, float] = (0
     """
     if not (np.isfinite(mass) and mass >= 0):
         raise ValueError(f"payload mass must be a finite number >= 0 kg, got {mass!r}")
-    com = np.asarray(com, dtype=float)
-    if com.shape != (3,) or not np.all(np.isfinite(com)):
-        raise ValueError(f"payload com must be 3 finite numbers (m, frame n), got {com!r}")
+    c_p = np.asarray(com, dtype=float)
+    if c_p.shape != (3,) or not np.all(np.isfinite(c_p)):
+        raise ValueError(f"payload com must be 3 finite numbers (m, frame n), got {c_p!r}")
     k = robot.n - 1
     m_k, c_k, i_k = float(robot.mass[k]), np.asarray(robot.com[k], float), np.asarray(robot.inertia[k], float)
     m_new = m_k + mass
-    c_new = (m_k * c_k + mass * com) / m_new if m_new > 0 else c_k
-    i_new = i_k + _shift(m_k, c_k - c_new) + _shift(mass, com - c_new)
+    c_new = (m_k * c_k + mass * c_p) / m_new if m_new > 0 else c_k
+    i_new = i_k + _shift(m_k, c_k - c_new) + _shift(mass, c_p - c_new)
     return robot._replace(
         mass=_set(robot.mass, k, m_new),
         com=_set(robot.com, k, c_new),
