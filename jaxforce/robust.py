@@ -94,7 +94,13 @@ def _check_offsets(task: Task, offsets: Any) -> None:
 
 def env_ise(params: jax.Array, task: Task, envs: dict) -> jax.Array:
     """Returns the (E,) ISE (N² s, +inf for a failed run) of impedance params (m, b, k) per environment."""
-    return jax.vmap(lambda env: _ise(params, task.replace(**env)))(envs)
+    return jax.vmap(lambda env: _ise(params, in_environment(task, env)))(envs)
+
+
+def in_environment(task: Task, env: dict) -> Task:
+    """Returns ``task`` in one environment (its k_env, x_wall, b_env, plant): the world changes,
+    the controller's plan does not, so the ramp still stops at the nominal ``x_goal``."""
+    return task.replace(**{"x_goal": task.x_goal, **env})
 
 
 def worst_mean(values: jax.Array, n_worst: jax.Array) -> jax.Array:

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -42,21 +42,42 @@ def static(default: Any) -> Any:
     return dataclasses.field(default=default, metadata={"static": True})
 
 
+class _Given:
+    """The names a ``Task``'s user set (``Task.replace`` re-derives the others), carried through
+    ``jax.tree`` operations as auxiliary data that equals every other ``_Given``: which fields
+    were typed never splits ``jax.jit``'s cache (``Task()`` and ``Task(x_wall=0.6)`` share one
+    compiled program)."""
+
+    __slots__ = ("names",)
+
+    def __init__(self, names: Any) -> None:
+        self.names = frozenset(names)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Given)
+
+    def __hash__(self) -> int:
+        return 0
+
+
 def _pytree(cls):
-    """Registers a frozen dataclass as a pytree with its ``static`` fields as auxiliary data.
+    """Registers a frozen dataclass as a pytree with its ``static`` fields as auxiliary data (and
+    a ``Task``'s ``_given``, see ``_Given``).
 
     Unflattening skips ``__init__`` (and so validation): leaves may be tracers or placeholders.
     """
     fields = dataclasses.fields(cls)
     data = tuple(f.name for f in fields if not f.metadata.get("static"))
     meta = tuple(f.name for f in fields if f.metadata.get("static"))
+    hidden = ("_given",) if cls.__name__ == "Task" else ()
 
     def flatten(x):
-        return [getattr(x, n) for n in data], tuple(getattr(x, n) for n in meta)
+        aux = tuple(getattr(x, n) for n in meta) + tuple(getattr(x, n, _Given(())) for n in hidden)
+        return [getattr(x, n) for n in data], aux
 
     def unflatten(aux, children):
         x = object.__new__(cls)
-        for n, v in zip(data + meta, tuple(children) + tuple(aux)):
+        for n, v in zip(data + meta + hidden, tuple(children) + tuple(aux)):
             object.__setattr__(x, n, v)
         return x
 
@@ -73,10 +94,24 @@ def _xp(v: Any) -> Any:
     return np if is_concrete(v) else jnp
 
 
+def _not_numbers(v: Any) -> bool:
+    """Returns whether v holds anything but real numbers: a bool, a string, bytes (also as an
+    element of a sequence) or an array of another dtype kind. NumPy would read True as 1 and
+    '30' as 30.0; a Task refuses both."""
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        return True
+    if isinstance(v, (list, tuple)):
+        return any(_not_numbers(x) for x in v)
+    dtype = getattr(v, "dtype", None)
+    return dtype is not None and np.dtype(dtype).kind not in "iuf"
+
+
 def _values(v: Any) -> Any:
     """Returns v as float64 NumPy when concrete (NaN when it is no number, so every check fails)."""
     if not is_concrete(v):
         return v
+    if _not_numbers(v):
+        return np.asarray(np.nan)
     try:
         return np.asarray(v, dtype=float)
     except (TypeError, ValueError, OverflowError):
@@ -98,7 +133,7 @@ def _check_number(
     in checked mode (``traced``)."""
     if v is None:
         return
-    if _shape(v) != ():
+    if _shape(v) != () or _not_numbers(v):
         _fail(name, allowed, v)
     xp, x = _xp(v), _values(v)
     ok = xp.isfinite(x)
@@ -111,7 +146,7 @@ def _check_vector(
     name: str, v: Any, shape: tuple, positive: bool, allowed: str, traced: bool = False
 ) -> None:
     """Checks an array field: its shape, finite entries (> 0 if ``positive``); traced: in checked mode."""
-    if _shape(v) != shape:
+    if _shape(v) != shape or _not_numbers(v):
         _fail(name, allowed, v)
     xp, x = _xp(v), _values(v)
     ok = xp.all(xp.isfinite(x))
@@ -122,12 +157,30 @@ def _check_vector(
 
 def _as_floats(v: Any) -> Any:
     """Returns a concrete v as a float64 array (unchanged when it is no array of numbers)."""
-    if v is None or not is_concrete(v):
+    if v is None or not is_concrete(v) or _not_numbers(v):
         return v
     try:
         return np.asarray(v, dtype=float)
     except (TypeError, ValueError, OverflowError):
         return v
+
+
+def _as_float(v: Any) -> Any:
+    """Returns a concrete real scalar as a Python float, so that an int, a NumPy or a JAX scalar
+    and a float give one compiled program (a Python float is a weakly typed leaf in the run's
+    dtype); anything else (a tracer, None, no number) unchanged, for the checks to judge."""
+    if v is None or not is_concrete(v) or _not_numbers(v) or _shape(v) != ():
+        return v
+    try:
+        return float(v)
+    except (TypeError, ValueError, OverflowError):
+        return v
+
+
+def _normalise(x: Any, names: tuple[str, ...]) -> None:
+    """Sets each scalar field in ``names`` of the frozen dataclass ``x`` to ``_as_float`` of it."""
+    for name in names:
+        object.__setattr__(x, name, _as_float(getattr(x, name)))
 
 
 @_pytree
@@ -142,6 +195,7 @@ class Wall:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "normal", _as_floats(self.normal))
+        _normalise(self, ("offset", "k_env", "b_env"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
@@ -167,6 +221,7 @@ class Sensor:
     delay: int = static(0)  # delay in control steps, [0, 100]
 
     def __post_init__(self) -> None:
+        _normalise(self, ("noise_std",))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
@@ -188,11 +243,12 @@ class Switch:
     x_wall_after: Any = None  # () wall offset after, m (None: unchanged)
 
     def __post_init__(self) -> None:
+        _normalise(self, ("time", "k_env_after", "x_wall_after"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
         st, allowed = self.time, "a number >= 0 (s) or inf (no switch)"
-        if _shape(st) != ():
+        if _shape(st) != () or _not_numbers(st):
             _fail("switch_time", allowed, st)
         require(_values(st) >= 0, f"Task.switch_time must be {allowed}", st, traced)  # NaN >= 0 is False
         _check_number(
@@ -215,11 +271,12 @@ class Adapter:
     def __post_init__(self) -> None:
         if not isinstance(self.schedule, GainSchedule):
             _fail("schedule", "None or an adapt.GainSchedule", type(self.schedule).__name__)
+        _normalise(self, ("forgetting", "retune_ratio"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
         lam = self.forgetting
-        if _shape(lam) != ():
+        if _shape(lam) != () or _not_numbers(lam):
             _fail("rls_forgetting", "a number in (0, 1]", lam)
         require(
             (_values(lam) > 0) & (_values(lam) <= 1),
@@ -333,6 +390,7 @@ class Task:
     sensor: Sensor | None = None
     switch: Switch | None = None
     adapter: Adapter | None = None
+    _given: ClassVar[_Given]  # set per instance: the derived fields its user set (see replace)
 
     def __init__(self, **kwargs: Any) -> None:
         names = {f.name for f in dataclasses.fields(Task)}
@@ -344,35 +402,33 @@ class Task:
         if not isinstance(robot, Robot):
             _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
         given = dict(kwargs)
-        if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal (and the offset)
+        if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal and the offset
             given.setdefault("wall_normal", kwargs["wall"].normal)
+            given.setdefault("x_wall", kwargs["wall"].offset)
         defaults = {**robot_defaults(robot, given), **given}
-        values = {f.name: f.default for f in dataclasses.fields(Task)}
         normal, start = defaults["wall_normal"], defaults["start"]
-        x_wall = kwargs.get("x_wall")
-        if (
-            x_wall is None
-            and all(is_concrete(v) for v in (normal, start))
-            and _shape(normal) == (3,)
-            and _shape(start) == (3,)
-        ):
-            x_wall = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float))) + WALL_GAP
+        x_wall = given.get("x_wall")
+        if x_wall is None and _shape(normal) == (3,) and _shape(start) == (3,):
+            x_wall = _wall_beyond(normal, start)
+        values = {f.name: f.default for f in dataclasses.fields(Task)}
         values.update(
             robot=robot,
-            start=defaults["start"],
+            start=start,
             x_goal=x_wall,
             K1=defaults["K1"],
             K2=defaults["K2"],
-            wall=Wall(normal=defaults["wall_normal"], offset=0.0 if x_wall is None else x_wall),
+            wall=Wall(normal=normal, offset=0.0 if x_wall is None else x_wall),
         )
         _set_all(values, kwargs)
         for name, value in values.items():
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "_given", _Given(set(DERIVED) & _named(kwargs)))
         self._post()
 
     def _post(self) -> None:
         for name in ("start", "K1", "K2"):
             object.__setattr__(self, name, _as_floats(getattr(self, name)))
+        _normalise(self, ("dt", "duration") + _SCALARS)
         _validate(self)
 
     @property
@@ -396,25 +452,75 @@ class Task:
     retune_ratio = property(lambda self: self.adapter.retune_ratio if self.adapter else Adapter.retune_ratio)
 
     def replace(self, **changes: Any) -> Task:
-        """Returns a copy with ``changes`` (fields or flat names) applied; validated, tracers allowed."""
+        """Returns a copy with ``changes`` (fields or flat names) applied: what ``Task(...)``
+        gives for the fields this task was built from and ``changes``. A field that the
+        constructor derives and its user did not set is derived anew from what it depends on
+        when that changes (start, wall_normal, K1, K2 from the robot's presets; x_wall from start
+        and wall_normal; x_goal from x_wall); every other field keeps its value. A sub-config
+        object in ``changes`` (``wall=Wall(...)``) replaces the one the task had, flat names
+        included. Validated; tracers allowed."""
         names = {f.name for f in dataclasses.fields(Task)}
         unknown = set(changes) - names - set(FLAT)
         if unknown:
             raise TypeError(f"Task.replace got unknown fields {sorted(unknown)}")
-        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(Task)}
-        _set_all(values, changes)
-        new = object.__new__(Task)
-        for name, value in values.items():
-            object.__setattr__(new, name, value)
-        new._post()
+        given = self._given.names
+        kwargs = {name: getattr(self, name) for name in names - {"wall"}}
+        if "wall" not in changes:
+            wall = self.wall
+            kwargs.update(k_env=wall.k_env, b_env=wall.b_env, wall_normal=wall.normal, x_wall=wall.offset)
+        changed = set(changes) | ({"wall_normal", "x_wall"} if "wall" in changes else set())
+        for name in DERIVED:  # in the order of their dependencies
+            if name not in given and name not in changed and changed & set(DEPENDS[name]):
+                kwargs.pop(name, None)
+                changed.add(name)
+        new = Task(**{**kwargs, **changes})
+        object.__setattr__(new, "_given", _Given(given | (set(DERIVED) & _named(changes))))
         return new
+
+
+def _named(kwargs: dict) -> set:
+    """Returns the names of the derived fields that ``kwargs`` set (a Wall sets its normal and offset)."""
+    names = {name for name, value in kwargs.items() if value is not None}
+    if isinstance(kwargs.get("wall"), Wall):
+        names |= {"wall_normal", "x_wall"}
+    return names
+
+
+# The fields the constructor derives unless given, in the order of their dependencies, and what
+# each is derived from.
+DERIVED = ("start", "wall_normal", "K1", "K2", "x_wall", "x_goal")
+DEPENDS = {
+    "start": ("robot",),
+    "wall_normal": ("robot",),
+    "K1": ("robot",),
+    "K2": ("robot",),
+    "x_wall": ("start", "wall_normal"),
+    "x_goal": ("x_wall",),
+}
+
+
+# The scalar number fields of a Task (its sub-configs normalise their own).
+_SCALARS = ("ramp_slope", "x_goal", "f_desired", "ref_time_constant", "ik_damping", "ik_gain", "posture_gain")
+
+
+def _wall_beyond(normal: Any, start: Any) -> Any:
+    """Returns the default wall offset: ``WALL_GAP`` beyond the start point along the normal
+    (a Python float when both are concrete numbers, else traced or left to the checks)."""
+    if _not_numbers(normal) or _not_numbers(start):
+        return None
+    if is_concrete(normal) and is_concrete(start):
+        with np.errstate(all="ignore"):
+            x = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float)))
+        return x + WALL_GAP
+    return jnp.dot(jnp.asarray(normal), jnp.asarray(start)) + WALL_GAP
 
 
 def _set_all(values: dict, changes: dict) -> None:
     """Applies field and flat-name changes to ``values`` (a dict of Task fields), building sub-configs.
 
     A flat name creates its sub-config when that is off, unless the values given leave the
-    feature off: a switch with nothing to change, a sensor without noise or delay. The adapter
+    feature off: a switch with nothing to change, a sensor without noise or delay (and turns it
+    off when the values leave it so). The adapter
     needs a schedule; ``schedule=None`` turns it off.
     """
     flat: dict[str, dict] = {}
@@ -430,7 +536,8 @@ def _set_all(values: dict, changes: dict) -> None:
             values[sub] = None
             continue
         if current is not None:
-            values[sub] = dataclasses.replace(current, **fields)
+            changed = dataclasses.replace(current, **fields)
+            values[sub] = None if _is_off(sub, changed) else changed
             continue
         candidate = cls(**fields) if sub != "adapter" or "schedule" in fields else None
         if sub == "adapter" and candidate is None:
@@ -465,7 +572,7 @@ def _validate(task: Task, traced: bool = False) -> None:
     ``traced``, as checkify checks when traced)."""
     for name in ("dt", "duration"):
         v = getattr(task, name)
-        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
             _fail(name, "a finite number > 0 (s)", v)
     if task.n_steps < 1:
         _fail("duration", f">= dt = {task.dt}", task.duration)

@@ -5,8 +5,11 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 import jaxforce as jf
+from jaxforce.robust import in_environment
 
 BAD = [
     ("dt", 0.0),
@@ -85,7 +88,7 @@ def test_flat_names_build_and_read_the_sub_configs():
     # a switch that changes nothing and a sensor without noise or delay stay off
     assert jf.Task(switch_time=1.0).switch is None and jf.Task(force_noise_std=0.0).sensor is None
     assert t.replace(k_env=300.0).wall.normal.tolist() == [1.0, 0.0, 0.0]
-    assert t.replace(sensor_delay=0, noise_key=None, force_noise_std=0.0).sensor.delay == 0
+    assert t.replace(sensor_delay=0, noise_key=None, force_noise_std=0.0).sensor is None  # as Task(...)
 
 
 def test_static_fields_are_marked_on_the_fields_and_each_sub_config_validates_itself():
@@ -175,3 +178,185 @@ def test_an_arm_without_presets_names_exactly_the_missing_fields():
     wall = jf.task.Wall(normal=preset["wall_normal"], offset=0.532)
     with pytest.raises(ValueError, match=r"give K1 \(presets"):  # a Wall object gives the normal
         jf.Task(robot=arm, start=preset["start"], K2=preset["K2"], wall=wall)
+
+
+# --- replace is the constructor: Task(**a).replace(**b) == Task(**{**a, **b}) ---------------------
+
+POOL = {
+    "k_env": (300.0, 1000.0),
+    "b_env": (0.0, 5.0),
+    "x_wall": (0.58, 0.65),
+    "x_goal": (0.6, 0.62),
+    "start": ((0.5, -0.1501, 0.05), (0.55, -0.1501, 0.0)),
+    "wall_normal": ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0)),
+    "f_desired": (20.0, 40.0),
+    "ramp_slope": (0.5,),
+    "K1": ((900.0, 100.0, 100.0, 10.0, 10.0, 10.0),),
+    "K2": ((40.0, 20.0, 20.0, 1.0, 1.0, 1.0),),
+    "switch_time": (1.0,),
+    "k_env_after": (2000.0,),
+    "sensor_delay": (0, 2),
+    "x_wall_after": (0.62,),
+    "ik_damping": (1e-2,),
+    "wall": (jf.task.Wall(normal=(1.0, 0.0, 0.0), offset=0.61, k_env=800.0),),
+    "dt": (5e-4,),
+    "integrator": ("rk4",),
+    "robot": ("puma560", "ur5"),
+}
+
+
+def _draw(data, label):
+    names = data.draw(st.sets(st.sampled_from(sorted(POOL)), max_size=6), label=label)
+    picked = {n: data.draw(st.sampled_from(POOL[n]), label=f"{label}.{n}") for n in sorted(names)}
+    if "k_env_after" in picked or "x_wall_after" in picked:
+        picked.setdefault("switch_time", 1.0)
+    if "robot" in picked:
+        picked["robot"] = getattr(jf, picked["robot"])()
+    return picked
+
+
+def _outcome(make):
+    try:
+        return make()
+    except ValueError as err:
+        return str(err)
+
+
+def _same(t1, t2) -> None:
+    """Asserts that two Tasks hold the same fields: one pytree structure (the static fields and the
+    sub-configs that are on) and equal leaves."""
+    assert jax.tree.structure(t1) == jax.tree.structure(t2)
+    for x, y in zip(jax.tree.leaves(t1), jax.tree.leaves(t2)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_replace_gives_what_the_constructor_gives(data):
+    a, b = _draw(data, "a"), _draw(data, "b")
+    first = _outcome(lambda: jf.Task(**a))
+    assume(isinstance(first, jf.Task))
+    if "wall" in b:  # a Wall object in the changes replaces what the flat names said of the wall
+        a = {n: v for n, v in a.items() if jf.task.FLAT.get(n, ("",))[0] != "wall"}
+    got, want = _outcome(lambda: first.replace(**b)), _outcome(lambda: jf.Task(**{**a, **b}))
+    if isinstance(want, str):
+        assert got == want
+    else:
+        _same(got, want)
+
+
+def test_replace_derives_the_wall_and_the_goal_like_the_constructor():
+    t = jf.Task()
+    assert float(t.replace(x_wall=0.65).x_goal) == 0.65  # was 0.6: the old goal kept
+    moved = t.replace(start=(0.45, -0.1501, 0.0))
+    assert float(moved.x_wall) == pytest.approx(0.55, abs=1e-15)  # 0.1 m beyond the new start
+    tilted = t.replace(wall_normal=(0.0, 1.0, 0.0))  # was an error on the old wall at x = 0.6
+    assert float(tilted.x_wall) == pytest.approx(-0.1501 + 0.1, abs=1e-15)
+    kept = jf.Task(x_goal=0.62).replace(x_wall=0.65)
+    assert (float(kept.x_goal), float(kept.x_wall)) == (0.62, 0.65)  # a goal the user set stays
+
+
+def test_which_fields_were_given_does_not_split_the_jit_cache():
+    traces = []
+
+    @jax.jit
+    def f(task):
+        traces.append(1)
+        return task.k_env * task.x_wall
+
+    for t in (jf.Task(), jf.Task(x_wall=0.6), jf.Task().replace(k_env=700.0), jf.Task(x_goal=0.6)):
+        f(t)
+    assert len(traces) == 1
+
+
+# --- numbers: one program for any real scalar type, and no bool or string taken for a number -----
+
+SCALARS = (
+    "k_env",
+    "b_env",
+    "x_wall",
+    "x_goal",
+    "ramp_slope",
+    "f_desired",
+    "ref_time_constant",
+    "ik_damping",
+    "ik_gain",
+    "posture_gain",
+    "force_noise_std",
+    "switch_time",
+    "k_env_after",
+    "x_wall_after",
+    "rls_forgetting",
+    "retune_ratio",
+)
+VECTORS = ("start", "wall_normal", "K1", "K2")
+STATIC = ("dt", "duration", "ik_iters", "sensor_delay")
+
+
+def _with(field, value):
+    """The Task fields that make ``field`` take effect (its feature on) with ``value``."""
+    extra = {
+        "k_env_after": {"switch_time": 1.0},
+        "x_wall_after": {"switch_time": 1.0},
+        "switch_time": {"k_env_after": 2000.0},
+        "force_noise_std": {"noise_key": jax.random.key(0)},
+        "rls_forgetting": {"schedule": jf.adapt.GainSchedule(np.array([500.0]), np.array([[1.0, 60, 10]]))},
+        "retune_ratio": {"schedule": jf.adapt.GainSchedule(np.array([500.0]), np.array([[1.0, 60, 10]]))},
+    }
+    return {field: value, **extra.get(field, {})}
+
+
+def _typed(kind, x):
+    return {
+        "int": int(x),
+        "float": float(x),
+        "np.float32": np.float32(x),
+        "np.float64": np.float64(x),
+        "0-d array": np.asarray(x),
+        "np.int64": np.int64(x),
+        "jnp": jax.numpy.asarray(x),
+    }[kind]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(SCALARS),
+    st.lists(
+        st.sampled_from(["int", "float", "np.float32", "np.float64", "0-d array", "np.int64", "jnp"]),
+        min_size=2,
+        max_size=4,
+    ),
+)
+def test_a_number_of_any_real_type_gives_one_program(field, kinds):
+    value = {"x_goal": 0.0, "x_wall": 0.0, "x_wall_after": 0.0, "switch_time": 1.0, "rls_forgetting": 1.0}
+    x = value.get(field, 2.0)  # exact in every type; x_*: a wall through the start point (n = +z)
+    start = {"wall_normal": (0.0, 0.0, 1.0), "x_wall": 0.0} if field.startswith("x_") else {}
+    traces = []
+
+    @jax.jit
+    def f(task):
+        traces.append(1)
+        return jax.tree.leaves(task)
+
+    for kind in kinds:
+        f(jf.Task(**{**start, **_with(field, _typed(kind, x))}))
+    assert len(traces) == 1, (field, kinds)
+
+
+NOT_NUMBERS = (True, False, np.bool_(True), "30", "1.0", b"1")
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.sampled_from(SCALARS + VECTORS + STATIC), st.sampled_from(NOT_NUMBERS), st.integers(0, 6))
+def test_a_bool_or_a_string_is_refused_in_every_number_field(field, bad, where):
+    if field in VECTORS:  # one entry of the vector is no number
+        good = list(np.asarray(getattr(jf.Task(), field), dtype=float))
+        good[where % len(good)] = bad
+        bad = tuple(good)
+    with pytest.raises(ValueError, match=rf"Task\.{field} must be"):
+        jf.Task(**_with(field, bad))
+
+
+def test_an_environment_moves_the_wall_not_the_controllers_goal():
+    moved = in_environment(jf.Task(), {"x_wall": 0.62, "k_env": 900.0})
+    assert (float(moved.x_wall), float(moved.x_goal), float(moved.k_env)) == (0.62, 0.6, 900.0)

@@ -45,7 +45,7 @@ def _simulate_grid(params: jax.Array, task: Task, envs: dict) -> tuple[Trajector
     """Returns (trajectories, metrics) of every gain set (P, 3) in every environment (leading P, E)."""
 
     def one(p: jax.Array, env: dict) -> tuple[Trajectory, dict]:
-        traj = _simulate(p, task.replace(**env))
+        traj = _simulate(p, robust.in_environment(task, env))
         return traj, metrics(traj)
 
     return jax.vmap(lambda p: jax.vmap(lambda env: one(p, env))(envs))(params)
