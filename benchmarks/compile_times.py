@@ -36,7 +36,7 @@ of the worker for the first call (all threads): on a shared machine it moves les
 XLA_FLAGS is removed from the workers' environment (XLA CPU's default fusion emitters), or set to
 the classic emitters with ``--emitters classic`` (``--xla_cpu_use_fusion_emitters=false``), and
 with ``--fusion multi-output`` to XLA CPU's multi-output fusion as well
-(``jaxforce.cli.MULTI_OUTPUT_FUSION``). The ``cli_*`` cases run the command as users get it: it
+(``jaxforce.xla.MULTI_OUTPUT_FUSION``). The ``cli_*`` cases run the command as users get it: it
 sets the multi-output fusion itself (``--xla-fusion``), whatever ``--fusion`` says.
 
 Examples::
@@ -52,10 +52,7 @@ Exit status: 0 when every case finished, 1 otherwise (the failed ones are in the
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import platform
 import re
 import shutil
 import subprocess
@@ -66,6 +63,11 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import harness  # noqa: E402
+
 CASES = (
     "simulate",
     "ise",
@@ -85,8 +87,6 @@ CASES = (
 TINY_CASES = ("ise",)
 DTYPES = ("float64", "float32")
 CLASSIC = "--xla_cpu_use_fusion_emitters=false"
-# jaxforce.cli's (not imported: the workers import nothing of jaxforce before x64 is set)
-MULTI_OUTPUT_FUSION = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion"
 PARAMS = (0.1, 13.0, 0.8)  # a run that touches the wall (non-zero gradient) at duration >= 0.3
 SCHEMA = 1
 RESULT_KEYS = (
@@ -210,50 +210,12 @@ def _hlo_sizes(compiled) -> dict:
 
 def _flags(emitters: str, fusion: str = "default") -> str | None:
     """Returns the workers' XLA_FLAGS for the ``--emitters`` and ``--fusion`` choices (None: unset)."""
+    from jaxforce.xla import MULTI_OUTPUT_FUSION  # the driver only: workers set no flags
+
     flags = [CLASSIC] if emitters == "classic" else []
     if fusion == "multi-output":
         flags.append(MULTI_OUTPUT_FUSION)
     return " ".join(flags) or None
-
-
-def _env(emitters: str, fusion: str = "default") -> dict:
-    env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    flags = _flags(emitters, fusion)
-    if flags:
-        env["XLA_FLAGS"] = flags
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    env.setdefault("JAX_PLATFORMS", "cpu")
-    return env
-
-
-def run_worker(script: Path, spec: dict, env: dict, timeout: float, row: dict) -> dict:
-    """Runs ``python script --worker SPEC`` in a fresh process with ``env`` (the benchmarks'
-    one-configuration-per-process harness); returns ``row`` with ``ok`` and the JSON of the
-    worker's last line of stdout, or ``ok`` False and ``error`` (its last line of stderr)."""
-    cmd = [sys.executable, str(script), "--worker", json.dumps(spec)]
-    row = {**row, "ok": False, "error": None}
-    try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
-    except subprocess.TimeoutExpired:
-        row["error"] = f"timed out after {timeout:g} s"
-        return row
-    if proc.returncode != 0:
-        lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
-        row["error"] = lines[-1].split("] ", 1)[-1][:300] if lines else f"exit {proc.returncode}"
-        return row
-    row.update(json.loads(proc.stdout.strip().splitlines()[-1]), ok=True)
-    return row
-
-
-def write_record(record: dict, out: str, table: str) -> None:
-    """Writes ``record`` as JSON to ``out`` (its folder made), then prints ``table`` and where it went."""
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    print(table)
-    print(f"wrote {path}")
 
 
 def _cli_command(case: str, duration: float, out_dir: str) -> list[str]:
@@ -286,44 +248,37 @@ def run_case(
     spec = {"case": case, "dtype": dtype, "duration": duration, "batch": batch}
     rec = {k: None for k in RESULT_KEYS}
     rec.update(case=case, dtype=dtype, emitters=emitters, fusion=fusion, duration=duration, ok=False)
-    env = _env(emitters, fusion)
-    out_dir = ""
-    if case.startswith("cli_"):
-        out_dir = tempfile.mkdtemp(prefix="jaxforce-cli-out-")
-        command = _cli_command(case, duration, out_dir)
-        rec["fusion"] = "multi-output"  # the command sets it itself (``jaxforce --xla-fusion``)
-        env["JAXFORCE_CACHE_DIR"] = cache
-    else:
-        command = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
+    env = harness.clean_env(_flags(emitters, fusion))
     t0 = time.perf_counter()
+    if not case.startswith("cli_"):
+        row = harness.run_worker(Path(__file__).resolve(), spec, env, timeout, rec)
+        return dict(row, process_s=time.perf_counter() - t0) if row["ok"] else row
+    out_dir = tempfile.mkdtemp(prefix="jaxforce-cli-out-")
+    rec["fusion"] = "multi-output"  # the command sets it itself (``jaxforce --xla-fusion``)
+    env["JAXFORCE_CACHE_DIR"] = cache
     try:
         proc = subprocess.run(
-            command, capture_output=True, text=True, timeout=timeout, env=env, cwd=str(ROOT)
+            _cli_command(case, duration, out_dir),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+            cwd=str(ROOT),
         )
     except subprocess.TimeoutExpired:
         rec["error"] = f"timeout after {timeout:.0f} s"
-        rec["first_call_s"] = None
         return rec
-    if case.startswith("cli_"):
-        if proc.returncode != 0:
-            rec["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1][:500]
-            return rec
-        wall = time.perf_counter() - t0
-        if case.startswith("cli_reproduce"):
-            compile_s, run_s, value = _reproduce_compile_s(out_dir)
-        else:
-            data = json.loads(proc.stdout)
-            compile_s, run_s, value = data["compile_s"], data["run_s"], data["fitness"]
-        shutil.rmtree(out_dir, ignore_errors=True)
-        rec.update(ok=True, compile_s=compile_s, run_s=run_s, first_call_s=wall, value=value, process_s=wall)
-        return rec
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-    if proc.returncode != 0 or not lines:
+    if proc.returncode != 0:
         rec["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1][:500]
         return rec
-    rec.update(json.loads(lines[-1][len("RESULT ") :]))
-    rec["ok"] = True
-    rec["process_s"] = time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    if case.startswith("cli_reproduce"):
+        compile_s, run_s, value = _reproduce_compile_s(out_dir)
+    else:
+        data = json.loads(proc.stdout)
+        compile_s, run_s, value = data["compile_s"], data["run_s"], data["fitness"]
+    shutil.rmtree(out_dir, ignore_errors=True)
+    rec.update(ok=True, compile_s=compile_s, run_s=run_s, first_call_s=wall, value=value, process_s=wall)
     return rec
 
 
@@ -363,7 +318,7 @@ def main(argv=None) -> int:
         "--fusion",
         choices=("default", "multi-output"),
         default="default",
-        help="XLA CPU fusion of the jitted cases: 'multi-output' adds jaxforce.cli.MULTI_OUTPUT_FUSION "
+        help="XLA CPU fusion of the jitted cases: 'multi-output' adds jaxforce.xla.MULTI_OUTPUT_FUSION "
         "to their XLA_FLAGS (default: XLA's own); the cli_* cases run the command as it is, which "
         "sets it itself",
     )
@@ -380,29 +335,25 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     if args.worker:
-        res = _worker(json.loads(args.worker))
-        print("RESULT " + json.dumps(res), flush=True)
+        harness.reply(_worker(json.loads(args.worker)))
         return 0
 
     cases = args.cases or (TINY_CASES if args.tiny else CASES)
     dtypes = args.dtypes or (("float32",) if args.tiny else DTYPES)
     duration = args.duration if args.duration is not None else (0.02 if args.tiny else 0.3)
-    record = {
-        "schema": SCHEMA,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "host": platform.node(),
-        "python": platform.python_version(),
-        "cpu_count": os.cpu_count(),
-        "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "emitters": args.emitters,
-        "fusion": args.fusion,
-        "xla_flags": _flags(args.emitters, args.fusion),
-        "duration": duration,
-        "batch": args.batch,
-        "tiny": args.tiny,
-        "params": list(PARAMS),
-        "results": [],
-    }
+    record = harness.new_record(
+        "compile_times.py",
+        sys.argv[1:] if argv is None else list(argv),
+        SCHEMA,
+        emitters=args.emitters,
+        fusion=args.fusion,
+        xla_flags=_flags(args.emitters, args.fusion),
+        duration=duration,
+        batch=args.batch,
+        tiny=args.tiny,
+        params=list(PARAMS),
+        results=[],
+    )
     try:
         import jax
         import jaxlib
@@ -425,12 +376,7 @@ def main(argv=None) -> int:
                 flush=True,
             )
     shutil.rmtree(cache, ignore_errors=True)
-    record["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=1))
-    print(markdown(record))
-    print(f"\nwrote {out}", file=sys.stderr)
+    harness.write_record(record, args.out, markdown(record))
     return 0 if all(r["ok"] for r in record["results"]) else 1
 
 

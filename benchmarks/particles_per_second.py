@@ -30,7 +30,7 @@ process (roofline fraction = achieved / peak GFLOP/s), and from the whole step's
 a GPU cost model (``stages.H100``) that a first GPU run can be checked against.
 
 JAX workers run with XLA CPU's multi-output fusion, as the ``jaxforce`` command does
-(``--xla-fusion``, recorded in the machine's ``xla_flags``; ``jaxforce.cli.MULTI_OUTPUT_FUSION``),
+(``--xla-fusion``, recorded in the machine's ``xla_flags``; ``jaxforce.xla.MULTI_OUTPUT_FUSION``),
 and with ``--cpu-devices`` host CPU devices (default one per core, ``jax_num_cpu_devices``); they
 evaluate the swarm as ``tune`` does, through ``pso._evaluate``:
 padded and split over every device (``jaxforce.mesh``; a swarm of fewer than 16 particles per
@@ -75,10 +75,8 @@ import functools
 import hashlib
 import json
 import os
-import platform
 import socket
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -86,8 +84,9 @@ from pathlib import Path
 import numpy as np
 
 if __package__:
-    from benchmarks import stages
+    from benchmarks import harness, stages
 else:  # run as a script
+    import harness
     import stages
 
 HERE = Path(__file__).resolve().parent
@@ -144,11 +143,7 @@ def reset_peak_rss() -> bool:
         return False
 
 
-def loadavg():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
+loadavg = harness.loadavg
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
@@ -680,7 +675,7 @@ def _worker_main(spec_json: str) -> int:
     except DeviceMissing as e:
         print(str(e), file=sys.stderr)
         return 2
-    print("\n" + json.dumps(out))
+    harness.reply(out)
     return 0
 
 
@@ -691,7 +686,7 @@ def _worker_main(spec_json: str) -> int:
 def _xla_flags(args) -> str:
     """Returns the XLA_FLAGS the workers run with: the caller's, with the --xla-fusion and the
     --xla-emitters choices."""
-    from jaxforce.cli import xla_flags_with_fusion  # the driver only: workers set no flags
+    from jaxforce.xla import xla_flags_with_fusion  # the driver only: workers set no flags
 
     flags = xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), args.xla_fusion)
     if args.xla_emitters == "classic" and "xla_cpu_use_fusion_emitters" not in flags:
@@ -699,27 +694,22 @@ def _xla_flags(args) -> str:
     return flags
 
 
-def _spawn(spec, args, env_extra=None, python=None):
-    """Runs one worker in a fresh process; returns its JSON result (or {"error": ...})."""
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = _xla_flags(args)
-    for k, v in (env_extra or {}).items():
-        env[k] = f"{env[k]} {v}" if env.get(k) else v
-    cmd = [python or sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
+def _spawn(spec, args, python=None):
+    """Runs one worker in a fresh process (``harness.spawn``; XLA_FLAGS from ``_xla_flags``, the
+    caller's environment otherwise); returns its JSON result (or {"error": ...})."""
+    env = dict(os.environ, XLA_FLAGS=_xla_flags(args))
     label = " ".join(
         f"{k}={v}" for k, v in spec.items() if k in ("kind", "mode", "dtype", "size", "steps", "shard")
     )
     print(f"[bench] {label} ...", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.worker_timeout)
-    except subprocess.TimeoutExpired:
-        return {"error": f"worker timed out after {args.worker_timeout} s", "spec": spec}
-    if proc.returncode == 2:
-        return {"device_missing": proc.stderr.strip()}
-    if proc.returncode != 0:
-        return {"error": f"worker exited {proc.returncode}: {proc.stderr.strip()[-2000:]}", "spec": spec}
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+        out = harness.spawn(Path(__file__).resolve(), spec, env, args.worker_timeout, python)
+    except harness.WorkerError as e:
+        if e.returncode == 2:
+            return {"device_missing": str(e)}
+        why = f"exited {e.returncode}" if e.returncode is not None else "timed out"
+        return {"error": f"worker {why}: {e}", "spec": spec}
     print(f"[bench]   done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return out
 
@@ -1130,7 +1120,7 @@ def _parse(argv):
         "--xla-fusion",
         default="multi-output",
         choices=["multi-output", "default"],
-        help="XLA CPU fusion: 'multi-output' (default) adds jaxforce.cli.MULTI_OUTPUT_FUSION, as the "
+        help="XLA CPU fusion: 'multi-output' (default) adds jaxforce.xla.MULTI_OUTPUT_FUSION, as the "
         "jaxforce command does; 'default' removes XLA_FLAGS' --xla_backend_extra_options (XLA's own "
         "fusion, what a Python caller gets who does not set it)",
     )
@@ -1251,55 +1241,51 @@ def main(argv=None) -> int:
 
     info = _first_env(res) or _spawn(dict(common, kind="info", dtype="float32"), args)
     host = socket.gethostname()
-    result = {
-        "schema": SCHEMA,
-        "host": host,
-        "date": started.isoformat(timespec="seconds"),
-        "wall_s": (datetime.datetime.now() - started).total_seconds(),
-        "command": " ".join(["python", "benchmarks/particles_per_second.py"] + list(argv)),
-        "machine": {
-            "cpu_count": os.cpu_count(),
-            "cpu_model": _cpu_model(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "mem_total_mib": _mem_total_mib(),
-            "loadavg_start": load_start,
-            "loadavg_end": loadavg(),
-            "xla_flags": _xla_flags(args),
-            **info,
-        },
-        "config": {
-            "sizes": args.sizes,
-            "steps": args.steps,
-            "dtypes": args.dtypes,
-            "dt": DT,
-            "k_env": args.k_env,
-            "repeats": args.repeats,
-            "large_size": args.large_size,
-            "large_repeats": args.large_repeats,
-            "cap_s": args.cap,
-            "device": args.device,
-            "xla_emitters": args.xla_emitters,
-            "xla_fusion": args.xla_fusion,
-            "tune_variant": args.tune_variant,
-            "tune_steps": args.tune_steps,
-            "numpy_steps": args.numpy_steps,
-            "cpu_devices": args.cpu_devices,
-            "stage_size": args.stage_size,
-            "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
-        },
-        "results": res,
-    }
+    result = harness.new_record("particles_per_second.py", list(argv), SCHEMA)
+    result.update(
+        host=host,
+        date=started.isoformat(timespec="seconds"),
+        wall_s=(datetime.datetime.now() - started).total_seconds(),
+        loadavg_start=load_start,
+    )
+    result.update(
+        {
+            "machine": {
+                **harness.machine(),
+                "numpy": np.__version__,
+                "loadavg_start": load_start,
+                "loadavg_end": loadavg(),
+                "xla_flags": _xla_flags(args),
+                **info,
+            },
+            "config": {
+                "sizes": args.sizes,
+                "steps": args.steps,
+                "dtypes": args.dtypes,
+                "dt": DT,
+                "k_env": args.k_env,
+                "repeats": args.repeats,
+                "large_size": args.large_size,
+                "large_repeats": args.large_repeats,
+                "cap_s": args.cap,
+                "device": args.device,
+                "xla_emitters": args.xla_emitters,
+                "xla_fusion": args.xla_fusion,
+                "tune_variant": args.tune_variant,
+                "tune_steps": args.tune_steps,
+                "numpy_steps": args.numpy_steps,
+                "cpu_devices": args.cpu_devices,
+                "stage_size": args.stage_size,
+                "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
+            },
+            "results": res,
+        }
+    )
     result["floors"] = _floors(res, args.steps)
     result["gpu_model"] = _gpu_models(res)
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     suffix = "-gpu" if args.device == "gpu" else ""
-    path = out_dir / f"{host}-{started.date().isoformat()}{suffix}.json"
-    path.write_text(json.dumps(result, indent=1, default=_json_default) + "\n")
     _print_table(result)
-    print(f"\nwrote {path}")
+    harness.write_record(result, Path(args.out) / f"{host}-{started.date().isoformat()}{suffix}.json", "")
     return 1 if _errors(res) else 0
 
 
@@ -1324,34 +1310,6 @@ def _errors(tree) -> list:
     if isinstance(tree, list):
         return [e for v in tree for e in _errors(v)]
     return []
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
-
-
-def _cpu_model():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or None
-
-
-def _mem_total_mib():
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
 
 
 if __name__ == "__main__":

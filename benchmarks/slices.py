@@ -21,10 +21,8 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import sys
 from pathlib import Path
@@ -34,7 +32,7 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import compile_times  # noqa: E402
+from benchmarks import harness  # noqa: E402
 
 SCHEMA = 1
 OUT = HERE / "results" / "slices" / "slices.json"
@@ -72,8 +70,10 @@ def measure(spec: dict) -> dict:
 
 
 def _run(spec: dict, args) -> dict:
-    env = compile_times._env("default", "multi-output")  # the command's fusion, no cache
-    return compile_times.run_worker(Path(__file__).resolve(), spec, env, args.timeout, spec)
+    from jaxforce.xla import MULTI_OUTPUT_FUSION
+
+    env = harness.clean_env(MULTI_OUTPUT_FUSION)  # the command's fusion, no cache
+    return harness.run_worker(Path(__file__).resolve(), spec, env, args.timeout, spec)
 
 
 def summary(record: dict) -> list[dict]:
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     if args.worker:
-        print(json.dumps(measure(json.loads(args.worker))))
+        harness.reply(measure(json.loads(args.worker)))
         return 0
     for name in ("particles", "steps", "repeats", "rounds", "devices"):
         if getattr(args, name) < 1:
@@ -149,19 +149,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"slices: --chunks must be >= 0, got {args.chunks}", file=sys.stderr)
         return 2
     chunks = [WHOLE, *(c for c in dict.fromkeys(args.chunks) if c != WHOLE)]
-    record = {
-        "schema": SCHEMA,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "host": platform.node(),
-        "command": "python benchmarks/slices.py" + (" " + " ".join(argv) if argv else ""),
-        "particles": args.particles,
-        "steps": args.steps,
-        "repeats": args.repeats,
-        "rounds": args.rounds,
-        "devices": args.devices,
-        "loadavg_start": list(os.getloadavg()),
-        "runs": [],
-    }
+    record = harness.new_record(
+        "slices.py",
+        argv,
+        SCHEMA,
+        particles=args.particles,
+        steps=args.steps,
+        repeats=args.repeats,
+        rounds=args.rounds,
+        devices=args.devices,
+        runs=[],
+    )
     for round_ in range(args.rounds):
         for dtype in args.dtypes:
             for chunk in chunks:
@@ -178,8 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                 record["runs"].append(row)
                 rate = f"{row['median_rate']:,.0f}/s" if row["ok"] else f"failed: {row['error']}"
                 print(f"round {round_} {dtype} chunk {chunk or 'unsliced'}: {rate}", flush=True)
-    record["loadavg_end"] = list(os.getloadavg())
-    compile_times.write_record(record, args.out, markdown(record))
+    harness.write_record(record, args.out, markdown(record))
     return 0
 
 

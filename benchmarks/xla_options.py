@@ -23,10 +23,8 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -35,12 +33,12 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import compile_times  # noqa: E402
+from benchmarks import harness  # noqa: E402
 
 SCHEMA = 1
 OUT = HERE / "results" / "xla" / "xla_options.json"
 # (option, what it changes). The first is XLA CPU's multi-output fusion (what the jaxforce command
-# sets: jaxforce.cli.MULTI_OUTPUT_FUSION), the second its emitter choice (the classic emitters
+# sets: jaxforce.xla.MULTI_OUTPUT_FUSION), the second its emitter choice (the classic emitters
 # compile the derivative programs faster); the others are the code-generation and runtime options
 # of XLA CPU that bear on an elementwise program.
 OPTIONS = (
@@ -88,11 +86,9 @@ def measure(n: int, steps: int, repeats: int, devices: int) -> dict:
 
 
 def _run(option: str, args) -> dict:
-    env = compile_times._env("default")  # XLA_FLAGS and the compilation cache removed
-    if option:
-        env["XLA_FLAGS"] = option
+    env = harness.clean_env(option or None)  # the option alone; no compilation cache
     spec = {"n": args.particles, "steps": args.steps, "repeats": args.repeats, "devices": args.devices}
-    return compile_times.run_worker(Path(__file__).resolve(), spec, env, args.timeout, {"option": option})
+    return harness.run_worker(Path(__file__).resolve(), spec, env, args.timeout, {"option": option})
 
 
 def sequence(options: list[str]) -> list[str]:
@@ -194,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.worker:
         spec = json.loads(args.worker)
-        print(json.dumps(measure(spec["n"], spec["steps"], spec["repeats"], spec["devices"])))
+        harness.reply(measure(spec["n"], spec["steps"], spec["repeats"], spec["devices"]))
         return 0
     for name in ("particles", "steps", "repeats", "devices"):
         if getattr(args, name) < 1:
@@ -202,25 +198,22 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     given = args.options if args.options is not None else [o for o, _ in OPTIONS]
     options = ["--" + o.lstrip("-") for o in given]
-    record = {
-        "schema": SCHEMA,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "host": platform.node(),
-        "command": "python benchmarks/xla_options.py" + (" " + " ".join(argv) if argv else ""),
-        "particles": args.particles,
-        "steps": args.steps,
-        "repeats": args.repeats,
-        "devices": args.devices,
-        "loadavg_start": list(os.getloadavg()),
-        "runs": [],
-    }
+    record = harness.new_record(
+        "xla_options.py",
+        argv,
+        SCHEMA,
+        particles=args.particles,
+        steps=args.steps,
+        repeats=args.repeats,
+        devices=args.devices,
+        runs=[],
+    )
     for option in sequence(options):
         row = _run(option, args)
         record["runs"].append(row)
         rate = f"{row['median_rate']:,.0f} particle-steps/s" if row["ok"] else f"failed: {row['error']}"
         print(f"{option or '(default)':55s} {rate}", flush=True)
-    record["loadavg_end"] = list(os.getloadavg())
-    compile_times.write_record(record, args.out, markdown(record))
+    harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -22,6 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from jaxforce.xla import XLA_FUSIONS, xla_flags_with_fusion
+
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
@@ -185,29 +187,6 @@ def _use_cpu_devices(n: int | None, one_per_core: bool) -> None:
                 f"argument --cpu-devices: JAX already runs in this process, on {running} CPU "
                 "device(s); the count is taken before it starts"
             ) from None
-
-
-# XLA CPU option that compiles every value once: its fusion then never copies a producer into
-# each of its users (which made the scalar physics recompute whole recursions, one copy per
-# output), and it merges loops over the same inputs into multi-output ones: the closed loop runs
-# in fewer flops and compiles faster (docs/parallel.md, benchmarks/RESULTS.md). XLA reads it from
-# XLA_FLAGS when its backend starts, for the whole process.
-MULTI_OUTPUT_FUSION = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion"
-XLA_FUSIONS = ("multi-output", "default")
-
-
-def xla_flags_with_fusion(flags: str, fusion: str | None) -> str:
-    """Returns XLA_FLAGS ``flags`` with the ``fusion`` choice: ``"multi-output"`` adds
-    ``MULTI_OUTPUT_FUSION`` (and replaces any other --xla_backend_extra_options), ``"default"``
-    removes every --xla_backend_extra_options, None adds it unless ``flags`` already has one."""
-    if fusion is None:
-        if "xla_backend_extra_options" in flags:
-            return flags
-        fusion = "multi-output"
-    kept = [f for f in flags.split() if not f.startswith("--xla_backend_extra_options")]
-    if fusion == "multi-output":
-        kept.append(MULTI_OUTPUT_FUSION)
-    return " ".join(kept)
 
 
 def _use_fusion(fusion: str | None, is_command: bool) -> None:

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from jaxforce.cli import MULTI_OUTPUT_FUSION, main, xla_flags_with_fusion
+from jaxforce.cli import main
+from jaxforce.xla import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
 
 COMMANDS = ("reproduce", "simulate", "tune")
 

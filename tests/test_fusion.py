@@ -15,8 +15,9 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from jaxforce.cli import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
+from jaxforce.xla import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,12 +49,13 @@ def test_xla_flags_with_fusion_adds_keeps_or_removes_the_option():
     assert xla_flags_with_fusion(own, None) == own  # the caller's own extra options are kept
     assert xla_flags_with_fusion(own, "multi-output") == f"--a=1 {MULTI_OUTPUT_FUSION}"
     assert xla_flags_with_fusion(f"--a=1 {MULTI_OUTPUT_FUSION}", "default") == "--a=1"
+    with pytest.raises(ValueError, match="fusion must be one of"):
+        xla_flags_with_fusion("", "multi_output")
 
 
 def test_the_benchmarks_set_the_commands_option():
     from benchmarks import compile_times
 
-    assert compile_times.MULTI_OUTPUT_FUSION == MULTI_OUTPUT_FUSION
     assert compile_times._flags("classic", "multi-output") == f"{compile_times.CLASSIC} {MULTI_OUTPUT_FUSION}"
     assert compile_times._flags("default", "default") is None
 
