@@ -286,26 +286,74 @@ def _fmt(x) -> str:
     return "–" if x is None else f"{x:.1f}"
 
 
-def markdown(record: dict, cases: tuple[str, ...] | None = None) -> str:
-    """Returns the Markdown table of a record (only ``cases`` when given)."""
-    rows = [
-        "| case | dtype | emitters | lower s | compile s | first run s | first call s | "
-        "second call s | CPU s |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in record["results"]:
-        if cases is not None and r["case"] not in cases:
-            continue
+def _base(row: dict, rows: list[dict]) -> dict | None:
+    """Returns the row a stale table's ratios of ``row`` are taken against: ``cli_tune`` for the
+    command's cases, else ``ise`` of the same dtype and XLA settings (None if not run)."""
+    case = "cli_tune" if row["case"].startswith("cli_") else "ise"
+    same = ("dtype", "emitters", "fusion")
+    return next(
+        (r for r in rows if r["case"] == case and r["ok"] and all(r.get(k) == row.get(k) for k in same)), None
+    )
+
+
+def _count(v) -> str:
+    return "–" if v is None else f"{v:,}"
+
+
+def _ratio(row: dict, base: dict | None, key: str) -> str:
+    if base is None or row.get(key) is None or not base.get(key):
+        return "–"
+    return f"{row[key] / base[key]:.2f}"
+
+
+def markdown(record: dict, cases: tuple[str, ...] | None = None, current: bool = True) -> str:
+    """Returns the Markdown table of a record (only ``cases`` when given). A record that is not
+    ``current`` (it measured older code, ``harness.current``) gives no seconds: the size of each
+    program (jaxpr equations, optimised HLO instructions and fusions) and its first call and CPU
+    time as multiples of ``ise``'s in the same record (``cli_tune``'s for the command's cases)."""
+    rows = [r for r in record["results"] if cases is None or r["case"] in cases]
+    out = []
+    for rec in record.get("records", [record]):
+        what = f"`{rec['command']}`" if rec.get("command") else "first-call times (command not recorded)"
+        out.append(harness.heading(rec, what) + "\n")
+    if not current:
+        out.append(
+            harness.stale_note(record.get("records", [record])[0], "python benchmarks/compile_times.py")
+            + "\n"
+        )
+    if current:
+        out += [
+            "| case | dtype | emitters | lower s | compile s | first run s | first call s | "
+            "second call s | CPU s |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+    else:
+        out += [
+            "| case | dtype | emitters | jaxpr equations | HLO instructions | HLO fusions | "
+            "first call (× ise) | CPU (× ise) |",
+            "|---|---|---|---:|---:|---:|---:|---:|",
+        ]
+    for r in rows:
         xla = r["emitters"] + (", multi-output fusion" if r.get("fusion") == "multi-output" else "")
         if not r["ok"]:
-            rows.append(f"| {r['case']} | {r['dtype']} | {xla} | failed: {r['error']} | | | | | |")
-            continue
-        rows.append(
-            f"| {r['case']} | {r['dtype']} | {xla} | {_fmt(r['lower_s'])} | "
-            f"{_fmt(r['compile_s'])} | {_fmt(r['run_s'])} | {_fmt(r['first_call_s'])} | "
-            f"{_fmt(r['second_call_s'])} | {_fmt(r['cpu_s'])} |"
-        )
-    return "\n".join(rows)
+            out.append(
+                f"| {r['case']} | {r['dtype']} | {xla} | failed: {r['error']} |"
+                + " |" * (5 if current else 4)
+            )
+        elif current:
+            out.append(
+                f"| {r['case']} | {r['dtype']} | {xla} | {_fmt(r['lower_s'])} | "
+                f"{_fmt(r['compile_s'])} | {_fmt(r['run_s'])} | {_fmt(r['first_call_s'])} | "
+                f"{_fmt(r['second_call_s'])} | {_fmt(r['cpu_s'])} |"
+            )
+        else:
+            base = _base(r, record["results"])
+            out.append(
+                f"| {r['case']} | {r['dtype']} | {xla} | {_count(r.get('equations'))} | "
+                f"{_count(r.get('hlo_instructions'))} | {_count(r.get('hlo_fusions'))} | "
+                f"{_ratio(r, base, 'first_call_s')} | {_ratio(r, base, 'cpu_s')} |"
+            )
+    return "\n".join(out)
 
 
 def main(argv=None) -> int:

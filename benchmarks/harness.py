@@ -161,6 +161,14 @@ def current(record: dict, root: Path = ROOT) -> bool:
     return provenance.is_current(record, root)
 
 
+def stale_note(record: dict, command: str | None = None) -> str:
+    """Returns the sentence a table of a stale record carries (``provenance.stale_note``): the
+    record's own command, else ``command``."""
+    from jaxforce.experiments import provenance
+
+    return provenance.stale_note(record, record.get("command") or command or "its benchmark")
+
+
 def heading(record: dict, what: str) -> str:
     """Returns "Record HOST, made DATE, commit ABCDEF1: WHAT" (the first line of a rendered table)."""
     from jaxforce.experiments import provenance

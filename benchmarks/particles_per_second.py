@@ -799,14 +799,14 @@ def _gpu_models(res) -> list[dict]:
     return out
 
 
-def _stage_markdown(result) -> list[str]:
+def _stage_markdown(result, current: bool = True) -> list[str]:
     """Returns the Markdown lines of the stage tables, the peak and the GPU cost model (if any)."""
     res = result["results"]
     recs = res.get("stages") or {}
     loop_rates = {d: _rate(res.get("vmap"), dtype=d, size=r["size"]) for d, r in recs.items() if "size" in r}
     gpu = result["config"].get("device") == "gpu"
     measured = {m["dtype"]: loop_rates.get(m["dtype"]) for m in result.get("gpu_model", [])} if gpu else {}
-    return stages.markdown(recs, loop_rates, result.get("gpu_model", []), measured)
+    return stages.markdown(recs, loop_rates, result.get("gpu_model", []), measured, current)
 
 
 def _fmt_rate(v):
@@ -824,19 +824,69 @@ def _serial_rate(records, **match):
     return max(rows, key=lambda r: r["size"])["particle_steps_per_s"] if rows else None
 
 
-def _markdown(result) -> str:
-    """Returns the record as the Markdown tables of benchmarks/RESULTS.md."""
+def _stale_markdown(result) -> list[str]:
+    """Returns the main table of a record that measured older code: the vmap rows' speed-ups over
+    each baseline (ratios within the record), cores busy and memory, no time or rate."""
+    res = result["results"]
+    rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
+    out = [
+        "Speed-up of the vmapped swarm over each baseline (its particle-steps/s over theirs, one record):",
+        "",
+        "| dtype | particles | devices | cores busy | peak RSS MiB | × vmap, 1 device | × loop of jitted ise "
+        "| × NumPy | × NumPy batched | × NumPy SoA | × Pinocchio |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in res.get("vmap", []):
+        if "particle_steps_per_s" not in r:
+            continue
+        d, n, v = r["dtype"], r["size"], r["particle_steps_per_s"]
+        others = [
+            rate("one_device", dtype=d, size=n),
+            _serial_rate(res.get("loop"), dtype=d),
+            _serial_rate(res.get("numpy")),
+            rate("numpy_batched", size=n),
+            rate("numpy_soa", size=n),
+            _serial_rate(res.get("pinocchio")),
+        ]
+        cells = [d, f"{n:,}", str(r.get("devices", 1)), f"{r['cores_busy']:.2f}", f"{r['peak_rss_mib']:.0f}"]
+        cells += ["-" if o is None else f"{v / o:,.1f}" for o in others]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _markdown(result, current: bool = True) -> str:
+    """Returns the record as the Markdown tables of benchmarks/RESULTS.md. A record that is not
+    ``current`` (it measured older code, ``harness.current``) gives no times or rates: speed-ups
+    and counts within the record, the floors that are ratios."""
     res, m, cfg = result["results"], result["machine"], result["config"]
     steps = cfg["steps"]
     rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
     np_steps = cfg.get("numpy_steps", steps)
-    out = [
-        f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms "
+    what = (
+        f"{steps} steps of {DT * 1e3:g} ms "
         f"(NumPy and Pinocchio: {np_steps}), {m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), "
         f"{m.get('device_count', 1)} JAX device(s), jax {m['jax']}, "
         f"XLA_FLAGS `{m.get('xla_flags') or ''}`, load average {m['loadavg_start']} at the start "
-        f"and {m['loadavg_end']} at the end.",
-        "",
+        f"and {m['loadavg_end']} at the end."
+    )
+    out = [harness.heading(result, what), ""]
+    if not current:
+        out += [harness.stale_note(result), ""]
+        out += _stale_markdown(result)
+        out += _stage_markdown(result, current=False)
+        out += [
+            "",
+            "| floor (a ratio within the record) | measured | floor | verdict |",
+            "|---|---:|---:|---|",
+        ]
+        for f in result["floors"]:
+            if " / " not in f["name"]:
+                continue
+            v = f["measured"]
+            verdict = "not measured" if v is None else ("met" if f["met"] else "**missed**")
+            out.append(f"| {f['name']} | {_fmt_measured(v)} | >= {f['floor']:,.10g} | {verdict} |")
+        return "\n".join(out) + "\n"
+    out += [
         "Particle-steps per second (wall clock; median of the repeats):",
         "",
         "| dtype | particles | devices | compile s | steady s | vmap | particles/s | cores busy "

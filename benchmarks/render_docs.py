@@ -40,6 +40,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
 
 from benchmarks import (  # noqa: E402
     compile_times,
+    harness,
     objective_study,
     particles_per_second,
     slices,
@@ -86,11 +87,15 @@ def tuning_blocks(root: Path = ROOT) -> tuple[dict[str, str], dict[str, str]]:
     bench = _json(root / TUNERS_DIR / "tuners.json")
     best = tune_study.best_known(root / "tests" / "data" / "best_ise.json")
     best_labels = {f"{k:g}": v for k, v in best.items()}
+    current = harness.current(tune_study.timing(study), root)
     readme = {
-        "reliability": tune_study.readme_block(study, best),
+        "reliability": tune_study.readme_block(study, best, current),
         "peers": tuners.readme_block(bench, best_labels),
     }
-    results = {"study": tune_study.markdown(study, best), "table": tuners.markdown(bench, best_labels)}
+    results = {
+        "study": tune_study.markdown(study, best, current),
+        "table": tuners.markdown(bench, best_labels),
+    }
     return readme, results
 
 
@@ -108,7 +113,7 @@ def render_results_md(text: str, results_dir: Path = BENCH_RESULTS) -> str:
     path, newest = recs[-1]
     listing = "\n".join(f"- `benchmarks/results/{p.name}`: `{r['command']}`" for p, r in recs) + "\n"
     blocks = {
-        "record": particles_per_second._markdown(newest),
+        "record": particles_per_second._markdown(newest, harness.current(newest, results_dir.parents[1])),
         "records": listing,
         "command": f"`{newest['command']}` (record `benchmarks/results/{path.name}`)\n",
     }
@@ -125,7 +130,8 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     arms_record = json.loads((root / "docs" / "results" / arms.JSON_NAME).read_text(encoding="utf-8"))
     new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
     compile_record = compile_records(root)
-    table = compile_times.markdown(compile_record, README_COMPILE_CASES) + "\n"
+    compile_current = all(harness.current(r, root) for r in compile_record["records"])
+    table = compile_times.markdown(compile_record, README_COMPILE_CASES, compile_current) + "\n"
     new = replace_blocks(new, {"table": table}, tag="compile")
     readme_tuning, results_tuning = tuning_blocks(root)
     new = replace_blocks(new, readme_tuning, tag="tuning")
@@ -134,13 +140,14 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
     new = render_results_md(text, root / "benchmarks" / "results")
-    classic = _json(root / COMPILE_CLASSIC_JSON)
-    blocks = {"table": compile_times.markdown(compile_record) + "\n"}
-    blocks["classic"] = compile_times.markdown(classic) + "\n"
-    blocks["multi-output"] = compile_times.markdown(_json(root / COMPILE_MULTI_OUTPUT_JSON)) + "\n"
+    blocks = {"table": compile_times.markdown(compile_record, None, compile_current) + "\n"}
+    for name, path in (("classic", COMPILE_CLASSIC_JSON), ("multi-output", COMPILE_MULTI_OUTPUT_JSON)):
+        record = _json(root / path)
+        blocks[name] = compile_times.markdown(record, None, harness.current(record, root)) + "\n"
     new = replace_blocks(new, blocks, tag="compile")
-    new = replace_blocks(new, {"table": xla_options.markdown(_json(root / XLA_OPTIONS_JSON))}, tag="xla")
-    new = replace_blocks(new, {"table": slices.markdown(_json(root / SLICES_JSON))}, tag="slices")
+    for tag, module, path in (("xla", xla_options, XLA_OPTIONS_JSON), ("slices", slices, SLICES_JSON)):
+        record = _json(root / path)
+        new = replace_blocks(new, {"table": module.markdown(record, harness.current(record, root))}, tag=tag)
     out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
@@ -148,11 +155,12 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
 
 
 def compile_records(root: Path = ROOT) -> dict:
-    """Returns the compile-time record with its ``cli_*`` rows taken from the CLI record."""
+    """Returns the compile-time record with its ``cli_*`` rows taken from the CLI record
+    (``records``: the two records, whose provenance the merged table states)."""
     record = json.loads((root / COMPILE_JSON).read_text(encoding="utf-8"))
     cli = json.loads((root / COMPILE_CLI_JSON).read_text(encoding="utf-8"))
     rows = [r for r in record["results"] if not r["case"].startswith("cli_")]
-    return dict(record, results=rows + cli["results"])
+    return dict(record, results=rows + cli["results"], records=[record, cli])
 
 
 def main(argv: list[str] | None = None) -> int:

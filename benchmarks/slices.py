@@ -104,21 +104,28 @@ def summary(record: dict) -> list[dict]:
     return rows
 
 
-def markdown(record: dict) -> str:
-    """Returns the Markdown table of a record (``summary``), with one line saying how it was run."""
-    lines = [
-        f"Record {record['host']} {record['date'][:16]}, {record['particles']:,} particles x "
-        f"{record['steps']} steps on {record['devices']} devices, {record['repeats']} steady calls "
-        f"per run, {record['rounds']} rounds; ratios against the unsliced run of the same round.",
-        "",
-        "| dtype | particles per slice | particle-steps/s (median) | vs unsliced (median) "
-        "| lowest | highest | same ISE bits |",
-        "|---|---:|---:|---:|---:|---:|---|",
+def markdown(record: dict, current: bool = True) -> str:
+    """Returns the Markdown table of a record (``summary``), with one line saying how it was run.
+    A record that is not ``current`` (``harness.current``) gives no rates, only the ratios and
+    ISE bits (ratios within one record)."""
+    what = (
+        f"{record['particles']:,} particles x {record['steps']} steps on {record['devices']} devices, "
+        f"{record['repeats']} steady calls per run, {record['rounds']} rounds; ratios against the "
+        "unsliced run of the same round."
+    )
+    lines = [harness.heading(record, what), ""]
+    if not current:
+        lines += [harness.stale_note(record), ""]
+    rate = "| particle-steps/s (median) " if current else ""
+    lines += [
+        f"| dtype | particles per slice {rate}| vs unsliced (median) | lowest | highest | same ISE bits |",
+        "|---|---:|" + ("---:|" if current else "") + "---:|---:|---:|---|",
     ]
     for r in summary(record):
         label = "unsliced" if r["chunk"] == WHOLE else f"{r['chunk']:,}"
+        cell = f"{r['median_rate']:,.0f} | " if current else ""
         lines.append(
-            f"| {r['dtype']} | {label} | {r['median_rate']:,.0f} | {r['ratio']:.2f}x | "
+            f"| {r['dtype']} | {label} | {cell}{r['ratio']:.2f}x | "
             f"{r['ratio_lo']:.2f}x | {r['ratio_hi']:.2f}x | {'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"

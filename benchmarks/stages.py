@@ -237,11 +237,15 @@ def _num(v, fmt: str) -> str:
     return "-" if v is None else format(v, fmt)
 
 
-def markdown(records: dict, loop_rates: dict, models: list[dict], measured_gpu: dict) -> list[str]:
+def markdown(
+    records: dict, loop_rates: dict, models: list[dict], measured_gpu: dict, current: bool = True
+) -> list[str]:
     """Returns the Markdown lines of the stage tables, the peak and the GPU cost model.
 
     ``records``: {dtype: stages record}; ``loop_rates``: {dtype: closed-loop particle-steps/s at
     the stage size}; ``measured_gpu``: {dtype: measured particle-steps/s on a GPU} (may be empty).
+    A record that is not ``current`` (it measured older code) gives no times and rates: counts,
+    flops, bytes and roofline fractions (ratios within the record) only, and no peak table.
     """
     out: list[str] = []
     for dtype, rec in records.items():
@@ -249,22 +253,31 @@ def markdown(records: dict, loop_rates: dict, models: list[dict], measured_gpu: 
             out += ["", f"Stages, {dtype}: {rec.get('error') or rec.get('skipped')}"]
             continue
         pk = rec["peak"]
+        peak = f"{pk['gflops']:,.1f} GFLOP/s " if current else "the "
         out += [
             "",
             f"Cost of one step by stage, {dtype}, {rec['size']:,} particles on {rec['devices']} "
             f"device(s) (per particle-step; XLA cost analysis; roofline fraction = achieved / "
-            f"{pk['gflops']:,.1f} GFLOP/s elementwise peak):",
+            f"{peak}elementwise peak):",
             "",
-            "| stage | ns | flops | transcendentals | bytes | fusions | loops | GFLOP/s | roofline |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| stage |"
+            + (" ns |" if current else "")
+            + " flops | transcendentals | bytes | fusions | loops |"
+            + (" GFLOP/s |" if current else "")
+            + " roofline |",
+            "|---|" + "---:|" * (8 if current else 6),
         ]
         for r in table(rec, loop_rates.get(dtype)):
+            ns = f" {r['ns']:,.1f} |" if current else ""
+            gflops = f" {_num(r.get('gflops'), ',.2f')} |" if current else ""
             out.append(
-                f"| {STAGE_LABELS[r['stage']]} | {r['ns']:,.1f} | {_num(r.get('flops'), ',.0f')} | "
+                f"| {STAGE_LABELS[r['stage']]} |{ns} {_num(r.get('flops'), ',.0f')} | "
                 f"{_num(r.get('transcendentals'), ',.0f')} | {_num(r.get('bytes accessed'), ',.0f')} | "
-                f"{_num(r.get('fusions'), 'd')} | {_num(r.get('loops'), 'd')} | "
-                f"{_num(r.get('gflops'), ',.2f')} | {_num(r.get('roofline'), '.3f')} |"
+                f"{_num(r.get('fusions'), 'd')} | {_num(r.get('loops'), 'd')} |{gflops} "
+                f"{_num(r.get('roofline'), '.3f')} |"
             )
+        if not current:
+            continue
         out += [
             "",
             f"Elementwise peak, {dtype} run (`x = a*x + b` in {dtype}, {FMA_CHAIN} per chain, "

@@ -36,6 +36,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxforce as jf  # noqa: E402
+from benchmarks import harness  # noqa: E402
+from jaxforce.experiments import provenance  # noqa: E402
 
 BEST_JSON = ROOT / "tests" / "data" / "best_ise.json"
 OUT = ROOT / "benchmarks" / "results" / "tuners" / "tune_study.json"
@@ -141,19 +143,38 @@ def _label(config: dict) -> str:
     return text + (f" + {config['refine_steps']} refine" if config.get("refine_steps") else "")
 
 
-def markdown(record: dict, best: dict[float, float]) -> str:
-    """Returns the Markdown table of the study: seeds within 1 % of the best known ISE per k_env."""
+def timing(record: dict) -> dict:
+    """Returns the provenance of the record's warm times (the last timing run; {} if none)."""
+    return record.get("timing") or {}
+
+
+def markdown(record: dict, best: dict[float, float], current: bool = True) -> str:
+    """Returns the Markdown table of the study: seeds within 1 % of the best known ISE per k_env,
+    and each configuration's warm time; while the timing run is not ``current``
+    (``harness.current``) only as a multiple of the paper-size swarm's (one run)."""
     rows = summary(record, best)
     ks = sorted({k for r in rows for k in r["within"]}, key=float)
     head = "| PSO particles × iterations | " + " | ".join(f"{k} N/m" for k in ks)
-    head += " | worst ISE / best | warm s (k = 5000) | × paper size |"
-    lines = [head, "|---|" + "---:|" * (len(ks) + 3)]
+    head += " | worst ISE / best |" + (" warm s (k = 5000) |" if current else "") + " warm × paper size |"
+    t = timing(record)
+    what = (
+        f"warm `tune` calls timed by `{t.get('command', 'python benchmarks/tune_study.py --no-accuracy')}`."
+    )
+    lines = [harness.heading({"host": record.get("host", "?"), **t}, what), ""] if t else []
+    if not current:
+        lines += [
+            harness.stale_note(
+                {**t, "command": t.get("command") or "python benchmarks/tune_study.py --no-accuracy"}
+            ),
+            "",
+        ]
+    lines += [head, "|---|" + "---:|" * (len(ks) + (3 if current else 2))]
     for r in rows:
         cells = [f"{r['within'][k][0]}/{r['within'][k][1]}" if k in r["within"] else "-" for k in ks]
-        warm = "-" if r["warm_s"] is None else f"{r['warm_s']:.1f}"
+        warm = ("-" if r["warm_s"] is None else f"{r['warm_s']:.1f}") + " | " if current else ""
         rel = "-" if r["warm_vs_baseline"] is None else f"{r['warm_vs_baseline']:.2f}"
         worst = max(r["worst_ratio"].values())
-        lines.append(f"| {_label(r['config'])} | " + " | ".join(cells) + f" | {worst:.3f} | {warm} | {rel} |")
+        lines.append(f"| {_label(r['config'])} | " + " | ".join(cells) + f" | {worst:.3f} | {warm}{rel} |")
     return "\n".join(lines) + "\n"
 
 
@@ -165,8 +186,9 @@ def default_config() -> dict:
     return {name: sig[name].default for name in ("n_particles", "iters", "refine_steps", "restarts")}
 
 
-def readme_block(record: dict, best: dict[float, float]) -> str:
-    """Returns the README's sentence on tune's reliability: its defaults against the paper's swarm."""
+def readme_block(record: dict, best: dict[float, float], current: bool = True) -> str:
+    """Returns the README's sentence on tune's reliability: its defaults against the paper's swarm,
+    and their warm times (while the timing run is not ``current``, only their ratio)."""
     rows = {r["name"]: r for r in summary(record, best)}
     default = rows[record["default"]]
     base = rows[BASELINE]
@@ -177,14 +199,29 @@ def readme_block(record: dict, best: dict[float, float]) -> str:
         )
 
     seeds = next(iter(default["within"].values()))[1]
+    t = timing(record)
+    if t:
+        where = (
+            f"k_env = 5000 N/m, {t['devices']} CPU device(s), XLA_FLAGS {t.get('xla_flags') or 'unset'}, "
+            f"load average {t['loadavg_start'][0]} on {t['cpu_count']} cores; record {provenance.describe(t)}"
+        )
+    else:
+        where = "k_env = 5000 N/m; the timing run's record names no commit"
+    if current:
+        ratio = default["warm_vs_baseline"]
+        times = f"{default['warm_s']:.2f} s against {base['warm_s']:.2f} s (×{ratio:.2f}; {where})"
+    else:
+        times = (
+            f"×{default['warm_vs_baseline']:.2f} the time of the paper-size one ({where}; its absolute "
+            "times are left out: `jaxforce/` has changed since)"
+        )
     return (
         f"With its defaults ({_label(default['config'])}), `tune` lands within "
         f"{record['tolerance'] * 100:g} % of the best known ISE for {counts(default)} N/m "
         f"(seeds 0–{seeds - 1}; worst {max(default['worst_ratio'].values()):.3f} × the best), "
         f"against {counts(base)} N/m for the "
         f"paper's 10 × 15 swarm (worst {max(base['worst_ratio'].values()):.2f} ×). One warm call takes "
-        f"{default['warm_s']:.1f} s against {base['warm_s']:.1f} s (×{default['warm_vs_baseline']:.2f}; "
-        "k_env = 5000 N/m, the same loaded 2-core machine, interleaved).\n"
+        f"{times}.\n"
     )
 
 
@@ -221,7 +258,17 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_timing:
         names = list(dict.fromkeys([BASELINE, *args.configs]))
         load0 = list(os.getloadavg())
+        stamp = harness.new_record("tune_study.py", list(argv if argv is not None else sys.argv[1:]))
         times = warm_times(names, args.repeats)
+        stamp.update(
+            devices=jax.device_count(), xla_flags=os.environ.get("XLA_FLAGS"), loadavg_end=harness.loadavg()
+        )
+        stamp["cpu_count"] = stamp["machine"]["cpu_count"]
+        record["timing"] = stamp
+        record["host"] = stamp["host"]
+        for e in record["configs"].values():  # warm times of one run only: ratios within it
+            for k in ("warm_s", "warm_times_s", "timing_load"):
+                e.pop(k, None)
         for name, ts in times.items():
             e = record["configs"].setdefault(name, {"config": CONFIGS[name]})
             e["warm_s"] = statistics.median(ts)

@@ -140,32 +140,41 @@ def summary(record: dict) -> dict:
     return {"spread": (lo, hi), "base_mean": mean, "rows": rows}
 
 
-def markdown(record: dict) -> str:
-    """Returns the Markdown table of a record (``summary``), with one line saying how it was run."""
+def markdown(record: dict, current: bool = True) -> str:
+    """Returns the Markdown table of a record (``summary``), with one line saying how it was run.
+    A record that is not ``current`` (``harness.current``) gives no compile times and rates, only
+    the ratios, verdicts and ISE bits (ratios within one record)."""
+    from benchmarks import harness
+
     s = summary(record)
     why = dict(OPTIONS)
     lo, hi = s["spread"]
     n_default = sum(r["option"] == DEFAULT for r in record["runs"])
-    lines = [
-        f"Record {record['host']} {record['date'][:16]}, {record['particles']:,} particles x "
-        f"{record['steps']} steps, float32, {record['devices']} devices, {record['repeats']} steady "
-        f"calls per run; the default (XLA_FLAGS unset) ran {n_default} "
-        f"times at {s['base_mean']:,.0f} particle-steps/s on average, its runs from {lo:.2f}x to "
-        f"{hi:.2f}x of that (the noise a ratio must exceed to count).",
-        "",
-        "| option | what it changes | compile s | particle-steps/s | vs default beside it | verdict "
-        "| same ISE bits |",
-        "|---|---|---:|---:|---:|---|---|",
+    mean = f" at {s['base_mean']:,.0f} particle-steps/s on average" if current else ""
+    what = (
+        f"{record['particles']:,} particles x {record['steps']} steps, float32, {record['devices']} "
+        f"devices, {record['repeats']} steady calls per run; the default (XLA_FLAGS unset) ran "
+        f"{n_default} times{mean}, its runs from {lo:.2f}x to {hi:.2f}x of their mean (the noise a "
+        "ratio must exceed to count)."
+    )
+    lines = [harness.heading(record, what), ""]
+    if not current:
+        lines += [harness.stale_note(record), ""]
+    absolute = "| compile s | particle-steps/s " if current else ""
+    lines += [
+        f"| option | what it changes {absolute}| vs default beside it | verdict | same ISE bits |",
+        "|---|---|" + ("---:|---:|" if current else "") + "---:|---|---|",
     ]
     for r in s["rows"]:
         if "ratio" not in r:
+            cells = "– | – | " if current else ""
             lines.append(
-                f"| `{r['option']}` | {why.get(r['option'], '')} | – | – | – | failed: {r['error']} | – |"
+                f"| `{r['option']}` | {why.get(r['option'], '')} | {cells}– | failed: {r['error']} | – |"
             )
             continue
+        cells = f"{r['compile_s']:.1f} | {r['median_rate']:,.0f} | " if current else ""
         lines.append(
-            f"| `{r['option']}` | {why.get(r['option'], '')} | {r['compile_s']:.1f} | "
-            f"{r['median_rate']:,.0f} | {r['ratio']:.2f}x | {r['verdict']} | "
+            f"| `{r['option']}` | {why.get(r['option'], '')} | {cells}{r['ratio']:.2f}x | {r['verdict']} | "
             f"{'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"

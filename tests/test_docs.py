@@ -1,6 +1,7 @@
 """The README's results and benchmarks/RESULTS.md are generated from committed JSON: re-rendering
 them in memory must give the files as committed, and the docs point only into the repository."""
 
+import json
 import re
 from pathlib import Path
 
@@ -47,3 +48,41 @@ def test_readme_images_exist_and_no_doc_points_outside_the_repo():
         assert named <= own, (path, sorted(named - own))
         links = re.findall(r"\]\(([^)]*)\)", text)
         assert not [link for link in links if link.startswith("..")], path
+
+
+def _headers(text):
+    return [ln for ln in text.splitlines() if ln.startswith("| ") and not ln.startswith("| -")]
+
+
+TIME_COLUMN = re.compile(r"\| [^|]*\b(s|ns|GFLOP/s|particle-steps/s|particles/s)( \([^|]*\))? \|")
+
+
+@pytest.mark.parametrize("name", ["compile", "xla", "slices", "bench", "tune_study"])
+def test_a_record_of_older_code_is_rendered_without_its_times(name):
+    # The renderers quote a record's seconds and rates only while it measured today's jaxforce/;
+    # a stale record keeps its ratios, counts and flops and says how to measure it again.
+    from benchmarks import compile_times, particles_per_second, slices, tune_study, xla_options
+
+    results = ROOT / "benchmarks" / "results"
+    best = tune_study.best_known()
+    render = {
+        "compile": lambda c: compile_times.markdown(render_docs.compile_records(ROOT), None, c),
+        "xla": lambda c: xla_options.markdown(
+            json.loads((results / "xla" / "xla_options.json").read_text()), c
+        ),
+        "slices": lambda c: slices.markdown(json.loads((results / "slices" / "slices.json").read_text()), c),
+        "bench": lambda c: particles_per_second._markdown(render_docs.records(results)[-1][1], c),
+        "tune_study": lambda c: tune_study.markdown(json.loads(tune_study.OUT.read_text()), best, c),
+    }[name]
+    fresh, stale = render(True), render(False)
+    assert any(TIME_COLUMN.search(h) for h in _headers(fresh)), "the fresh table quotes times"
+    assert not [h for h in _headers(stale) if TIME_COLUMN.search(h)]
+    assert "Absolute times left out" in stale and " measures them again." in stale
+
+
+def test_the_readmes_tuner_sentence_quotes_times_only_from_a_current_record():
+    from benchmarks import tune_study
+
+    record, best = json.loads(tune_study.OUT.read_text()), tune_study.best_known()
+    stale = tune_study.readme_block(record, best, current=False)
+    assert " s against " not in stale and "the time of the paper-size one" in stale

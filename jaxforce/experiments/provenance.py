@@ -45,11 +45,15 @@ def _git(root: Path, *args: str, env: dict[str, str] | None = None) -> str:
     return proc.stdout.strip()
 
 
+def _top(root: Path) -> Path:
+    return Path(_git(Path(root), "rev-parse", "--show-toplevel"))
+
+
 def source_tree(root: Path) -> str:
-    """Returns the git tree id of ``root/jaxforce`` as it is in the working tree: tracked and
-    untracked files that git does not ignore, committed or not (a scratch index, so the
-    checkout's own index is left alone)."""
-    root = Path(root)
+    """Returns the git tree id of ``jaxforce/`` in the checkout that holds ``root``, as it is in
+    the working tree: tracked and untracked files that git does not ignore, committed or not (a
+    scratch index, so the checkout's own index is left alone)."""
+    root = _top(root)
     with tempfile.TemporaryDirectory(prefix="jaxforce-provenance-") as tmp:
         index = Path(tmp) / "index"
         own = Path(_git(root, "rev-parse", "--path-format=absolute", "--git-path", "index"))
@@ -61,7 +65,8 @@ def source_tree(root: Path) -> str:
 
 
 def stamp(root: Path) -> dict[str, Any]:
-    """Returns the provenance fields of a record made now from the checkout at ``root``."""
+    """Returns the provenance fields of a record made now from the checkout that holds ``root``."""
+    root = _top(root)
     commit = _git(root, "rev-parse", "HEAD")
     source = source_tree(root)
     return {
@@ -82,16 +87,17 @@ def describe(record: dict) -> str:
     """Returns "made DATE, commit ABCDEF1" (the commit's first 7 hex digits; "with uncommitted
     changes of jaxforce/" when it was dirty; "commit not recorded" for a record made before
     records named their commit)."""
-    date = str(record.get("date", "date not recorded"))[:16].replace("T", " ")
+    date = f"made {str(record['date'])[:16].replace('T', ' ')}" if record.get("date") else "date not recorded"
     if not record.get("commit"):
-        return f"made {date}, commit not recorded"
+        return f"{date}, commit not recorded"
     dirty = " with uncommitted changes of jaxforce/" if record.get("dirty") else ""
-    return f"made {date}, commit {record['commit'][:7]}{dirty}"
+    return f"{date}, commit {record['commit'][:7]}{dirty}"
 
 
 def stale_note(record: dict, command: str) -> str:
     """Returns the sentence a rendered block carries in place of a stale record's absolute times."""
-    return (
-        f"Absolute times left out: `jaxforce/` has changed since this record was made ({describe(record)}); "
-        f"`{command}` measures them again."
-    )
+    if record.get("source"):
+        why = f"`jaxforce/` has changed since this record was made ({describe(record)})"
+    else:
+        why = f"the record names no commit ({describe(record)}), so the code it measured is unknown"
+    return f"Absolute times left out: {why}; `{command}` measures them again."

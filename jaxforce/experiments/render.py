@@ -14,12 +14,13 @@ change of the report's wording reaches every copy.
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from jaxforce.experiments import outputs, report
+from jaxforce.experiments import outputs, provenance, report
 from jaxforce.experiments.results import ExtendedResults, PaperResults, loads
 
 RESULTS_DIR = Path("docs") / "results"
@@ -70,8 +71,18 @@ def reports(results_dir: Path = RESULTS_DIR) -> dict[Path, str]:
 
 
 def render_readme(text: str, results_dir: Path = RESULTS_DIR) -> str:
-    """Returns the README ``text`` with its results blocks rendered from ``results_dir``."""
-    return replace_blocks(text, report.readme_blocks(*load_results(results_dir)))
+    """Returns the README ``text`` with its results blocks rendered from ``results_dir``.
+
+    The run's times (``reproduce-timing``) are quoted only while results.json is of today's
+    ``jaxforce/`` (``provenance.is_current``; a results.json that names no commit never is):
+    after a change of the code the block says the run is older instead, so rendering again
+    keeps the README true without rerunning the reproduction."""
+    blocks = report.readme_blocks(*load_results(results_dir))
+    raw = json.loads((results_dir / outputs.PAPER_JSON).read_text(encoding="utf-8"))
+    if not provenance.is_current(raw, results_dir):
+        command = "jaxforce reproduce --extended --out docs/results"
+        blocks["reproduce-timing"] = provenance.stale_note(raw, command) + "\n"
+    return replace_blocks(text, blocks)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
