@@ -8,7 +8,9 @@ differentiation with XLA's default settings in a process of its own, ``test_fusi
 XLA's default fusion gives the same ISE, and the benchmarks measure the default emitters.
 Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers, grouped so
-that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``).
+that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``); the tests
+that must compile again in fresh processes form the slow tier (``SLOW_TIER``, run with
+``--slow``).
 """
 
 import os
@@ -84,8 +86,47 @@ XDIST_GROUPS = {
 }
 
 
+# The slow tier (``--slow``): tests whose claim needs the closed loop compiled again in fresh
+# processes -- under XLA's default settings, on several devices or jax.distributed processes, by
+# the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- each a minute
+# or more of CPU on a 2-core machine, nothing shared with the rest of the suite.
+SLOW_TIER = {  # file: {test: what it compiles again}
+    "test_fusion.py": {"test_multi_output_fusion_gives_the_default_fusions_ise_in_float64": "default fusion"},
+    "test_grad_default_emitters.py": {
+        "test_grad_matches_central_differences_with_default_settings": "default emitters, reverse mode"
+    },
+    "test_parallel.py": {
+        "test_tune_sweep_over_two_distributed_processes_equals_one_process": "two processes",
+        "test_swarm_ise_split_over_devices_and_sliced_equals_it_whole_on_one_device_bit_for_bit": "2 devices",
+    },
+    "test_notebooks.py": {"test_notebook_runs": "a notebook's kernel"},
+    "test_cli.py": {
+        "test_tune_json_fills_the_cache_and_a_second_run_loads_it_with_the_same_result_and_progress": "2 runs"
+    },
+    "test_compile_times.py": {"test_tiny_mode_writes_record": "the benchmark's workers"},
+    "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},
+    "test_xla_options.py": {"test_worker_measures_the_swarm_evaluation_in_a_fresh_process": "a worker"},
+}
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--slow",
+        action="store_true",
+        help="also run the slow tier: the tests marked slow, each of which compiles the closed loop "
+        "again in fresh processes (other XLA settings, several jax.distributed processes, the "
+        "benchmark scripts' workers)",
+    )
+
+
 def pytest_collection_modifyitems(config, items):
+    slow = config.getoption("--slow")
     for item in items:
+        why = SLOW_TIER.get(item.path.name, {}).get(item.originalname)
         group = XDIST_GROUPS.get(item.path.name)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
+        if why is not None:
+            item.add_marker(pytest.mark.slow)
+        if not slow and item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.skip(reason=f"slow tier ({why or 'marked slow'}): run with --slow"))
