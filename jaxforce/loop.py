@@ -42,6 +42,7 @@ from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_re
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
 from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
+from jaxforce.robot import Robot
 from jaxforce.task import WORKSPACE_RADIUS, Task
 
 START_IK_ITERS = 50
@@ -126,11 +127,18 @@ class Record(NamedTuple):
 
 def start_pose(task: Task, dtype: jnp.dtype) -> tuple[list, A.Mat3]:
     """Returns (q0 as n scalars, R0): the IK start configuration and the held orientation fk(q_nominal)."""
-    robot = task.robot
+    return start_configuration(task.robot, task.start, task.ik_damping, task.posture_gain, dtype)
+
+
+def start_configuration(
+    robot: Robot, start: Any, damping: Any, posture_gain: Any, dtype: Any
+) -> tuple[list, A.Mat3]:
+    """Returns (q0, R0) of ``start_pose``: ``START_IK_ITERS`` damped least-squares steps from
+    ``robot.q_nominal`` to the point ``start`` with fk(q_nominal)'s orientation R0."""
     qn = jnp.asarray(robot.q_nominal, dtype)
     R0, _ = tool_frame(robot, link_frames(robot, qn))
-    p0 = tuple(task.start[i] for i in range(3))
-    q0 = ik_rp(robot, R0, p0, qn, START_IK_ITERS, task.ik_damping, 1.0, qn, task.posture_gain)
+    p0 = tuple(start[i] for i in range(3))
+    q0 = ik_rp(robot, R0, p0, qn, START_IK_ITERS, damping, 1.0, qn, posture_gain)
     return q0, R0
 
 

@@ -23,6 +23,7 @@ presets a reachable start point, a wall in front of it and joint gains listed in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar
 
@@ -615,7 +616,25 @@ def _validate(task: Task, traced: bool = False) -> None:
     _check_vector("start", task.start, (3,), False, "3 finite numbers (m)", traced)
     if is_concrete(task.start) and not _reachable(task.robot, np.asarray(task.start)):
         _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
+    _check_start_ik(task)
     _check_geometry(task, traced)
+
+
+def _check_start_ik(task: Task) -> None:
+    """Refuses a start point the start IK does not reach within ``START_TOLERANCE`` (concrete only)."""
+    values = (task.start, task.ik_damping, task.posture_gain)
+    if not all(is_concrete(v) for v in values) or task.robot is None:
+        return
+    miss = start_miss(task.robot, *values)
+    if not miss <= START_TOLERANCE:  # NaN too
+        start = ", ".join(f"{float(c):g}" for c in np.asarray(task.start, dtype=float))
+        _fail(
+            "start",
+            f"a point the arm reaches with its nominal tool orientation (the start IK from "
+            f"q_nominal ends {miss:.3g} m from ({start}), more than {START_TOLERANCE:g} m; "
+            f"{_reach_text(task.robot)})",
+            tuple(float(c) for c in np.asarray(task.start, dtype=float)),
+        )
 
 
 def _check_geometry(task: Task, traced: bool) -> None:
@@ -708,6 +727,64 @@ def _named_numbers(task: Task):
                         yield _FLAT_NAMES[(f.name, sf.name)], getattr(value, sf.name)
         elif value is not None:
             yield f.name, value
+
+
+# The start IK (``loop.start_pose``) must end this close to the start point: else the point is
+# out of the arm's reach (or of the nominal orientation's). Measured (``start_miss``, float64):
+# at most 2.7e-7 m at the presets' default start points and points 5–14 cm from them (the loop's
+# own start pose in float32: 1.2e-7 m); 0.21 m and more at out-of-reach points (the UR5 at
+# (1, 0, 0.1), the Panda at (0.95, 0, 0.3)). One millimetre separates the two by far.
+START_TOLERANCE = 1e-3  # m
+
+
+def start_miss(robot: Robot, start: Any, ik_damping: Any = 1e-3, posture_gain: Any = 0.1) -> float:
+    """Returns how far (m) the tool ends from ``start`` after the loop's start IK
+    (``loop.start_pose``: ``START_IK_ITERS`` damped least-squares steps from ``robot.q_nominal``
+    towards ``start`` with fk(q_nominal)'s orientation), computed in NumPy float64 (a few
+    milliseconds, cached; ``tests/test_task.py`` checks it against the loop's JAX start pose)."""
+    key = tuple(float(c) for c in np.asarray(start, dtype=float)), float(ik_damping), float(posture_gain)
+    return _start_miss(robot, *key)
+
+
+@functools.lru_cache(maxsize=1024)
+def _start_miss(robot: Robot, start: tuple, damping: float, posture_gain: float) -> float:
+    from jaxforce.loop import START_IK_ITERS
+
+    q_nominal = np.asarray(robot.q_nominal, dtype=float)
+    R_target = _tool_and_jacobian(robot, q_nominal)[0][:3, :3]
+    p_target, q = np.asarray(start), q_nominal.copy()
+    posture = robot.n > 6 and posture_gain != 0
+    with np.errstate(all="ignore"):  # a diverging IK gives inf/NaN: a miss
+        for _ in range(START_IK_ITERS):
+            T, J = _tool_and_jacobian(robot, q)
+            R = T[:3, :3]
+            e = np.concatenate([p_target - T[:3, 3], 0.5 * np.cross(R.T, R_target.T).sum(axis=0)])
+            v = posture_gain * (q_nominal - q) if posture else np.zeros(robot.n)
+            y = np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e - J @ v)
+            q = q + v + J.T @ y
+        miss = float(np.linalg.norm(_tool_and_jacobian(robot, q)[0][:3, 3] - p_target))
+    return miss if math.isfinite(miss) else math.inf
+
+
+def _tool_and_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Returns the (4, 4) tool pose and the (6, n) geometric Jacobian [v; ω] at q, in NumPy
+    (the conventions of ``kinematics.link_frames`` and ``kinematics.joint_axes``)."""
+    frames = [np.asarray(robot.base, dtype=float)]
+    theta = q + np.asarray(robot.offset, dtype=float)
+    for i in range(robot.n):
+        ct, st = math.cos(theta[i]), math.sin(theta[i])
+        ca, sa = math.cos(float(robot.alpha[i])), math.sin(float(robot.alpha[i]))
+        a, d = float(robot.a[i]), float(robot.d[i])
+        if robot.convention == "modified":  # Rx(α) Tx(a) Rz(θ) Tz(d)
+            A_i = [[ct, -st, 0, a], [ca * st, ca * ct, -sa, -sa * d], [sa * st, sa * ct, ca, ca * d]]
+        else:  # Rz(θ) Tz(d) Tx(a) Rx(α)
+            A_i = [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d]]
+        frames.append(frames[-1] @ np.array(A_i + [[0.0, 0.0, 0.0, 1.0]]))
+    tool = frames[-1] @ np.asarray(robot.tool, dtype=float)
+    first = 1 if robot.convention == "modified" else 0
+    axes = [(F[:3, 2], F[:3, 3]) for F in frames[first : first + robot.n]]
+    J = np.array([np.concatenate([np.cross(z, tool[:3, 3] - o), z]) for z, o in axes]).T
+    return tool, J
 
 
 def _reach_text(robot: Robot) -> str:

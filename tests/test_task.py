@@ -1,8 +1,10 @@
 """Task validation: every invalid field raises a ValueError that names it and the allowed range."""
 
 import dataclasses
+import re
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -329,6 +331,7 @@ def _typed(kind, x):
 )
 def test_a_number_of_any_real_type_gives_one_program(field, kinds):
     value = {"x_goal": 0.0, "x_wall": 0.0, "x_wall_after": 0.0, "switch_time": 1.0, "rls_forgetting": 1.0}
+    value.update(ik_damping=0.0)  # 2.0 would leave the start IK 4 cm short: refused
     x = value.get(field, 2.0)  # exact in every type; x_*: a wall through the start point (n = +z)
     start = {"wall_normal": (0.0, 0.0, 1.0), "x_wall": 0.0} if field.startswith("x_") else {}
     traces = []
@@ -360,3 +363,39 @@ def test_a_bool_or_a_string_is_refused_in_every_number_field(field, bad, where):
 def test_an_environment_moves_the_wall_not_the_controllers_goal():
     moved = in_environment(jf.Task(), {"x_wall": 0.62, "k_env": 900.0})
     assert (float(moved.x_wall), float(moved.x_goal), float(moved.k_env)) == (0.62, 0.6, 900.0)
+
+
+# --- the start IK must reach the start point --------------------------------------------------
+
+
+@pytest.mark.parametrize("arm, point", [("ur5", (1.0, 0.0, 0.1)), ("panda", (0.95, 0.0, 0.3))])
+def test_a_start_point_the_start_ik_misses_is_refused(arm, point):
+    robot = getattr(jf, arm)()
+    assert jf.task._reachable(robot, np.asarray(point))  # inside the loose reach sphere
+    with pytest.raises(ValueError, match=r"Task\.start must be a point the arm reaches .* ends \d") as err:
+        jf.Task(robot=robot, start=point)
+    miss = float(re.search(r"ends ([0-9.e+-]+) m", str(err.value)).group(1))
+    assert miss > 0.1  # the loop's own start pose ends 0.21 m (UR5) and 0.98 m (Panda) away in float32
+    assert "within 1." in str(err.value)  # the arm's reach
+
+
+@pytest.mark.parametrize("arm", ["puma560", "ur5", "panda"])
+def test_start_ik_kinematics_match_fk_and_the_jacobian(arm, x64):
+    """The NumPy start check's forward kinematics and Jacobian against jf.fk and jf.jacobian."""
+    robot = getattr(jf, arm)()
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(-np.pi, np.pi, (5, robot.n)):
+        T, J = jf.task._tool_and_jacobian(robot, q)
+        np.testing.assert_allclose(T, np.asarray(jf.fk(robot, jnp.asarray(q))), atol=1e-12)
+        np.testing.assert_allclose(J, np.asarray(jf.jacobian(robot, jnp.asarray(q))), atol=1e-12)
+
+
+@pytest.mark.parametrize("arm", ["puma560", "ur5", "panda"])
+def test_every_preset_start_is_reached_by_the_loops_start_pose(arm):
+    robot = getattr(jf, arm)()
+    task = jf.Task(robot=robot)
+    q0, _ = jf.loop.start_pose(task, jnp.float32)
+    p = np.asarray(jf.fk(robot, jnp.stack(q0)))[:3, 3]
+    miss = float(np.linalg.norm(p - np.asarray(task.start)))
+    assert miss < jf.task.START_TOLERANCE / 100  # measured <= 1.2e-7 m in float32
+    assert jf.task.start_miss(robot, task.start) < 1e-6  # NumPy float64: measured <= 4.5e-11 m
