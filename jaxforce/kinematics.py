@@ -97,12 +97,56 @@ def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scala
     return cut([[col[r] for col in cols] for r in range(6)])
 
 
-def pose_error_rp(R: A.Mat3, p: A.Vec3, R_t: A.Mat3, p_t: A.Vec3) -> list[A.Scalar]:
-    """Returns [p_t − p; ½ Σ_c col_c(R) × col_c(R_t)] (Siciliano eq. 3.85: r sin ϑ of R_t Rᵀ)."""
+# The orientation errors of ``pose_error``/``ik``: "quaternion" (2 sign(w) v of the unit
+# quaternion (w, v) of R_t Rᵀ, norm 2 sin(ϑ/2): zero only at ϑ = 0) and "paper"
+# (½ Σ n × n_t, Siciliano eq. 3.85, norm sin ϑ: zero at ϑ = 0 and at ϑ = π, the closed loop's).
+ORIENTATION_ERRORS = ("quaternion", "paper")
+
+
+def pose_error_rp(
+    R: A.Mat3, p: A.Vec3, R_t: A.Mat3, p_t: A.Vec3, orientation: str = "paper"
+) -> list[A.Scalar]:
+    """Returns [p_t − p; e_o], e_o the ``orientation`` error of R_t Rᵀ (see ``ORIENTATION_ERRORS``).
+
+    "paper": ½ Σ_c col_c(R) × col_c(R_t) (Siciliano eq. 3.85: r sin ϑ), the closed loop's per-step
+    IK (its numbers are the paper's); "quaternion": ``quaternion_error``.
+    """
+    if orientation == "quaternion":
+        return list(A.vsub(p_t, p)) + quaternion_error(R, R_t)
     e_o = (0.0, 0.0, 0.0)
     for c in range(3):
         e_o = A.vadd(e_o, A.cross(A.column(R, c), A.column(R_t, c)))
     return list(A.vsub(p_t, p)) + [A.mul(0.5, e) for e in e_o]
+
+
+def quaternion_error(R: A.Mat3, R_t: A.Mat3) -> list[jax.Array]:
+    """Returns 2 sign(w) v for the unit quaternion (w, v) of R_t Rᵀ (Shepperd's method): r·2 sin(ϑ/2)
+    for the rotation by ϑ about r, zero only at ϑ = 0, first-order exact (r ϑ for small ϑ).
+    At ϑ = π it is 2 r (either sign): nonzero, so IK turns towards the target from there too."""
+    m = [[jnp.asarray(A.dot(R_t[r], R[c])) for c in range(3)] for r in range(3)]  # R_t Rᵀ
+    tr = m[0][0] + m[1][1] + m[2][2]
+    big = [tr, m[0][0], m[1][1], m[2][2]]  # the largest picks the well-conditioned formula
+    skew = (m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1])
+    sym = (m[0][1] + m[1][0], m[0][2] + m[2][0], m[1][2] + m[2][1])
+
+    def candidate(k: int) -> list[jax.Array]:
+        s = 2.0 * jnp.sqrt(jnp.maximum(1.0 + 2.0 * big[k] - tr, 1e-30))  # 4 × the chosen component
+        if k == 0:
+            return [s / 4, skew[0] / s, skew[1] / s, skew[2] / s]
+        if k == 1:
+            return [skew[0] / s, s / 4, sym[0] / s, sym[1] / s]
+        if k == 2:
+            return [skew[1] / s, sym[0] / s, s / 4, sym[2] / s]
+        return [skew[2] / s, sym[1] / s, sym[2] / s, s / 4]
+
+    best = jnp.argmax(jnp.stack(big))
+    quats = [candidate(k) for k in range(4)]
+    w, x, y, z = (
+        jnp.select([best == k for k in range(3)], [quats[k][i] for k in range(3)], quats[3][i])
+        for i in range(4)
+    )
+    sign = jnp.where(w < 0, -2.0, 2.0)
+    return [sign * x, sign * y, sign * z]
 
 
 def _damped_solve(J: list[list[A.Scalar]], e: list[A.Scalar], damping: A.Scalar) -> list[A.Scalar]:
@@ -142,11 +186,13 @@ def ik_rp(
     gain: A.Scalar,
     q_posture=None,
     posture_gain: A.Scalar = 0.0,
+    orientation: str = "paper",
 ) -> list[A.Scalar]:
     """Returns q (n scalars) after ``iters`` damped least-squares steps towards (R_t, p_t) (eq. 5–8).
 
     Each step is ``q += gain · dθ`` with ``dθ = Jᵀ(J Jᵀ + λ² I)⁻¹ e`` (λ = ``damping``, e the pose
-    error of the tool frame). For a redundant arm (n > 6) with ``q_posture`` given, ``dθ`` gets the
+    error of the tool frame, its orientation part ``orientation``: the closed loop's "paper" by
+    default, see ``pose_error_rp``). For a redundant arm (n > 6) with ``q_posture`` given, ``dθ`` gets the
     null-space term ``(I − J⁺J) · K · (q_posture − q)``, ``K = posture_gain`` (a number, or n
     per-joint gains to pull some joints harder): the self-motion that pulls the joints towards
     the posture without moving the tool (to first order), so the elbow does not drift along the
@@ -162,7 +208,7 @@ def ik_rp(
     def body(q):
         frames = link_frames(robot, q)
         R, p = tool_frame(robot, frames)
-        J, e = jacobian_from_frames(robot, frames), pose_error_rp(R, p, R_t, p_t)
+        J, e = jacobian_from_frames(robot, frames), pose_error_rp(R, p, R_t, p_t, orientation)
         if posture:
             dq = dls_posture_step(J, e, damping, [k * (qp - qi) for k, qp, qi in zip(k_post, q_post, q)])
         else:
@@ -215,17 +261,25 @@ def jacobian(robot: Robot, q: jax.Array) -> jax.Array:
     return jnp.stack([jnp.stack([jnp.broadcast_to(jnp.asarray(v, q.dtype), ()) for v in row]) for row in J])
 
 
-def pose_error(T: jax.Array, T_target: jax.Array) -> jax.Array:
-    """Returns the (6,) error [p_target − p; orientation error r·sin ϑ] from pose T to T_target.
+def pose_error(T: jax.Array, T_target: jax.Array, orientation: str = "quaternion") -> jax.Array:
+    """Returns the (6,) error [p_target − p; orientation error] from pose T to T_target.
 
-    The orientation part is ½ Σ n×n_t (Siciliano eq. 3.85): axis times sine of the angle of
-    R_target Rᵀ, exact to first order and smooth everywhere (the arc-cosine form is not).
+    For R_target Rᵀ a rotation by ϑ about r, the orientation part is, by ``orientation``:
+    "quaternion" (default) r·2 sin(ϑ/2), zero only at ϑ = 0; "paper" ½ Σ n×n_t (Siciliano eq.
+    3.85) r·sin ϑ, smooth but zero at ϑ = π as well (a tool turned half round reads as on
+    target), the closed loop's form. Both are exact to first order.
     """
+    _check_orientation(orientation)
     T = check_array(T, "T", (4, 4))
     T_target = check_array(T_target, "T_target", (4, 4))
     R, p = _split(T)
     R_t, p_t = _split(T_target)
-    return jnp.stack(pose_error_rp(R, p, R_t, p_t))
+    return jnp.stack(pose_error_rp(R, p, R_t, p_t, orientation))
+
+
+def _check_orientation(orientation: str) -> None:
+    if orientation not in ORIENTATION_ERRORS:
+        raise ValueError(f"orientation must be one of {ORIENTATION_ERRORS}, got {orientation!r}")
 
 
 def ik(
@@ -237,15 +291,19 @@ def ik(
     gain: float = 1.0,
     q_posture: jax.Array | None = None,
     posture_gain: float = 0.0,
+    orientation: str = "quaternion",
 ) -> tuple[jax.Array, jax.Array]:
     """Returns (q, residual_norm): damped least-squares IK from ``q_init`` towards ``T_target``.
 
     Eq. (5)–(8) with the pseudo-inverse damped: ``dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ de``, ``θ += k dθ``,
     a fixed number of ``iters`` (a scan, so it is jit/vmap/grad friendly); ``damping`` is λ (in
     the units of the pose error), ``gain`` is k. For n > 6, ``q_posture`` and ``posture_gain``
-    add the null-space posture term of ``ik_rp``. ``residual_norm`` is
-    ‖pose_error(fk(q), T_target)‖.
+    add the null-space posture term of ``ik_rp``. ``orientation`` is the orientation error
+    (``pose_error``): "quaternion", zero only on target, or the closed loop's "paper", which
+    does not see a tool turned 180° from the target. ``residual_norm`` is
+    ‖pose_error(fk(q), T_target, orientation)‖.
     """
+    _check_orientation(orientation)
     if not isinstance(iters, int) or iters < 1:
         raise ValueError(f"iters must be an integer >= 1, got {iters!r}")
     T_target = check_array(T_target, "T_target", (4, 4))
@@ -253,6 +311,6 @@ def ik(
     if q_posture is not None:
         q_posture = check_array(q_posture, "q_posture", (robot.n,))
     R_t, p_t = _split(T_target)
-    q = jnp.stack(ik_rp(robot, R_t, p_t, q_init, iters, damping, gain, q_posture, posture_gain))
+    q = jnp.stack(ik_rp(robot, R_t, p_t, q_init, iters, damping, gain, q_posture, posture_gain, orientation))
     R, p = tool_frame(robot, link_frames(robot, q))
-    return q, jnp.linalg.norm(jnp.stack(pose_error_rp(R, p, R_t, p_t)))
+    return q, jnp.linalg.norm(jnp.stack(pose_error_rp(R, p, R_t, p_t, orientation)))

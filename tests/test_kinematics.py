@@ -356,3 +356,61 @@ def test_cos_sin_within_two_half_ulps_of_the_long_double_values(x64, dtype):
     assert np.all(np.isnan(np.asarray(cos_sin(jnp.asarray([np.inf, -np.inf, np.nan], dtype)))))
     grad = jax.grad(lambda v: cos_sin(v)[0] + 2.0 * cos_sin(v)[1])(jnp.asarray(0.3, dtype))
     assert float(grad) == pytest.approx(-np.sin(0.3) + 2.0 * np.cos(0.3), rel=10 * float(np.finfo(dtype).eps))
+
+
+def _turned(T, axis, degrees):
+    """T with its orientation turned by ``degrees`` about the world ``axis`` (Rodrigues), same point."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    th = np.radians(degrees)
+    T = np.array(T)
+    T[:3, :3] = (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K) @ T[:3, :3]
+    return T
+
+
+def _angle(R, R_t):
+    """The rotation angle between two orientations, arccos((tr(R_t Rᵀ) − 1)/2): NumPy, independent."""
+    return float(np.arccos(np.clip((np.trace(R_t @ R.T) - 1) / 2, -1, 1)))
+
+
+TURNS = [(axis, deg) for axis in ((0, 0, 1), (1, 1, 0), (0, 1, 0)) for deg in (90, 170, 180)]
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_ik_turns_the_tool_90_170_and_180_degrees(x64, name):
+    robot = ROBOTS[name]()
+    q0 = jnp.asarray(robot.q_nominal)
+    T0 = np.asarray(jf.fk(robot, q0))
+    targets = jnp.asarray(np.stack([_turned(T0, axis, deg) for axis, deg in TURNS]))
+    q, residual = jax.jit(jax.vmap(lambda T: jf.ik(robot, T, q0, iters=100)))(targets)
+    for qi, T, res in zip(q, np.asarray(targets), residual):
+        Tq = np.asarray(jf.fk(robot, qi))
+        # measured: angle <= 3e-8 rad (arccos's resolution near 1), point <= 4e-16 m, residual <= 6e-16
+        assert _angle(Tq[:3, :3], T[:3, :3]) < 3e-7
+        np.testing.assert_allclose(Tq[:3, 3], T[:3, 3], atol=1e-12)
+        assert float(res) < 1e-12
+
+
+def test_the_papers_orientation_error_does_not_see_a_half_turn(x64):
+    robot = jf.ur5()
+    q0 = jnp.asarray(robot.q_nominal)
+    T0 = np.asarray(jf.fk(robot, q0))
+    T = _turned(T0, (1, 1, 0), 180)
+    e_paper = jf.pose_error(jnp.asarray(T0), jnp.asarray(T), orientation="paper")
+    e_quat = jf.pose_error(jnp.asarray(T0), jnp.asarray(T))
+    assert float(jnp.linalg.norm(e_paper)) < 1e-15  # sin 180° = 0: reads as on target
+    np.testing.assert_allclose(float(jnp.linalg.norm(e_quat)), 2.0, atol=1e-12)  # 2 sin(90°)
+    q, res = jf.ik(robot, jnp.asarray(T), q0, iters=100, orientation="paper")
+    assert float(res) < 1e-12 and _angle(np.asarray(jf.fk(robot, q))[:3, :3], T[:3, :3]) > 3.1
+    with pytest.raises(ValueError, match="orientation must be one of"):
+        jf.ik(robot, jnp.asarray(T), q0, orientation="log")
+
+
+def test_quaternion_error_is_2_sin_half_the_angle_about_the_axis(x64):
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        axis, deg = rng.normal(size=3), rng.uniform(0, 180)
+        T = _turned(np.eye(4), axis, deg)
+        e = np.asarray(jf.pose_error(jnp.eye(4), jnp.asarray(T)))[3:]
+        want = 2 * np.sin(np.radians(deg) / 2) * axis / np.linalg.norm(axis)
+        np.testing.assert_allclose(e, want, atol=1e-12)
