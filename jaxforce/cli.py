@@ -1,9 +1,10 @@
 """The ``jaxforce`` command line: ``reproduce``, ``simulate`` and ``tune``.
 
 Argument parsing and printing only; the work is done by ``jaxforce.experiments`` and the
-library. Bad arguments (and ``ValueError`` from the library) exit with status 2 and one line on
-stderr naming the argument; a run that cannot be done (out of memory, no JAX backend, every
-particle failed, an unwritable file, any other error) exits with status 1 and one line; never a
+library. Bad arguments (and ``ValueError`` from the library; an output directory that cannot
+be written, checked before the run) exit with status 2 and one line on stderr naming the
+argument; a run that cannot be done (out of memory, no JAX backend, every particle failed, a
+write that fails during the run, any other error) exits with status 1 and one line; never a
 traceback unless ``--debug``. Progress goes to stderr, results to stdout. ``docs/errors.md``
 lists each case.
 """

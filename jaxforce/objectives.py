@@ -1,7 +1,7 @@
 """Tuning objectives: a scalar cost of one closed-loop run, from figures accumulated in the scan.
 
 ``run_metrics(params, task)`` scans ``loop.step`` like ``simulate.ise`` and carries, beside the
-loop state (whose ISE is the ISE of eq. 23, bit for bit), a few running figures of the contact
+loop state (whose ISE is the ISE of eq. 23), a few running figures of the contact
 force — no trajectory is stored, so a swarm costs what the ISE costs plus a handful of scalar
 operations per step. An objective is any function ``objective(m: RunMetrics) -> ()`` built from
 ``jax.numpy`` (jit/vmap/jvp-able); ``value`` / ``fitness`` apply it and turn a failed or
@@ -61,7 +61,9 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
     extra figures ride in the carry. Works under jit, vmap and forward-mode differentiation. The
     step is traced with the derivative programs' fusion cuts (``loop.step(cut_fusions=True)``),
     which keep JAX's own derivatives of it quick to compile; ISE alone takes the faster forward
-    program and its own derivative rule.
+    program and its own derivative rule. The two programs round differently: ``.ise`` equals
+    ``simulate.ise`` to rounding, not bit for bit (float32: relative differences up to 9e-6
+    measured, ``tests/test_objectives.py``).
     """
     params = jnp.asarray(params)
     dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)

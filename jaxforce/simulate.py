@@ -18,7 +18,7 @@ from jax.custom_derivatives import SymbolicZero
 from jax.typing import ArrayLike
 
 from jaxforce import loop
-from jaxforce._checks import check_params
+from jaxforce._checks import check_params, is_concrete
 from jaxforce.task import Task, check_dtype
 
 
@@ -214,7 +214,13 @@ def ise(params: ArrayLike, task: Task) -> jax.Array:
     not finite with m > 0, b >= 0, k >= 0 (traced ones outside that range fail: +inf), and for
     task numbers that overflow the params' dtype (``task.check_dtype``).
     """
-    return _ise(_checked(params, task), task)
+    params = _checked(params, task)
+    value = _ise(params, task)
+    if is_concrete(params):  # checked above
+        return value
+    # traced: the range check cannot raise, so a run outside it scores what a failed run scores
+    ok = jnp.all(jnp.isfinite(params)) & (params[0] > 0) & (params[1] >= 0) & (params[2] >= 0)
+    return jnp.where(ok, value, jnp.inf)
 
 
 def simulate(params: ArrayLike, task: Task) -> Trajectory:

@@ -7,7 +7,7 @@ Each PSO iteration evaluates the whole swarm with one ``jax.vmap`` of the closed
 Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with 80 particles
 × 10 iterations — chosen by ``benchmarks/tune_study.py`` for finding the best known ISE at every
 stiffness of the sweep, where the paper's 10 × 15 swarm often ends in a worse basin on stiff
-walls; on a CPU the wider vmapped swarm costs about twice the wall time of 10 × 15.
+walls. It runs 880 closed loops (80 particles × 11 evaluations) against 160 for 10 × 15.
 ``variant="paper"`` runs eq. 19–22 as printed.
 """
 

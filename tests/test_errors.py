@@ -377,3 +377,13 @@ def test_memory_check_compares_xla_estimate_with_available_memory(monkeypatch):
     with pytest.raises(MemoryError, match=r"small needs 0\.004 GB .* 0\.001 GB are available"):
         runtime.check_memory(compiled, "small")
     assert "out of memory" in cli._runtime_message(MemoryError("x needs 9 GB"))
+
+
+def test_a_write_that_fails_during_the_run_exits_1_with_one_line(monkeypatch, capsys):
+    def full_disk(args):
+        raise OSError(28, "No space left on device", "results/tune.json")
+
+    monkeypatch.setitem(cli._COMMANDS, "tune", full_disk)
+    status, out, err = run_main(["tune", "--quiet"], capsys)
+    assert status == 1 and out == "" and err.count("\n") == 1
+    assert "cannot write 'results/tune.json': No space left on device" in err

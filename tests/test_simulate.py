@@ -192,3 +192,14 @@ def test_metrics_of_a_hand_made_trajectory():
 def test_params_shape_is_checked():
     with pytest.raises(ValueError, match="params"):
         jf.ise(np.ones(2), SHORT)
+
+
+def test_traced_params_outside_the_range_score_inf_as_documented():
+    bad = jnp.array([[0.1, 13.0, -0.8], [0.0, 13.0, 0.8], [0.1, -1.0, 0.8], [0.1, jnp.nan, 0.8]])
+    good = jnp.asarray(GOOD, jnp.float32)
+    batch = jnp.concatenate([bad, good[None]])
+    traced = jax.jit(jax.vmap(lambda p: jf.ise(p, SHORT)))(batch)
+    assert np.all(np.isinf(np.asarray(traced[:4])))
+    raw = jax.jit(jax.vmap(lambda p: _ise(p, SHORT)))(batch)  # the same runs without the range rule
+    assert float(traced[4]) == float(raw[4]) and np.isfinite(float(raw[4]))  # in range: the same bits
+    assert not np.all(np.isinf(np.asarray(raw[:4])))  # what the rule changes: a negative k ran finite
