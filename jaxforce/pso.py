@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxforce import mesh
+from jaxforce import fusion, mesh
 
 VARIANTS = ("paper", "standard")
 BOUNDARIES = ("clip", "reflect", "reinit")
@@ -420,7 +420,6 @@ def _finite_mean(f: jax.Array) -> jax.Array:
     ),
 )
 def _minimize(
-    fitness_fn: FitnessFn,
     key: jax.Array,
     lower: jax.Array,
     upper: jax.Array,
@@ -428,6 +427,7 @@ def _minimize(
     config: PSOConfig,
     ftol: jax.Array,
     *,
+    fitness_fn: FitnessFn,
     n_particles: int,
     iters: int,
     log_space: bool,
@@ -490,6 +490,7 @@ def minimize(
     stall_iters: int | None = None,
     ftol: float = 0.0,
     callback: Callback | None = None,
+    fused: bool = False,
 ) -> PSOResult:
     """Return the PSO minimum of ``fitness_fn`` over the box ``[lower, upper]`` (eq. 19-23).
 
@@ -523,6 +524,9 @@ def minimize(
       callback: ``callback(iteration, gbest_fitness, mean_fitness)`` called via
         ``jax.debug.callback`` after each evaluation (iteration 0 = initial swarm), with NumPy
         values; under ``vmap`` it is called once per batch element.
+      fused: compile the jitted program in a helper process with XLA CPU's multi-output fusion
+        when it applies (``jaxforce.fusion.call``: concrete arguments, CPU devices, no callback);
+        the same result to rounding. ``tune`` sets it for the closed loop's swarm.
 
     On several devices (``jax.devices()``: this process's, or under ``jax.distributed`` every
     process's) each evaluation splits the swarm over all of them (``mesh.swarm_mesh``), also
@@ -546,14 +550,15 @@ def minimize(
     key, lower, upper, args, config, ftol = mesh.global_inputs(
         (key, jnp.asarray(lower), jnp.asarray(upper), args, config, jnp.asarray(ftol))
     )
-    return _minimize(
-        fitness_fn,
+    run = functools.partial(fusion.call, _minimize) if fused else _minimize
+    return run(
         key,
         lower,
         upper,
         args,
         config,
         ftol,
+        fitness_fn=fitness_fn,
         n_particles=int(n_particles),
         iters=int(iters),
         log_space=bool(log_space),

@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxforce import mesh, objectives, pso, refine
+from jaxforce import fusion, mesh, objectives, pso, refine
 from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
 from jaxforce.task import Task, check_dtype, failure_hint
@@ -141,6 +141,7 @@ def _tune(
             log_space=log_space,
             boundary=boundary,
             callback=callback,
+            fused=True,
         )
 
     if restarts == 1:
@@ -263,7 +264,15 @@ def tune_sweep(
         raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
     check_dtype(task, dtype)
     task, k_envs, key = mesh.global_inputs((task, k_envs, key))
-    result = _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+    result = fusion.call(
+        _sweep,
+        task,
+        k_envs,
+        key,
+        n_particles=n_particles,
+        iters=iters,
+        options=tuple(sorted(options.items())),
+    )
     warn_if_all_failed(result, task)
     return result
 

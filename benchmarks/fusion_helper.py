@@ -1,0 +1,264 @@
+"""A plain ``import jaxforce`` against the command's fusion: ``tune``'s first call and swarm rate.
+
+Every run is a fresh process that imports jaxforce as a notebook does (one
+``jax.config.update("jax_num_cpu_devices", --devices)`` line, no persistent compilation cache)
+and calls ``jaxforce.tune(task, key, n, 1)`` (the paper's task over ``--steps`` control steps of
+1 ms, float32) ``1 + --repeats`` times: the first call (trace, compile, run) and the steady
+calls, whose median gives the swarm's particle-steps per second (two evaluations of n particles
+per call). The configurations (``CONFIGS``):
+
+- ``command``: ``XLA_FLAGS`` set to ``jaxforce.fusion.MULTI_OUTPUT_FUSION``, what the ``jaxforce``
+  command sets before JAX starts;
+- ``library``: no ``XLA_FLAGS``; the library compiles the swarm's program in a helper process
+  with the option (``jaxforce.fusion``), what a Python caller now gets;
+- ``default``: no ``XLA_FLAGS`` and the helper off (``JAXFORCE_FUSION_HELPER=0``): XLA's default
+  fusion in the caller's process, what a Python caller got before.
+
+Each round runs every size and, per size, every configuration one after another (their order
+rotated each round), so that each ratio compares runs minutes apart on a shared machine. A run
+records its first call, steady times, CPU seconds of the process and of its children (the
+helper), the load average, and the tuned fitness and parameters bit for bit.
+
+``summary`` turns a record into rows per size and configuration: median first call and rate
+over the rounds, and the ratio to the ``command`` run of the same round (median, lowest,
+highest), and whether every run gave the ``command`` run's bits.
+
+Examples::
+
+    python benchmarks/fusion_helper.py                      # the record of benchmarks/RESULTS.md
+    python benchmarks/fusion_helper.py --sizes 1000 --rounds 1 --repeats 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import compile_times  # noqa: E402
+from jaxforce.fusion import MULTI_OUTPUT_FUSION, OFF_SWITCH  # noqa: E402
+
+SCHEMA = 1
+OUT = HERE / "results" / "fusion" / "fusion_helper.json"
+CONFIGS = {
+    "command": {"XLA_FLAGS": MULTI_OUTPUT_FUSION},
+    "library": {},
+    "default": {OFF_SWITCH: "0"},
+}
+REFERENCE = "command"
+# The target: the library's rate at least 0.9x the command's, its first call no longer.
+MIN_RATE_RATIO, MAX_FIRST_CALL_RATIO = 0.9, 1.0
+
+
+def measure(spec: dict) -> dict:
+    """Returns the first call, steady times, CPU seconds and result bits of ``jaxforce.tune``."""
+    import resource
+    import warnings
+
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", spec["devices"])
+    import numpy as np
+
+    import jaxforce
+
+    task = jaxforce.Task(duration=spec["steps"] * 1e-3)
+    key = jax.random.key(0)
+    n, iters = spec["n"], 1
+
+    def tune():
+        return jax.block_until_ready(jaxforce.tune(task, key, n, iters))
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t0 = time.perf_counter()
+        r = tune()
+        first = time.perf_counter() - t0
+    times = []
+    for _ in range(spec["repeats"]):
+        t0 = time.perf_counter()
+        tune()
+        times.append(time.perf_counter() - t0)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    median = statistics.median(times)
+    return {
+        "first_call_s": first,
+        "times_s": times,
+        "median_rate": n * (iters + 1) * spec["steps"] / median,
+        "cpu_s": time.process_time(),
+        "children_cpu_s": children.ru_utime + children.ru_stime,
+        "fitness": float(r.fitness),
+        "bits": np.asarray(r.fitness).tobytes().hex() + np.asarray(r.params).tobytes().hex(),
+        "warnings": [str(w.message) for w in caught],
+        "devices": len(jax.devices()),
+    }
+
+
+def _run(config: str, spec: dict, args) -> dict:
+    env = compile_times._env("default")  # XLA_FLAGS and the compilation cache removed
+    env.pop(OFF_SWITCH, None)
+    env.update(CONFIGS[config])
+    load = list(os.getloadavg())
+    script = Path(__file__).resolve()
+    row = compile_times.run_worker(script, spec, env, args.timeout, {"config": config, **spec})
+    return dict(row, loadavg_start=load, loadavg_end=list(os.getloadavg()))
+
+
+def order(round_: int) -> list[str]:
+    """Returns the configurations in the order of round ``round_`` (rotated by one each round)."""
+    names = list(CONFIGS)
+    k = round_ % len(names)
+    return names[k:] + names[:k]
+
+
+def summary(record: dict) -> list[dict]:
+    """Returns per (size, configuration) the medians over the rounds and the ratios to the
+    ``REFERENCE`` run of the same round and size (first call and rate), with their range."""
+    runs = [r for r in record["runs"] if r["ok"]]
+    rows = []
+    for n in record["sizes"]:
+        ref = {r["round"]: r for r in runs if r["n"] == n and r["config"] == REFERENCE}
+        for config in CONFIGS:
+            mine = [r for r in runs if r["n"] == n and r["config"] == config and r["round"] in ref]
+            if not mine:
+                continue
+            rate = [r["median_rate"] / ref[r["round"]]["median_rate"] for r in mine]
+            first = [r["first_call_s"] / ref[r["round"]]["first_call_s"] for r in mine]
+            rows.append(
+                {
+                    "n": n,
+                    "config": config,
+                    "runs": len(mine),
+                    "first_call_s": statistics.median(r["first_call_s"] for r in mine),
+                    "median_rate": statistics.median(r["median_rate"] for r in mine),
+                    "rate_ratio": (statistics.median(rate), min(rate), max(rate)),
+                    "first_call_ratio": (statistics.median(first), min(first), max(first)),
+                    "cpu_s": statistics.median(r["cpu_s"] + r["children_cpu_s"] for r in mine),
+                    "same_bits": all(r["bits"] == ref[r["round"]]["bits"] for r in mine),
+                    "warnings": sorted({w for r in mine for w in r["warnings"]}),
+                }
+            )
+    return rows
+
+
+def meets_target(record: dict) -> dict[int, bool]:
+    """Returns per size whether the ``library`` rows meet the target (median ratios)."""
+    out = {}
+    for row in summary(record):
+        if row["config"] == "library":
+            out[row["n"]] = (
+                row["rate_ratio"][0] >= MIN_RATE_RATIO and row["first_call_ratio"][0] <= MAX_FIRST_CALL_RATIO
+            )
+    return out
+
+
+def markdown(record: dict) -> str:
+    """Returns the Markdown table of a record (``summary``), with one line saying how it ran."""
+    loads = [r["loadavg_start"][0] for r in record["runs"]]
+    lines = [
+        f"Record {record['host']} {record['date'][:16]}, `jaxforce.tune(task, key, n, 1)` on the paper's "
+        f"task over {record['steps']} steps, float32, {record['devices']} devices, "
+        f"{record['repeats']} steady calls per run, {record['rounds']} rounds; 1-minute load average "
+        f"{min(loads):.1f} to {max(loads):.1f} at the runs' starts. Ratios against the `command` run "
+        "of the same round.",
+        "",
+        "| particles | configuration | first call s (median) | vs command: median | lowest | highest "
+        "| particle-steps/s (median) | vs command: median | lowest | highest | CPU s | same bits |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in summary(record):
+        f, q = r["first_call_ratio"], r["rate_ratio"]
+        lines.append(
+            f"| {r['n']:,} | {r['config']} | {r['first_call_s']:.1f} | {f[0]:.2f}x | {f[1]:.2f}x | "
+            f"{f[2]:.2f}x | {r['median_rate']:,.0f} | {q[0]:.2f}x | {q[1]:.2f}x | {q[2]:.2f}x | "
+            f"{r['cpu_s']:.1f} | {'yes' if r['same_bits'] else 'no'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def readme_block(record: dict) -> str:
+    """Returns the README's sentence of a record: per size, the ``library`` and ``default`` runs'
+    rate and first call as multiples of the ``command``'s (medians of the rounds)."""
+    rows = {(r["n"], r["config"]): r for r in summary(record)}
+    parts = []
+    for n in record["sizes"]:
+        lib, dflt = rows.get((n, "library")), rows.get((n, "default"))
+        if lib is None or dflt is None:
+            continue
+        parts.append(
+            f"at {n:,} particles a plain import ran the swarm at {lib['rate_ratio'][0]:.2f}x the "
+            f"command's rate with a first call of {lib['first_call_ratio'][0]:.2f}x the command's "
+            f"(XLA's default fusion: {dflt['rate_ratio'][0]:.2f}x and {dflt['first_call_ratio'][0]:.2f}x)"
+        )
+    return (
+        "In the record of `benchmarks/fusion_helper.py` (medians of its rounds), " + "; ".join(parts) + ".\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000])
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--timeout", type=float, default=900.0, help="per run, s")
+    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    argv = sys.argv[1:] if argv is None else argv
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(measure(json.loads(args.worker))))
+        return 0
+    for name in ("steps", "repeats", "rounds", "devices"):
+        if getattr(args, name) < 1:
+            print(f"fusion_helper: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    if min(args.sizes) < 1:
+        print(f"fusion_helper: --sizes must be >= 1, got {args.sizes}", file=sys.stderr)
+        return 2
+    record = {
+        "schema": SCHEMA,
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "host": platform.node(),
+        "command": "python benchmarks/fusion_helper.py" + (" " + " ".join(argv) if argv else ""),
+        "sizes": args.sizes,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "rounds": args.rounds,
+        "devices": args.devices,
+        "runs": [],
+    }
+    for round_ in range(args.rounds):
+        for n in args.sizes:
+            for config in order(round_):
+                spec = {"n": n, "steps": args.steps, "repeats": args.repeats, "devices": args.devices}
+                row = _run(config, spec, args)
+                row["round"] = round_
+                record["runs"].append(row)
+                done = (
+                    f"first {row['first_call_s']:.1f} s, {row['median_rate']:,.0f} particle-steps/s"
+                    if row["ok"]
+                    else f"failed: {row['error']}"
+                )
+                print(f"round {round_} n={n} {config:8s} {done}", flush=True)
+                # the record so far, so that a session cut short keeps the rounds it finished
+                Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+                Path(args.out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    compile_times.write_record(record, args.out, markdown(record))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

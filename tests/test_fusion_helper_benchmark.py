@@ -1,0 +1,77 @@
+"""benchmarks/fusion_helper.py: the run order, the ratios to the command's run of the same round
+and the target's verdict, on a hand-made record; and one worker run."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from benchmarks import fusion_helper
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(config, n, round_, first, rate, bits="b"):
+    return {
+        "config": config,
+        "n": n,
+        "round": round_,
+        "ok": True,
+        "first_call_s": first,
+        "median_rate": rate,
+        "cpu_s": 1.0,
+        "children_cpu_s": 0.5,
+        "bits": bits,
+        "warnings": [],
+        "loadavg_start": [1.0, 1.0, 1.0],
+    }
+
+
+def test_every_round_runs_every_configuration_in_a_rotated_order():
+    orders = [fusion_helper.order(r) for r in range(3)]
+    assert all(sorted(o) == sorted(fusion_helper.CONFIGS) for o in orders)
+    assert len({o[0] for o in orders}) == 3
+
+
+def test_ratios_are_against_the_command_run_of_the_same_round():
+    runs = [
+        _run("command", 10, 0, 10.0, 100.0),
+        _run("library", 10, 0, 11.0, 95.0),
+        _run("default", 10, 0, 20.0, 50.0, bits="c"),
+        _run("command", 10, 1, 20.0, 50.0),  # a slower round: the ratios stay those of its runs
+        _run("library", 10, 1, 18.0, 50.0),
+        _run("default", 10, 1, 40.0, 25.0, bits="c"),
+    ]
+    record = {"runs": runs, "sizes": [10], "steps": 5, "devices": 2, "repeats": 1, "rounds": 2}
+    rows = {r["config"]: r for r in fusion_helper.summary(record)}
+    assert rows["library"]["first_call_ratio"] == (1.0, 0.9, 1.1)
+    assert rows["library"]["rate_ratio"] == (0.975, 0.95, 1.0)
+    assert rows["default"]["rate_ratio"] == (0.5, 0.5, 0.5)
+    assert rows["library"]["same_bits"] and not rows["default"]["same_bits"]
+    assert rows["library"]["cpu_s"] == 1.5
+    assert fusion_helper.meets_target(record) == {10: True}
+    slow = dict(record, runs=[dict(r, first_call_s=30.0) if r["config"] == "library" else r for r in runs])
+    assert fusion_helper.meets_target(slow) == {10: False}
+    assert "| 10 | library | 14.5 | 1.00x | 0.90x | 1.10x |" in fusion_helper.markdown(
+        dict(record, host="h", date="d")
+    )
+    assert "0.97x the command's rate with a first call of 1.00x" in fusion_helper.readme_block(record)
+
+
+def test_a_worker_reports_its_first_call_rate_and_bits():
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    spec = json.dumps({"n": 8, "steps": 20, "repeats": 1, "devices": 1})
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "fusion_helper.py"), "--worker", spec],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["first_call_s"] > 0 and out["median_rate"] > 0 and out["devices"] == 1
+    assert len(out["bits"]) == 2 * 4 * 4  # float32 fitness and three params, hex
+    assert out["warnings"] == []
