@@ -5,9 +5,9 @@ small ``jnp`` matrices: under ``jax.vmap`` each scalar becomes one array over th
 operation is elementwise, which XLA fuses into a few loops. Batched 3x3 matmuls and 6x6 LAPACK
 calls vectorise badly on CPU; this is several times faster.
 
-Python numbers are treated as compile-time constants: ``mul(0.0, x)`` is ``0.0`` and
-``mul(1.0, x)`` is ``x``, so the base frame, the fixed joint-1 axis and zero velocities cost
-nothing.
+Python numbers are treated as compile-time constants: ``mul(0.0, x)`` is ``0.0``,
+``mul(1.0, x)`` is ``x`` and ``mul(-1.0, x)`` is ``-x``, so the base frame, joint placements made
+of quarter turns, axes along a frame axis and zero velocities cost nothing.
 """
 
 from __future__ import annotations
@@ -115,14 +115,23 @@ def sub(a: Scalar, b: Scalar) -> Scalar:
     return _binary(jax.lax.sub, operator.sub, a, b)
 
 
+def neg(a: Scalar) -> Scalar:
+    """Returns -a (a Python number stays one)."""
+    return -a
+
+
 def mul(a: Scalar, b: Scalar) -> Scalar:
-    """Returns a * b, folding Python zeros and ones."""
+    """Returns a * b, folding Python zeros and ±1 (a product by -1 is the exact negation)."""
     if _is(a, 0.0) or _is(b, 0.0):
         return 0.0
     if _is(a, 1.0):
         return b
     if _is(b, 1.0):
         return a
+    if _is(a, -1.0):
+        return neg(b)
+    if _is(b, -1.0):
+        return neg(a)
     return _binary(jax.lax.mul, operator.mul, a, b)
 
 

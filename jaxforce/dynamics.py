@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of a serial DH arm: RNEA, composite-rigid-body mass matrix, forward dynamics.
+"""Rigid-body dynamics of a serial arm: RNEA, composite-rigid-body mass matrix, forward dynamics.
 
 Paper eq. (9)–(10): ``M(q) q̈ + C(q, q̇) q̇ + G(q) = τ − Jᵀ F_ext``. Inverse dynamics is the
 recursive Newton–Euler algorithm written in base-frame coordinates; the mass matrix is the
@@ -58,32 +58,34 @@ def rnea_frames(
     """Returns joint torques τ = M q̈ + C q̇ + G + Jᵀ f_tip (+ friction) by Newton–Euler (n scalars).
 
     World-frame formulation: the forward pass propagates ω, ω̇ and the acceleration of each link
-    frame origin (gravity enters as a base acceleration of −g; in modified DH the origin of frame
-    i lies on joint i's axis and moves with link i − 1); the backward pass sums link forces and
-    their moments about each joint's axis point. ``f_tip`` is the wrench [force; moment about the
-    tool point] that the tool exerts on the environment, in the world frame. Python zeros in
-    ``qd``/``qdd`` are folded away.
+    frame origin (gravity enters as a base acceleration of −g; the origin of frame i lies on joint
+    i's axis: it moves with link i − 1, plus the joint's slide for a prismatic joint); the backward
+    pass sums link forces and their moments about each joint's axis point, and projects the
+    moment (revolute) or the force (prismatic) on the joint's axis. ``f_tip`` is the wrench
+    [force; moment about the tool point] that the tool exerts on the environment, in the world
+    frame. Python zeros in ``qd``/``qdd`` are folded away.
     """
     n_joints = robot.n
-    modified = robot.convention == "modified"
     axes = joint_axes(robot, frames)
     w: A.Vec3 = (0.0, 0.0, 0.0)
     wd: A.Vec3 = (0.0, 0.0, 0.0)
     acc: A.Vec3 = (
         tuple(A.sub(0.0, A.entry(robot.gravity, j)) for j in range(3)) if gravity else (0.0, 0.0, 0.0)
-    )
+    )  # type: ignore[assignment]
     forces, moments, coms = [], [], []
     for k in range(n_joints):
         (_, p0), (R, p) = frames[k], frames[k + 1]
         z = axes[k][0]
         dp = A.vsub(p, p0)
-        if modified:
-            acc = A.vadd(acc, A.vadd(A.cross(wd, dp), A.cross(w, A.cross(w, dp))))
-        w_prev = w
-        w = A.vadd(w_prev, A.vscale(qd[k], z))
-        wd = A.vadd(A.vadd(wd, A.vscale(qdd[k], z)), A.cross(w_prev, A.vscale(qd[k], z)))
-        if not modified:
-            acc = A.vadd(acc, A.vadd(A.cross(wd, dp), A.cross(w, A.cross(w, dp))))
+        # the point of link k − 1 where joint k sits, then the joint's own motion
+        acc = A.vadd(acc, A.vadd(A.cross(wd, dp), A.cross(w, A.cross(w, dp))))
+        if robot.joints[k] == "prismatic":
+            v_rel = A.vscale(qd[k], z)
+            acc = A.vadd(acc, A.vadd(A.vscale(qdd[k], z), A.vscale(2.0, A.cross(w, v_rel))))
+        else:
+            w_prev = w
+            w = A.vadd(w_prev, A.vscale(qd[k], z))
+            wd = A.vadd(A.vadd(wd, A.vscale(qdd[k], z)), A.cross(w_prev, A.vscale(qd[k], z)))
         c, rc = _com(robot, k, R, p)
         acc_c = A.vadd(acc, A.vadd(A.cross(wd, rc), A.cross(w, A.cross(w, rc))))
         w, wd, acc = cut((w, wd, acc))
@@ -108,7 +110,7 @@ def rnea_frames(
         f = A.vadd(f, forces[k])
         n, f = cut((n, f))
         o_next = o
-        t = A.dot(n, z)
+        t = A.dot(f, z) if robot.joints[k] == "prismatic" else A.dot(n, z)
         if armature:
             t = A.add(t, A.mul(A.entry(robot.armature, k), qdd[k]))
         if friction:
@@ -130,13 +132,20 @@ def crba_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
     """Returns the n x n joint-space inertia M(q) (nested rows) by the composite-rigid-body algorithm.
 
     For the composite of links j..n (mass M_j, first moment s_j and inertia Io_j about the world
-    origin) turning about joint j's axis (z_j through o_j, Plücker moment m_j = o_j × z_j):
-    ``M_ij = z_i · (Io_j z_j + s_j × m_j) + (z_j × s_j + M_j m_j) · m_i`` for i ≤ j, plus armature.
+    origin) moved by joint j's twist at the world origin (ω_j, v_j) — (z_j, o_j × z_j) for a
+    revolute joint about z_j through o_j, (0, z_j) for a prismatic one — with momentum
+    ``h_j = ω_j × s_j + M_j v_j`` and moment of momentum ``L_j = Io_j ω_j + s_j × v_j``:
+    ``M_ij = ω_i · L_j + v_i · h_j`` for i ≤ j, plus armature.
     """
     n = robot.n
-    joints = joint_axes(robot, frames)
-    axes = [z for z, _ in joints]
-    moms = [A.cross(o, z) for z, o in joints]
+    # each joint's motion as a twist at the world origin: (ω, v) = (z, o × z) revolute, (0, z) prismatic
+    zero: A.Vec3 = (0.0, 0.0, 0.0)
+    twists = [
+        (zero, z) if kind == "prismatic" else (z, A.cross(o, z))
+        for kind, (z, o) in zip(robot.joints, joint_axes(robot, frames))
+    ]
+    axes = [w for w, _ in twists]
+    moms = [v for _, v in twists]
     M: list[list[A.Scalar]] = [[0.0] * n for _ in range(n)]
     mc: A.Scalar = 0.0
     s: A.Vec3 = (0.0, 0.0, 0.0)

@@ -1,4 +1,4 @@
-"""Kinematics of a serial DH arm: forward kinematics, geometric Jacobian, pose error, damped IK.
+"""Kinematics of a serial arm: forward kinematics, geometric Jacobian, pose error, damped IK.
 
 Paper eq. (1)–(4) (forward kinematics as a product of joint and link transforms) and eq. (5)–(8)
 (the Jacobian inverse technique, here as damped least squares). The work is done on rotation +
@@ -30,38 +30,41 @@ def _transform(T: jax.Array) -> Frame:
     )
 
 
-def _link_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
-    """Returns A_i, the pose of frame i in frame i−1, for joint angle q_i (0-based i)."""
-    theta = A.add(q_i, A.entry(robot.offset, i))
-    ct, st = A.cos_sin(theta)
-    ca, sa = A.cos_sin(A.entry(robot.alpha, i))
-    a, d = A.entry(robot.a, i), A.entry(robot.d, i)
-    if robot.convention == "modified":
-        # Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)
-        R = (
-            (ct, A.sub(0.0, st), 0.0),
-            (A.mul(ca, st), A.mul(ca, ct), A.sub(0.0, sa)),
-            (A.mul(sa, st), A.mul(sa, ct), ca),
-        )
-        return R, (a, A.mul(-sa, d), A.mul(ca, d))
-    # Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)
-    R = (
-        (ct, A.sub(0.0, A.mul(st, ca)), A.mul(st, sa)),
-        (st, A.mul(ct, ca), A.sub(0.0, A.mul(ct, sa))),
-        (0.0, sa, ca),
-    )
-    return R, (A.mul(a, ct), A.mul(a, st), d)
+def _joint_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
+    """Returns the pose of link i's frame in link i−1's frame: placement, then the joint's motion.
+
+    A revolute joint turns by x = q_i + offset_i about its unit axis u, ``R = u uᵀ + cos x (I − u uᵀ)
+    + sin x [u]×`` (Rodrigues), written entry by entry so that a constant axis folds: about z it
+    is the plain ``Rz(x)``. A prismatic joint moves by x u. 0-based i.
+    """
+    x = A.add(q_i, A.entry(robot.offset, i))
+    P_R: A.Mat3 = tuple(tuple(A.entry(robot.placement, i, r, c) for c in range(3)) for r in range(3))  # type: ignore[assignment]
+    P_p: A.Vec3 = tuple(A.entry(robot.placement, i, r, 3) for r in range(3))  # type: ignore[assignment]
+    u = tuple(A.entry(robot.axis, i, k) for k in range(3))
+    if robot.joints[i] == "prismatic":
+        return P_R, A.vadd(P_p, A.matvec(P_R, A.vscale(x, u)))
+    c, s = A.cos_sin(x)
+    skew = ((0.0, A.neg(u[2]), u[1]), (u[2], 0.0, A.neg(u[0])), (A.neg(u[1]), u[0], 0.0))
+    rows = []
+    for r in range(3):
+        row = []
+        for k in range(3):
+            uu = A.mul(u[r], u[k])
+            row.append(A.add(uu, A.add(A.mul(c, A.sub(1.0 if r == k else 0.0, uu)), A.mul(s, skew[r][k]))))
+        rows.append(tuple(row))
+    R_x: A.Mat3 = tuple(rows)  # type: ignore[assignment]
+    return A.matmul(P_R, R_x), P_p
 
 
 def link_frames(robot: Robot, q: jax.Array | Sequence[A.Scalar]) -> list[Frame]:
     """Returns the n + 1 frames (base, then links 1..n) as (R, p) tuples in the world frame.
 
-    Frame i is ``T_i = base · A_1 ⋯ A_i`` (eq. 4), ``A_i`` in the robot's DH convention (see
+    Frame i is ``T_i = T_{i−1} P_i Motion_i(q_i)`` (eq. 4 in the joint model of
     ``jaxforce.robot``); frame 0 is ``base``.
     """
     frames: list[Frame] = [_transform(robot.base)]
     for i in range(robot.n):
-        Ri, pi = _link_transform(robot, i, q[i])
+        Ri, pi = _joint_transform(robot, i, q[i])
         R, p = frames[-1]
         frames.append(cut((A.matmul(R, Ri), A.vadd(p, A.matvec(R, pi)))))
     return frames
@@ -83,17 +86,22 @@ def tool_point(robot: Robot, frames: list[Frame]) -> A.Vec3:
 def joint_axes(robot: Robot, frames: list[Frame]) -> list[tuple[A.Vec3, A.Vec3]]:
     """Returns (unit axis, point on the axis) of each joint in the world frame.
 
-    Standard DH: joint i turns about z of frame i−1 through its origin; modified DH: about z of
-    frame i through its origin.
+    Joint i's axis is ``R_i u_i`` through the origin of link i's frame (its joint frame after the
+    motion: the motion leaves the axis where it is).
     """
-    first = 1 if robot.convention == "modified" else 0
-    return [(A.column(R, 2), p) for R, p in frames[first : first + robot.n]]
+    return [
+        (A.matvec(R, tuple(A.entry(robot.axis, i, k) for k in range(3))), p)  # type: ignore[misc]
+        for i, (R, p) in enumerate(frames[1 : robot.n + 1])
+    ]
 
 
 def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:
     """Returns the 6 x n geometric Jacobian [v; ω] of the tool point (world frame) as nested rows."""
     p_tool = tool_point(robot, frames)
-    cols = [A.cross(z, A.vsub(p_tool, o)) + z for z, o in joint_axes(robot, frames)]
+    cols = [
+        (z + (0.0, 0.0, 0.0)) if kind == "prismatic" else A.cross(z, A.vsub(p_tool, o)) + z
+        for kind, (z, o) in zip(robot.joints, joint_axes(robot, frames))
+    ]
     return cut([[col[r] for col in cols] for r in range(6)])
 
 
@@ -208,7 +216,7 @@ def jacobian(robot: Robot, q: jax.Array) -> jax.Array:
     """Returns the (6, n) geometric Jacobian of the tool point, rows [v; ω], world frame (eq. 5).
 
     Same convention as Robotics Toolbox's ``jacob0``: column i is [z_i × (p_tool − o_i); z_i] for
-    joint i's axis z_i through o_i (see ``joint_axes``).
+    a revolute joint i's axis z_i through o_i (see ``joint_axes``), [z_i; 0] for a prismatic one.
     """
     q = check_array(q, "q", (robot.n,))
     J = jacobian_from_frames(robot, link_frames(robot, q))

@@ -1,16 +1,27 @@
-"""The robot description: a frozen pytree with the DH table and inertial parameters of a serial arm.
+"""The robot description: a frozen pytree with the joint table and inertial parameters of a serial arm.
 
-A ``Robot`` is an arm of n revolute joints in standard (distal) or modified (proximal)
-Denavit–Hartenberg form, as Robotics Toolbox for Python defines them:
+A ``Robot`` is a serial chain of n revolute or prismatic joints in one joint model (Pinocchio's
+``jointPlacement`` followed by the joint's motion, and a URDF joint's ``<origin>`` then its
+``<axis>``): joint i is
 
-- standard: ``A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)``; joint i turns about z of frame i−1;
-- modified: ``A_i = Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)``; joint i turns about z of frame i.
-  Row i of the table holds (a_{i−1}, α_{i−1}, d_i), as in the toolbox's ``RevoluteMDH``.
+- a fixed **placement** ``P_i`` (a rigid transform) of joint i's frame in link i−1's frame
+  (link 0 is the base frame), then
+- its **motion** about (revolute) or along (prismatic) the unit ``axis`` u_i of that frame, by
+  ``x_i = q_i + offset_i`` (rad or m): ``Rot(u_i, x_i)`` or ``Trans(x_i u_i)``.
 
-with ``θ_i = q_i + offset_i`` and the tool pose ``base · A_1 ⋯ A_n · tool`` (paper eq. 1–4).
+Link i's frame is joint i's frame after the motion, ``T_i = T_{i−1} P_i Motion_i(x_i)`` with
+``T_0 = base``, and the tool pose is ``T_n · tool`` (paper eq. 1–4). Link i's mass, centre of
+mass and inertia are in link i's frame. Standard and modified Denavit–Hartenberg tables fill the
+same table (``from_dh``): the modified ``Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)`` is
+``P_i = Rx(α_{i−1}) Tx(a_{i−1}) Tz(d_i)`` and a turn about z; the standard
+``A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)`` puts ``Tz(d_{i−1}) Tx(a_{i−1}) Rx(α_{i−1})`` into
+``P_i`` (``P_1`` = identity) and the last one into the tool, and moves each link's inertial
+parameters into the frame before it (a constant rigid transform). URDF files fill it too
+(``jaxforce.urdf.from_urdf``).
+
 Like Pinocchio's ``Model``, a ``Robot`` is built once and passed to free functions (``fk``,
 ``rnea`` ...); it holds no per-call results. Its array fields are pytree leaves, so robots of one
-structure stack and vmap (``jax.tree.map(jnp.stack, *robots)``); ``convention`` and ``name`` are
+structure stack and vmap (``jax.tree.map(jnp.stack, *robots)``); ``joints`` and ``name`` are
 static (changing them recompiles).
 
 Presets: ``puma560()`` (Corke's classic model, docs/model.md "The robot"), ``ur5()`` and ``panda()`` (the
@@ -20,12 +31,14 @@ toolbox's ``models.DH.UR5`` and ``models.DH.Panda``, release 1.5).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
 import numpy as np
 
 CONVENTIONS = ("standard", "modified")
+JOINT_TYPES = ("revolute", "prismatic")
 
 # PUMA 560 motor inertia (kg m^2) and gear ratios, referred to the joint side as Jm G^2 (the
 # toolbox's armature model) and used for the optional plant friction.
@@ -63,36 +76,39 @@ def _static(default: Any) -> Any:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class Robot:
-    """A serial arm of n revolute joints in DH form (SI units; per-link quantities in link frames).
+    """A serial arm of n revolute or prismatic joints (SI units; per-link quantities in link frames).
 
     ``inertia`` rows are ``[Ixx, Iyy, Izz, Ixy, Iyz, Ixz]``, the elements of the inertia tensor
     about the link's centre of mass in link-frame axes, ``I = [[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz],
     [Ixz, Iyz, Izz]]`` (so ``Ixy = −∫ x y dm``), the toolbox's ordering and sign.
-    Frames, ``base`` and ``gravity`` are in the world frame that ``fk`` reports poses in.
+    Frames, ``base`` and ``gravity`` are in the world frame that ``fk`` reports poses in. Angles
+    are rad for a revolute joint and lengths m for a prismatic one (``offset``, ``qlim``,
+    ``q_nominal``; torques N m or forces N, inertias kg m² or masses kg).
     """
 
-    a: np.ndarray  # (n,) link lengths a_i (modified: a_{i−1}), m
-    d: np.ndarray  # (n,) link offsets d_i, m
-    alpha: np.ndarray  # (n,) link twists α_i (modified: α_{i−1}), rad
-    offset: np.ndarray  # (n,) joint offsets θ₀: θ_i = q_i + offset_i, rad
+    placement: np.ndarray  # (n, 4, 4) pose of joint i's frame in link i−1's frame (link 0: base)
+    axis: np.ndarray  # (n, 3) unit axis of joint i in its frame
+    offset: np.ndarray  # (n,) joint offsets: the motion is x_i = q_i + offset_i, rad | m
     mass: np.ndarray  # (n,) link masses, kg
     com: np.ndarray  # (n, 3) centre of mass of link i in frame i, m
     inertia: np.ndarray  # (n, 6) [Ixx, Iyy, Izz, Ixy, Iyz, Ixz] about the COM, frame-i axes, kg m^2
-    armature: np.ndarray  # (n,) reflected motor inertia Jm G^2 added to M's diagonal, kg m^2
-    viscous: np.ndarray  # (n,) joint-side viscous friction G^2 B, N m s/rad
-    coulomb: np.ndarray  # (n, 2) joint-side Coulomb friction |G| Tc for q̇ > 0 and q̇ < 0, N m
+    armature: np.ndarray  # (n,) reflected motor inertia Jm G^2 added to M's diagonal, kg m^2 | kg
+    viscous: np.ndarray  # (n,) joint-side viscous friction G^2 B, N m s/rad | N s/m
+    coulomb: np.ndarray  # (n, 2) joint-side Coulomb friction |G| Tc for q̇ > 0 and q̇ < 0, N m | N
     base: np.ndarray  # (4, 4) pose of frame 0 in the world frame
     tool: np.ndarray  # (4, 4) pose of the tool point in frame n
-    qlim: np.ndarray  # (n, 2) joint limits [low, high], rad (descriptive; the physics ignores them)
-    q_nominal: np.ndarray  # (n,) nominal ("ready") configuration of the preset, rad
+    qlim: np.ndarray  # (n, 2) joint limits [low, high] (descriptive; the physics ignores them)
+    velocity_limit: np.ndarray  # (n,) joint speed limits, rad/s | m/s (inf: none given; descriptive)
+    effort_limit: np.ndarray  # (n,) joint torque or force limits, N m | N (inf: none given; descriptive)
+    q_nominal: np.ndarray  # (n,) nominal ("ready") configuration
     gravity: np.ndarray  # (3,) gravitational acceleration in the world frame, m/s^2
-    convention: str = _static("standard")  # "standard" | "modified" DH
+    joints: tuple[str, ...] = _static(())  # n joint types, each "revolute" | "prismatic"
     name: str = _static("robot")
 
     @property
     def n(self) -> int:
         """Number of joints."""
-        return int(np.shape(self.a)[-1])
+        return int(np.shape(self.offset)[-1])
 
     def _key(self) -> tuple:
         """Returns the robot's content (static fields, then each table's shape, dtype and bytes)."""
@@ -100,7 +116,7 @@ class Robot:
             (np.shape(v), np.asarray(v).dtype.str, np.asarray(v).tobytes())
             for v in (getattr(self, f.name) for f in dataclasses.fields(self) if not f.metadata.get("static"))
         )
-        return (self.convention, self.name) + tables
+        return (self.joints, self.name) + tables
 
     def __eq__(self, other: object) -> bool:
         """Robots are equal when their tables are (a ``Task`` compiles its controller model in)."""
@@ -114,10 +130,37 @@ class Robot:
         return dataclasses.replace(self, **changes)
 
 
-def _translation_z(h: float) -> np.ndarray:
+def _clean(x: float) -> float:
+    """Returns x rounded to 0 or ±1 within 1e-12 of it, so cos(π/2) is 0 in the tables."""
+    for c in (0.0, 1.0, -1.0):
+        if abs(x - c) < 1e-12:
+            return c
+    return x
+
+
+def _rot_x(alpha: float) -> np.ndarray:
+    c, s = _clean(math.cos(alpha)), _clean(math.sin(alpha))
     T = np.eye(4)
-    T[2, 3] = h
+    T[1:3, 1:3] = [[c, -s], [s, c]]
     return T
+
+
+def _translation(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _translation_z(h: float) -> np.ndarray:
+    return _translation(z=h)
+
+
+def move_inertials(com: np.ndarray, inertia: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Returns (com, inertia rows) of a link re-expressed in the frame F with ``T`` = pose of the
+    old frame in F: ``com' = R com + t``, ``I' = R I Rᵀ`` (about the same centre of mass)."""
+    R, t = T[:3, :3], T[:3, 3]
+    I = R @ inertia_tensors(inertia) @ R.T
+    return R @ com + t, np.array([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[1, 2], I[0, 2]])
 
 
 def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = False) -> Robot:
@@ -132,7 +175,7 @@ def puma560(armature: bool = True, base_height: float = 0.0, friction: bool = Fa
     if not np.isfinite(base_height):
         raise ValueError(f"base_height must be a finite number of metres, got {base_height!r}")
     zeros = np.zeros(6)
-    return Robot(
+    return from_dh(
         a=np.array([0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0]),
         d=np.array([0.0, 0.0, 0.15005, 0.4318, 0.0, 0.0]),
         alpha=np.array([np.pi / 2, 0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, 0.0]),
@@ -191,7 +234,7 @@ def ur5(armature: bool = True) -> Robot:
     Jacobian is 0.22 (the toolbox's own qr has the arm stretched out: an elbow singularity).
     """
     n = 6
-    return Robot(
+    return from_dh(
         a=np.array([0.0, -0.42500, -0.39225, 0.0, 0.0, 0.0]),
         d=np.array([0.089459, 0.0, 0.0, 0.10915, 0.09465, 0.0823]),
         alpha=np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0]),
@@ -237,7 +280,7 @@ def panda(armature: bool = True) -> Robot:
     c, s = np.cos(-np.pi / 4), np.sin(-np.pi / 4)
     tool[:2, :2] = [[c, -s], [s, c]]
     tool[2, 3] = 103 * 1e-3  # the toolbox's mm arithmetic, to the last bit
-    return Robot(
+    return from_dh(
         a=np.array([0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088]),
         d=np.array([0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.107]),
         alpha=np.array([0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2]),
@@ -302,15 +345,19 @@ def _table(x: Any, name: str, shape: tuple[int, ...], allowed: str) -> np.ndarra
     return arr
 
 
+def _is_rigid(T: np.ndarray) -> bool:
+    R = T[:3, :3]
+    return bool(
+        np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+        and np.linalg.det(R) > 0
+        and np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
+    )
+
+
 def _rigid(x: Any, name: str) -> np.ndarray:
     allowed = "a (4, 4) rigid transform (orthonormal rotation with det +1, last row 0 0 0 1)"
     T = _table(np.eye(4) if x is None else x, name, (4, 4), allowed)
-    R = T[:3, :3]
-    if (
-        not np.allclose(R @ R.T, np.eye(3), atol=1e-9)
-        or np.linalg.det(R) < 0
-        or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
-    ):
+    if not _is_rigid(T):
         _fail(name, allowed, x)
     return T
 
@@ -342,6 +389,122 @@ def inertia_tensors(inertia: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([xx, xy, xz], -1), np.stack([xy, yy, yz], -1), np.stack([xz, yz, zz], -1)], -2)
 
 
+def from_joints(
+    placement,
+    axis,
+    mass,
+    com,
+    inertia,
+    *,
+    joints=None,
+    offset=None,
+    base=None,
+    tool=None,
+    qlim=None,
+    velocity_limit=None,
+    effort_limit=None,
+    armature=None,
+    viscous=None,
+    coulomb=None,
+    q_nominal=None,
+    gravity=(0.0, 0.0, -9.81),
+    name: str = "robot",
+) -> Robot:
+    """Returns a validated ``Robot`` from its joint table (the module docstring's model; SI units).
+
+    ``placement`` (n, 4, 4) rigid transforms, ``axis`` (n, 3) unit vectors, ``joints`` n of
+    ``JOINT_TYPES`` (default all revolute); ``mass`` (n,) kg; ``com`` (n, 3) m in link frames;
+    ``inertia`` about each COM as (n, 6) ``[Ixx, Iyy, Izz, Ixy, Iyz, Ixz]``, (n, 3) principal
+    moments or (n, 3, 3). Omitted: ``offset``, ``armature``, ``viscous``, ``coulomb`` zero;
+    ``base``, ``tool`` identity; ``qlim`` ±π; ``velocity_limit``, ``effort_limit`` inf (none);
+    ``q_nominal`` zero. Raises ValueError naming the field and its allowed range.
+    """
+    if not isinstance(name, str):
+        _fail("name", "a string", name)
+    p_arr = np.array(placement, dtype=float) if np.ndim(placement) == 3 else None
+    if p_arr is None or p_arr.shape[0] < 1 or p_arr.shape[1:] != (4, 4):
+        _fail("placement", "an (n, 4, 4) stack of n >= 1 rigid transforms", placement)
+    n = p_arr.shape[0]
+    allowed_p = f"({n}, 4, 4) finite rigid transforms (orthonormal rotation with det +1, last row 0 0 0 1)"
+    p_arr = _table(p_arr, "placement", (n, 4, 4), allowed_p)
+    for i, T in enumerate(p_arr):
+        if not _is_rigid(T):
+            _fail(f"placement[{i}]", allowed_p, T.tolist())
+    joints = ("revolute",) * n if joints is None else tuple(joints)
+    if len(joints) != n or any(j not in JOINT_TYPES for j in joints):
+        _fail("joints", f"{n} of {JOINT_TYPES}", joints)
+    allowed_u = f"({n}, 3) finite unit vectors (|u| within 1e-6 of 1)"
+    axis_arr = _table(axis, "axis", (n, 3), allowed_u)
+    norms = np.linalg.norm(axis_arr, axis=1)
+    if np.any(np.abs(norms - 1.0) > 1e-6):
+        _fail("axis", allowed_u, axis)
+    axis_arr = np.array([[_clean(v) for v in u / m] for u, m in zip(axis_arr, norms)])
+
+    def vec(x, field, allowed, default=0.0):
+        return _table(np.full(n, default) if x is None else x, field, (n,), f"{n} {allowed}")
+
+    mass_arr = vec(mass, "mass", "finite numbers >= 0 (kg)")
+    if np.any(mass_arr < 0):
+        _fail("mass", f"{n} finite numbers >= 0 (kg)", mass)
+    com_arr = _table(com, "com", (n, 3), f"({n}, 3) finite numbers (m, link frames)")
+    inertia_arr = _inertia6(inertia, n)
+    armature_arr = vec(armature, "armature", "finite numbers >= 0 (kg m^2)")
+    viscous_arr = vec(viscous, "viscous", "finite numbers >= 0 (N m s/rad)")
+    for field, arr, raw in (("armature", armature_arr, armature), ("viscous", viscous_arr, viscous)):
+        if np.any(arr < 0):
+            _fail(field, f"{n} finite numbers >= 0", raw)
+    allowed_c = f"({n}, 2) finite [q̇ > 0 value >= 0, q̇ < 0 value <= 0] (N m)"
+    coulomb_arr = _table(np.zeros((n, 2)) if coulomb is None else coulomb, "coulomb", (n, 2), allowed_c)
+    if np.any(coulomb_arr[:, 0] < 0) or np.any(coulomb_arr[:, 1] > 0):
+        _fail("coulomb", allowed_c, coulomb)
+    allowed_q = f"({n}, 2) finite [low, high] with low <= high (rad)"
+    qlim_arr = _table(np.tile([-np.pi, np.pi], (n, 1)) if qlim is None else qlim, "qlim", (n, 2), allowed_q)
+    if np.any(qlim_arr[:, 0] > qlim_arr[:, 1]):
+        _fail("qlim", allowed_q, qlim)
+    limits = {}
+    for field, x in (("velocity_limit", velocity_limit), ("effort_limit", effort_limit)):
+        arr = np.full(n, np.inf) if x is None else np.array(x, dtype=float)
+        if arr.shape != (n,) or np.any(np.isnan(arr)) or np.any(arr <= 0):
+            _fail(field, f"{n} numbers > 0 (inf: no limit)", x)
+        limits[field] = arr
+    return Robot(
+        placement=p_arr,
+        axis=axis_arr,
+        offset=vec(offset, "offset", "finite numbers (rad | m)"),
+        mass=mass_arr,
+        com=com_arr,
+        inertia=inertia_arr,
+        armature=armature_arr,
+        viscous=viscous_arr,
+        coulomb=coulomb_arr,
+        base=_rigid(base, "base"),
+        tool=_rigid(tool, "tool"),
+        qlim=qlim_arr,
+        velocity_limit=limits["velocity_limit"],
+        effort_limit=limits["effort_limit"],
+        q_nominal=vec(q_nominal, "q_nominal", "finite numbers (rad | m)"),
+        gravity=_table(gravity, "gravity", (3,), "3 finite numbers (m/s^2, world frame)"),
+        joints=joints,
+        name=name,
+    )
+
+
+def dh_placements(a, d, alpha, convention: str) -> tuple[np.ndarray, np.ndarray]:
+    """Returns (placements (n, 4, 4), after (4, 4)) of a DH table: joint i's placement in link
+    i−1's frame (all turning about z) and the pose of DH frame n in link n's frame.
+
+    Modified: ``P_i = Rx(α_{i−1}) Tx(a_{i−1}) Tz(d_i)`` (``Rz(θ)`` commutes with ``Tz(d)``), link
+    frames are the DH frames. Standard: ``P_i = Tz(d_{i−1}) Tx(a_{i−1}) Rx(α_{i−1})``, ``P_1 = I``,
+    and DH frame i is link i's frame times ``Tz(d_i) Tx(a_i) Rx(α_i)``.
+    """
+    rows = [(float(a_), float(d_), float(al)) for a_, d_, al in zip(a, d, alpha)]
+    if convention == "modified":
+        P = [_rot_x(al) @ _translation(x=a_) @ _translation(z=d_) for a_, d_, al in rows]
+        return np.stack(P), np.eye(4)
+    after = [_translation(z=d_) @ _translation(x=a_) @ _rot_x(al) for a_, d_, al in rows]
+    return np.stack([np.eye(4)] + after[:-1]), after[-1]
+
+
 def from_dh(
     a,
     d,
@@ -365,62 +528,48 @@ def from_dh(
     """Returns a validated ``Robot`` built from a DH table and inertial parameters (SI units).
 
     ``a, d, alpha`` (n,) are the DH rows in ``convention`` ("standard" or "modified", see the
-    module docstring); ``mass`` (n,) kg; ``com`` (n, 3) m in link frames; ``inertia`` about each
-    COM as (n, 6) ``[Ixx, Iyy, Izz, Ixy, Iyz, Ixz]``, (n, 3) principal moments or (n, 3, 3).
-    Omitted: ``offset``, ``armature``, ``viscous``, ``coulomb`` zero; ``base``, ``tool`` identity;
-    ``qlim`` ±π; ``q_nominal`` zero. Raises ValueError naming the field and its allowed range.
+    module docstring); ``mass`` (n,) kg; ``com`` (n, 3) m and ``inertia`` in the DH link frames
+    (about each COM as (n, 6) ``[Ixx, Iyy, Izz, Ixy, Iyz, Ixz]``, (n, 3) principal moments or
+    (n, 3, 3)); ``tool`` in DH frame n. The table becomes the joint model's (``dh_placements``;
+    standard DH: inertials and tool moved into the link frames). Omitted: ``offset``,
+    ``armature``, ``viscous``, ``coulomb`` zero; ``base``, ``tool`` identity; ``qlim`` ±π;
+    ``q_nominal`` zero. Raises ValueError naming the field and its allowed range.
     """
     if convention not in CONVENTIONS:
         _fail("convention", f"one of {CONVENTIONS}", convention)
-    if not isinstance(name, str):
-        _fail("name", "a string", name)
     a_arr = np.array(a, dtype=float) if np.ndim(a) == 1 else None
     if a_arr is None or a_arr.size < 1:
         _fail("a", "a 1-D sequence of n >= 1 link lengths (m)", a)
     n = a_arr.size
-
-    def vec(x, field, allowed, default=0.0):
-        return _table(np.full(n, default) if x is None else x, field, (n,), f"{n} {allowed}")
-
-    a_arr = vec(a, "a", "finite numbers (m)")
-    d_arr = vec(d, "d", "finite numbers (m)")
-    alpha_arr = vec(alpha, "alpha", "finite numbers (rad)")
-    offset_arr = vec(offset, "offset", "finite numbers (rad)")
-    mass_arr = vec(mass, "mass", "finite numbers >= 0 (kg)")
-    if np.any(mass_arr < 0):
-        _fail("mass", f"{n} finite numbers >= 0 (kg)", mass)
+    a_arr = _table(a, "a", (n,), f"{n} finite numbers (m)")
+    d_arr = _table(d, "d", (n,), f"{n} finite numbers (m)")
+    alpha_arr = _table(alpha, "alpha", (n,), f"{n} finite numbers (rad)")
     com_arr = _table(com, "com", (n, 3), f"({n}, 3) finite numbers (m, link frames)")
     inertia_arr = _inertia6(inertia, n)
-    armature_arr = vec(armature, "armature", "finite numbers >= 0 (kg m^2)")
-    viscous_arr = vec(viscous, "viscous", "finite numbers >= 0 (N m s/rad)")
-    for field, arr, raw in (("armature", armature_arr, armature), ("viscous", viscous_arr, viscous)):
-        if np.any(arr < 0):
-            _fail(field, f"{n} finite numbers >= 0", raw)
-    allowed_c = f"({n}, 2) finite [q̇ > 0 value >= 0, q̇ < 0 value <= 0] (N m)"
-    coulomb_arr = _table(np.zeros((n, 2)) if coulomb is None else coulomb, "coulomb", (n, 2), allowed_c)
-    if np.any(coulomb_arr[:, 0] < 0) or np.any(coulomb_arr[:, 1] > 0):
-        _fail("coulomb", allowed_c, coulomb)
-    allowed_q = f"({n}, 2) finite [low, high] with low <= high (rad)"
-    qlim_arr = _table(np.tile([-np.pi, np.pi], (n, 1)) if qlim is None else qlim, "qlim", (n, 2), allowed_q)
-    if np.any(qlim_arr[:, 0] > qlim_arr[:, 1]):
-        _fail("qlim", allowed_q, qlim)
-    return Robot(
-        a=a_arr,
-        d=d_arr,
-        alpha=alpha_arr,
-        offset=offset_arr,
-        mass=mass_arr,
-        com=com_arr,
-        inertia=inertia_arr,
-        armature=armature_arr,
-        viscous=viscous_arr,
-        coulomb=coulomb_arr,
-        base=_rigid(base, "base"),
-        tool=_rigid(tool, "tool"),
-        qlim=qlim_arr,
-        q_nominal=vec(q_nominal, "q_nominal", "finite numbers (rad)"),
-        gravity=_table(gravity, "gravity", (3,), "3 finite numbers (m/s^2, world frame)"),
-        convention=convention,
+    tool_arr = _rigid(tool, "tool")
+    placement, after = dh_placements(a_arr, d_arr, alpha_arr, convention)
+    if convention == "standard":
+        moved = [
+            move_inertials(c, i_, T) for c, i_, T in zip(com_arr, inertia_arr, list(placement[1:]) + [after])
+        ]
+        com_arr = np.stack([c for c, _ in moved])
+        inertia_arr = np.stack([i_ for _, i_ in moved])
+        tool_arr = after @ tool_arr
+    return from_joints(
+        placement,
+        np.tile([0.0, 0.0, 1.0], (n, 1)),
+        mass,
+        com_arr,
+        inertia_arr,
+        offset=offset,
+        base=base,
+        tool=tool_arr,
+        qlim=qlim,
+        armature=armature,
+        viscous=viscous,
+        coulomb=coulomb,
+        q_nominal=q_nominal,
+        gravity=gravity,
         name=name,
     )
 

@@ -600,9 +600,15 @@ def _reach_text(robot: Robot) -> str:
 
 
 def _reach_radius(robot: Robot) -> float:
-    """Returns an upper bound of the distance of the tool from the first joint's origin (m)."""
+    """Returns an upper bound of the distance of the tool from the first joint's origin (m): the
+    placements of the joints after it, their prismatic travel and the tool's offset."""
+    placement = np.asarray(robot.placement, dtype=float)
     tool = np.asarray(robot.tool, dtype=float)
-    return float(np.sum(np.abs(robot.a)) + np.sum(np.abs(robot.d[1:])) + np.linalg.norm(tool[:3, 3]))
+    travel = sum(
+        float(np.max(np.abs(robot.qlim[i]))) for i, kind in enumerate(robot.joints) if kind == "prismatic"
+    )
+    links = float(np.sum(np.linalg.norm(placement[1:, :3, 3], axis=1)))
+    return links + travel + float(np.linalg.norm(tool[:3, 3]))
 
 
 def _reachable(robot: Robot, p: np.ndarray) -> bool:
@@ -614,8 +620,11 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
 def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
     base = np.asarray(robot.base, dtype=float)
     local = base[:3, :3].T @ (p - base[:3, 3])
+    placement = np.asarray(robot.placement, dtype=float)
     if robot.name == "Puma560":
-        a2, a3, d3, d4 = (float(robot.a[1]), float(robot.a[2]), float(robot.d[2]), float(robot.d[3]))
+        # standard DH rows in the placements: joint i + 1's holds (a_i, 0, d_i)
+        a2, a3 = float(placement[2, 0, 3]), float(placement[3, 0, 3])
+        d3, d4 = float(placement[3, 2, 3]), float(placement[4, 2, 3])
         x, y, z = local
         r2 = x * x + y * y - d3 * d3
         if r2 < 0:
@@ -623,7 +632,7 @@ def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
         rho = math.sqrt(r2 + z * z)
         forearm = math.hypot(a3, d4)
         return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
-    local = local - np.array([0.0, 0.0, float(robot.d[0])])
+    local = local - placement[0, :3, 3]
     return bool(np.linalg.norm(local) < _reach_radius(robot))
 
 

@@ -60,8 +60,8 @@ def test_fk_and_jacobian_match_robotics_toolbox(x64, rtb_reference):
 def test_fk_and_jacobian_of_other_arms_match_robotics_toolbox(x64, name):
     robot = {"UR5": jf.ur5, "Panda": jf.panda}[name](armature=False)
     s = _states(name)
-    assert robot.n == ARMS[name]["n"] and (robot.convention == "modified") == ARMS[name]["mdh"]
-    np.testing.assert_array_equal(robot.tool, ARMS[name]["tool"])
+    assert robot.n == ARMS[name]["n"] and (_dh_args(robot)["convention"] == "modified") == ARMS[name]["mdh"]
+    np.testing.assert_array_equal(_dh_args(robot)["tool"], ARMS[name]["tool"])
     # eager vmap: one dispatch per operation for all states, no compile
     np.testing.assert_allclose(jax.vmap(lambda q: jf.fk(robot, q))(s["q"]), s["fk"], atol=1e-9)
     np.testing.assert_allclose(jax.vmap(lambda q: jf.jacobian(robot, q))(s["q"]), s["jacob0"], atol=1e-9)
@@ -212,38 +212,83 @@ def test_shapes_are_checked_against_the_number_of_joints(call, name):
         call(jf.panda())
 
 
+PRESET_ARGS = {"Puma560": {}, "UR5": {"armature": False}, "Panda": {"armature": False}}
+MAKERS = {"Puma560": jf.puma560, "UR5": jf.ur5, "Panda": jf.panda}
+
+
 def _dh_args(robot):
-    return dict(
-        a=robot.a, d=robot.d, alpha=robot.alpha, mass=robot.mass, com=robot.com, inertia=robot.inertia
-    )
+    """The DH table a preset hands to ``from_dh`` (captured by wrapping it), DH-frame inertials."""
+    captured = {}
+    real = jf.robot.from_dh
+
+    def spy(*args, **kwargs):
+        captured.update(kwargs)
+        return real(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(jf.robot, "from_dh", spy)
+        MAKERS[robot.name](**PRESET_ARGS[robot.name])
+    captured.setdefault("convention", "standard")
+    return captured
 
 
-def test_from_dh_rebuilds_the_presets():
-    for make in ROBOTS.values():
-        robot = make()
-        rebuilt = jf.from_dh(
-            **_dh_args(robot),
-            convention=robot.convention,
-            offset=robot.offset,
-            base=robot.base,
-            tool=robot.tool,
-            qlim=robot.qlim,
-            armature=robot.armature,
-            viscous=robot.viscous,
-            coulomb=robot.coulomb,
-            q_nominal=robot.q_nominal,
-            gravity=robot.gravity,
-            name=robot.name,
+def _dh_product(args, q):
+    """The DH frames 1..n by the textbook product (NumPy), standard or modified."""
+
+    def rz(t, d):
+        c, s = np.cos(t), np.sin(t)
+        return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, d], [0, 0, 0, 1.0]])
+
+    def rx(al, a):
+        c, s = np.cos(al), np.sin(al)
+        return np.array([[1, 0, 0, a], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+    T, frames = np.asarray(args["base"]), []
+    offset = args.get("offset")
+    offset = np.zeros(len(q)) if offset is None else np.asarray(offset)
+    for i, qi in enumerate(q):
+        a, d, al = args["a"][i], args["d"][i], args["alpha"][i]
+        A = (
+            rx(al, a) @ rz(qi + offset[i], d)
+            if args["convention"] == "modified"
+            else rz(qi + offset[i], d) @ rx(al, a)
         )
-        assert jax.tree.structure(rebuilt) == jax.tree.structure(robot)
-        for x, y in zip(jax.tree.leaves(rebuilt), jax.tree.leaves(robot)):
-            np.testing.assert_array_equal(x, y)
+        T = T @ A
+        frames.append(T)
+    return frames
+
+
+@pytest.mark.parametrize("name", MAKERS)
+def test_from_dh_fills_the_joint_table_like_the_dh_product(x64, name):
+    """Both DH conventions in the one joint model: tool pose and centres of mass as the textbook
+    DH product places them (hand-written NumPy), at random configurations."""
+    robot = MAKERS[name](**PRESET_ARGS[name])
+    args = _dh_args(robot)
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-np.pi, np.pi, (3, robot.n)):
+        dh = _dh_product(args, q)
+        np.testing.assert_allclose(jf.fk(robot, q), dh[-1] @ np.asarray(args["tool"]), atol=1e-12)
+        links = np.asarray(jf.fk_links(robot, q))
+        com_link = np.einsum("kij,kj->ki", links[:, :3, :3], np.asarray(robot.com)) + links[:, :3, 3]
+        com_dh = np.stack([T[:3, :3] @ c + T[:3, 3] for T, c in zip(dh, np.asarray(args["com"]))])
+        np.testing.assert_allclose(com_link, com_dh, atol=1e-12)
+    assert robot.joints == ("revolute",) * robot.n
+
+
+def test_from_dh_takes_inertia_in_three_forms():
     # principal moments and 3x3 tensors are accepted too
     panda = jf.panda()
-    I = np.asarray(panda.inertia)
+    args = {k: _dh_args(panda)[k] for k in ("a", "d", "alpha", "mass", "com", "inertia")}
+    args["convention"] = "modified"
+    I = np.asarray(jf.from_dh(**args).inertia)
     tensors = np.stack([[[i[0], i[3], i[5]], [i[3], i[1], i[4]], [i[5], i[4], i[2]]] for i in I])
-    np.testing.assert_array_equal(jf.from_dh(**{**_dh_args(panda), "inertia": tensors}).inertia, I)
-    np.testing.assert_array_equal(jf.from_dh(**{**_dh_args(panda), "inertia": I[:, :3]}).inertia[:, 3:], 0.0)
+    np.testing.assert_array_equal(jf.from_dh(**{**args, "inertia": tensors}).inertia, I)
+    np.testing.assert_array_equal(jf.from_dh(**{**args, "inertia": I[:, :3]}).inertia[:, 3:], 0.0)
+
+
+def _panda_table():
+    args = _dh_args(jf.panda())
+    return {k: args[k] for k in ("a", "d", "alpha", "mass", "com", "inertia", "convention")}
 
 
 @pytest.mark.parametrize(
@@ -267,14 +312,14 @@ def test_from_dh_rebuilds_the_presets():
 )
 def test_from_dh_rejects_bad_tables_naming_the_field(change, name):
     with pytest.raises(ValueError, match=name):
-        jf.from_dh(**{**_dh_args(jf.panda()), **change})
+        jf.from_dh(**{**_panda_table(), **change})
 
 
 def test_robots_stack_and_vmap_as_pytrees(x64):
     base = jf.panda()
     plants = [jf.with_payload(base, m, (0.0, 0.01, 0.05)) for m in (0.0, 1.0, 2.0)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *plants)
-    assert batch.n == 7 and batch.convention == "modified" and batch.mass.shape == (3, 7)
+    assert batch.n == 7 and batch.joints == ("revolute",) * 7 and batch.mass.shape == (3, 7)
     q = jnp.asarray(base.q_nominal)
     G = jax.vmap(lambda r: jf.gravity_torque(r, q))(batch)
     np.testing.assert_allclose(G[2], jf.gravity_torque(plants[2], q), atol=1e-12)
@@ -287,21 +332,22 @@ class _Link(types.SimpleNamespace):
 
 def _fake_toolbox_robot(robot):
     """A stand-in for a toolbox DHRobot with the attributes the converter reads."""
-    I = np.asarray(robot.inertia)
+    args = _dh_args(robot)
+    I = np.asarray(args["inertia"])
     links = [
         _Link(
-            a=robot.a[i],
-            d=robot.d[i],
-            alpha=robot.alpha[i],
+            a=args["a"][i],
+            d=args["d"][i],
+            alpha=args["alpha"][i],
             offset=robot.offset[i],
             m=robot.mass[i],
-            r=robot.com[i],
+            r=np.asarray(args["com"])[i],
             I=[[I[i, 0], I[i, 3], I[i, 5]], [I[i, 3], I[i, 1], I[i, 4]], [I[i, 5], I[i, 4], I[i, 2]]],
             Jm=0.0,
             G=1.0,
             B=0.0,
             Tc=np.zeros(2),
-            mdh=robot.convention == "modified",
+            mdh=args["convention"] == "modified",
             isrevolute=True,
         )
         for i in range(robot.n)
@@ -309,7 +355,7 @@ def _fake_toolbox_robot(robot):
     return types.SimpleNamespace(
         links=links,
         base=types.SimpleNamespace(A=robot.base),
-        tool=types.SimpleNamespace(A=robot.tool),
+        tool=types.SimpleNamespace(A=np.asarray(args["tool"])),
         qlim=np.asarray(robot.qlim).T,
         gravity=robot.gravity,
         name=robot.name,
@@ -321,7 +367,7 @@ def test_from_roboticstoolbox_converts_and_explains_a_missing_toolbox(monkeypatc
     monkeypatch.setitem(sys.modules, "roboticstoolbox", types.ModuleType("roboticstoolbox"))
     panda = jf.panda(armature=False)
     got = jf.from_roboticstoolbox(_fake_toolbox_robot(panda))
-    assert got.convention == "modified" and got.name == "Panda"
+    assert got.name == "Panda"
     for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(panda)):
         np.testing.assert_array_equal(x, y)
     monkeypatch.setitem(sys.modules, "roboticstoolbox", None)  # import fails

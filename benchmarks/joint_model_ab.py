@@ -1,0 +1,236 @@
+"""The presets' speed before and after a change to the robot's physics: an interleaved A/B.
+
+Two programs of the paper's case, each in a fresh process per run, the baseline (``--baseline``,
+a commit, unpacked with ``git archive``) and the working tree taking turns (A, B, A, B ...) in
+each of ``--rounds`` rounds:
+
+- ``swarm``: one PSO swarm evaluation (``particles_per_second.worker_vmap``: ``pso._evaluate``
+  of ``swarm_ise`` over the host devices, XLA CPU's multi-output fusion as the command runs it),
+  float32, ``--particles`` (default 10,000) x ``--steps`` (default 500), with XLA's cost analysis
+  (flops and bytes per particle-step: machine-independent) and every particle's ISE hash;
+- ``tune``: the paper-sized ``jaxforce.tune`` (10 particles x 15 iterations, paper PSO, the
+  paper's 2000 steps, float32), its warm median.
+
+``summary`` gives per program the median over rounds of each side, the ratio working tree /
+baseline of each round (median, lowest, highest), the flops of each side and whether the bits
+matched. Example (the record of benchmarks/RESULTS.md)::
+
+    python benchmarks/joint_model_ab.py --baseline d0f77db
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
+    sys.path.insert(0, str(ROOT))
+
+SCHEMA = 1
+OUT = HERE / "results" / "joint_model" / "joint_model_ab.json"
+PROGRAMS = ("swarm", "tune")
+
+
+def measure(spec: dict) -> dict:
+    """Returns one program's timing from the tree ``spec["tree"]`` (imported first on the path)."""
+    sys.path.insert(0, spec["tree"])
+    result = _measure(spec)
+    import jaxforce
+
+    if not Path(jaxforce.__file__).resolve().is_relative_to(Path(spec["tree"]).resolve()):
+        raise RuntimeError(f"imported {jaxforce.__file__}, not the tree {spec['tree']}")
+    return result
+
+
+def _measure(spec: dict) -> dict:
+    from benchmarks import particles_per_second as pps
+
+    if spec["program"] == "swarm":
+        rec = pps.worker_vmap(
+            {
+                "dtype": "float32",
+                "size": spec["particles"],
+                "steps": spec["steps"],
+                "repeats": spec["repeats"],
+                "k_env": 500.0,
+                "cpu_devices": spec["devices"],
+                "cost": True,
+            }
+        )
+        cost = rec["cost"] or {}
+        work = spec["particles"] * spec["steps"]
+        return {
+            "rate": rec["particle_steps_per_s"],
+            "median_s": rec["median_s"],
+            "compile_s": rec["compile_s"],
+            "flops_per_particle_step": cost.get("flops", float("nan")) / work,
+            "bytes_per_particle_step": cost.get("bytes accessed", float("nan")) / work,
+            "sha1": rec["ise_sha1"],
+        }
+    jax, _, _ = pps._setup_jax({"dtype": "float32", "cpu_devices": spec["devices"]})
+    import numpy as np
+
+    import jaxforce
+
+    task = jaxforce.Task()
+    key = jax.random.key(0)
+    r, rec = pps._tune_record(
+        lambda: jax.block_until_ready(jaxforce.tune(task, key, 10, 15)), spec["repeats"]
+    )
+    return {
+        "rate": 1.0 / rec["median_s"],
+        "median_s": rec["median_s"],
+        "compile_s": rec["first_call_s"] - rec["median_s"],
+        "sha1": str(np.asarray(r.params).tobytes().hex()) + str(float(r.fitness)),
+    }
+
+
+def summary(record: dict) -> list[dict]:
+    """Returns one row per program: medians over the rounds of each side ("A" baseline, "B" tree),
+    the ratio B/A of each round's pair (median, lowest, highest), flops and whether bits matched."""
+    runs = [r for r in record["runs"] if r["ok"]]
+    rows = []
+    for program in dict.fromkeys(r["program"] for r in runs):
+        mine = [r for r in runs if r["program"] == program]
+        side = {s: {r["round"]: r for r in mine if r["side"] == s} for s in "AB"}
+        rounds = sorted(set(side["A"]) & set(side["B"]))
+        if not rounds:
+            continue
+        ratios = [side["B"][k]["rate"] / side["A"][k]["rate"] for k in rounds]
+        row = {
+            "program": program,
+            "rounds": len(rounds),
+            "A_median_s": statistics.median(side["A"][k]["median_s"] for k in rounds),
+            "B_median_s": statistics.median(side["B"][k]["median_s"] for k in rounds),
+            "ratio": statistics.median(ratios),
+            "ratio_lo": min(ratios),
+            "ratio_hi": max(ratios),
+            "same_bits": all(side["A"][k]["sha1"] == side["B"][k]["sha1"] for k in rounds),
+        }
+        for s in "AB":
+            flops = [side[s][k].get("flops_per_particle_step") for k in rounds]
+            row[f"{s}_flops"] = flops[0] if flops and flops[0] is not None else None
+        rows.append(row)
+    return rows
+
+
+def markdown(record: dict) -> str:
+    """Returns the Markdown table of a record (``summary``) with a line saying how it was run."""
+    lines = [
+        f"Record {record['host']} {record['date'][:16]}: baseline {record['baseline']} (A) against "
+        f"the working tree (B), {record['rounds']} rounds of fresh processes A, B; swarm "
+        f"{record['particles']:,} particles x {record['steps']} steps float32 on {record['devices']} "
+        f"devices; load average {record['loadavg_start'][0]:.1f} at the start, "
+        f"{record['loadavg_end'][0]:.1f} at the end.",
+        "",
+        "| program | A median (s) | B median (s) | B/A speed (median) | lowest | highest "
+        "| flops per particle-step A / B | same bits |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in summary(record):
+        flops = f"{r['A_flops']:,.0f} / {r['B_flops']:,.0f}" if r["A_flops"] is not None else "–"
+        lines.append(
+            f"| {r['program']} | {r['A_median_s']:.3f} | {r['B_median_s']:.3f} | {r['ratio']:.3f}x | "
+            f"{r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {flops} | {'yes' if r['same_bits'] else 'no'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _run(spec: dict, timeout: float) -> dict:
+    from benchmarks import compile_times
+
+    env = compile_times._env("default", "multi-output")  # the command's fusion, no cache
+    env["PYTHONPATH"] = spec["tree"]
+    return compile_times.run_worker(Path(__file__).resolve(), spec, env, timeout, spec)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--baseline", help="the commit to compare against (A)")
+    ap.add_argument("--programs", nargs="+", default=list(PROGRAMS), choices=PROGRAMS)
+    ap.add_argument("--particles", type=int, default=10_000)
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--timeout", type=float, default=900.0, help="per run, s")
+    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    argv = sys.argv[1:] if argv is None else argv
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(measure(json.loads(args.worker))))
+        return 0
+    if not args.baseline:
+        print("joint_model_ab: --baseline COMMIT is required", file=sys.stderr)
+        return 2
+    for name in ("particles", "steps", "repeats", "rounds", "devices"):
+        if getattr(args, name) < 1:
+            print(f"joint_model_ab: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return 2
+    with tempfile.TemporaryDirectory() as base:
+        archive = subprocess.run(
+            ["git", "archive", args.baseline], cwd=ROOT, capture_output=True, check=False
+        )
+        if archive.returncode != 0:
+            print(f"joint_model_ab: git archive {args.baseline} failed", file=sys.stderr)
+            return 2
+        subprocess.run(["tar", "-x", "-C", base], input=archive.stdout, check=True)
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", args.baseline], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
+        record = {
+            "schema": SCHEMA,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "host": platform.node(),
+            "command": "python benchmarks/joint_model_ab.py " + " ".join(argv),
+            "baseline": commit,
+            "particles": args.particles,
+            "steps": args.steps,
+            "repeats": args.repeats,
+            "rounds": args.rounds,
+            "devices": args.devices,
+            "loadavg_start": list(os.getloadavg()),
+            "runs": [],
+        }
+        for round_ in range(args.rounds):
+            for program in args.programs:
+                for side, tree in (("A", base), ("B", str(ROOT))):
+                    spec = {
+                        "program": program,
+                        "side": side,
+                        "round": round_,
+                        "tree": tree,
+                        "particles": args.particles,
+                        "steps": args.steps,
+                        "repeats": args.repeats,
+                        "devices": args.devices,
+                    }
+                    t0 = time.perf_counter()
+                    row = _run(spec, args.timeout)
+                    row.pop("tree")
+                    row["loadavg"] = list(os.getloadavg())
+                    record["runs"].append(row)
+                    took = time.perf_counter() - t0
+                    got = f"{row['median_s']:.4f} s" if row["ok"] else f"failed: {row['error']}"
+                    print(f"round {round_} {program} {side}: {got} ({took:.0f} s)", flush=True)
+        record["loadavg_end"] = list(os.getloadavg())
+    from benchmarks import compile_times
+
+    compile_times.write_record(record, args.out, markdown(record))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
