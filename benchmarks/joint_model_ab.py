@@ -1,8 +1,8 @@
 """The presets' speed before and after a change to the robot's physics: an interleaved A/B.
 
 Two programs of the paper's case, each in a fresh process per run, the baseline (``--baseline``,
-a commit, unpacked with ``git archive``) and the working tree taking turns (A, B, A, B ...) in
-each of ``--rounds`` rounds:
+A) and the candidate (``--candidate``, B, default ``HEAD``), commits unpacked with ``git
+archive``, taking turns (A, B, A, B ...) in each of ``--rounds`` rounds:
 
 - ``swarm``: one PSO swarm evaluation (``particles_per_second.worker_vmap``: ``pso._evaluate``
   of ``swarm_ise`` over the host devices, XLA CPU's multi-output fusion as the command runs it),
@@ -11,7 +11,7 @@ each of ``--rounds`` rounds:
 - ``tune``: the paper-sized ``jaxforce.tune`` (10 particles x 15 iterations, paper PSO, the
   paper's 2000 steps, float32), its warm median.
 
-``summary`` gives per program the median over rounds of each side, the ratio working tree /
+``summary`` gives per program the median over rounds of each side, the ratio candidate /
 baseline of each round (median, lowest, highest), the flops of each side and whether the bits
 matched. Example (the record of benchmarks/RESULTS.md)::
 
@@ -129,7 +129,7 @@ def markdown(record: dict) -> str:
     """Returns the Markdown table of a record (``summary``) with a line saying how it was run."""
     lines = [
         f"Record {record['host']} {record['date'][:16]}: baseline {record['baseline']} (A) against "
-        f"the working tree (B), {record['rounds']} rounds of fresh processes A, B; swarm "
+        f"{record['candidate']} (B), {record['rounds']} rounds of fresh processes A, B; swarm "
         f"{record['particles']:,} particles x {record['steps']} steps float32 on {record['devices']} "
         f"devices; load average {record['loadavg_start'][0]:.1f} at the start, "
         f"{record['loadavg_end'][0]:.1f} at the end.",
@@ -158,6 +158,7 @@ def _run(spec: dict, timeout: float) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--baseline", help="the commit to compare against (A)")
+    ap.add_argument("--candidate", default="HEAD", help="the commit measured against it (B; default HEAD)")
     ap.add_argument("--programs", nargs="+", default=list(PROGRAMS), choices=PROGRAMS)
     ap.add_argument("--particles", type=int, default=10_000)
     ap.add_argument("--steps", type=int, default=500)
@@ -179,23 +180,26 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, name) < 1:
             print(f"joint_model_ab: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
             return 2
-    with tempfile.TemporaryDirectory() as base:
-        archive = subprocess.run(
-            ["git", "archive", args.baseline], cwd=ROOT, capture_output=True, check=False
-        )
-        if archive.returncode != 0:
-            print(f"joint_model_ab: git archive {args.baseline} failed", file=sys.stderr)
-            return 2
-        subprocess.run(["tar", "-x", "-C", base], input=archive.stdout, check=True)
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", args.baseline], cwd=ROOT, capture_output=True, text=True
-        ).stdout.strip()
+    with tempfile.TemporaryDirectory() as tmp:
+        trees, commits = {}, {}
+        for side, commit in (("A", args.baseline), ("B", args.candidate)):
+            archive = subprocess.run(["git", "archive", commit], cwd=ROOT, capture_output=True, check=False)
+            if archive.returncode != 0:
+                print(f"joint_model_ab: git archive {commit} failed", file=sys.stderr)
+                return 2
+            trees[side] = str(Path(tmp) / side)
+            Path(trees[side]).mkdir()
+            subprocess.run(["tar", "-x", "-C", trees[side]], input=archive.stdout, check=True)
+            commits[side] = subprocess.run(
+                ["git", "rev-parse", "--short", commit], cwd=ROOT, capture_output=True, text=True
+            ).stdout.strip()
         record = {
             "schema": SCHEMA,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "host": platform.node(),
             "command": "python benchmarks/joint_model_ab.py " + " ".join(argv),
-            "baseline": commit,
+            "baseline": commits["A"],
+            "candidate": commits["B"],
             "particles": args.particles,
             "steps": args.steps,
             "repeats": args.repeats,
@@ -206,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         for round_ in range(args.rounds):
             for program in args.programs:
-                for side, tree in (("A", base), ("B", str(ROOT))):
+                for side, tree in trees.items():
                     spec = {
                         "program": program,
                         "side": side,

@@ -43,6 +43,7 @@ def test_summary_pairs_each_round_and_takes_medians():
         "host": "h",
         "date": "2026-01-01T00:00",
         "baseline": "abc",
+        "candidate": "def",
         "rounds": 3,
         "particles": 8,
         "steps": 2,
