@@ -8,10 +8,20 @@ from jaxforce import integrators, loop, pso, refine
 from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
-from jaxforce.robot import Robot, from_dh, from_roboticstoolbox, panda, puma560, ur5, with_payload
+from jaxforce.robot import (
+    Robot,
+    from_dh,
+    from_joints,
+    from_roboticstoolbox,
+    panda,
+    puma560,
+    ur5,
+    with_payload,
+)
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
 from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
 from jaxforce.tune import TuneResult, tune, tune_sweep
+from jaxforce.urdf import from_urdf
 
 __all__ = [
     "Adapter",
@@ -28,7 +38,9 @@ __all__ = [
     "fk_links",
     "forward_dynamics",
     "from_dh",
+    "from_joints",
     "from_roboticstoolbox",
+    "from_urdf",
     "gravity_torque",
     "ik",
     "integrators",

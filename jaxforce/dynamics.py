@@ -71,7 +71,7 @@ def rnea_frames(
     wd: A.Vec3 = (0.0, 0.0, 0.0)
     acc: A.Vec3 = (
         tuple(A.sub(0.0, A.entry(robot.gravity, j)) for j in range(3)) if gravity else (0.0, 0.0, 0.0)
-    )  # type: ignore[assignment]
+    )
     forces, moments, coms = [], [], []
     for k in range(n_joints):
         (_, p0), (R, p) = frames[k], frames[k + 1]

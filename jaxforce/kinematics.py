@@ -30,6 +30,21 @@ def _transform(T: jax.Array) -> Frame:
     )
 
 
+def _placement(robot: Robot, i: int) -> Frame:
+    """Returns joint i's placement (R, p) in its parent link's frame, NumPy 0/±1 folded."""
+    P = robot.placement
+
+    def row(r: int) -> A.Vec3:
+        return (A.entry(P, i, r, 0), A.entry(P, i, r, 1), A.entry(P, i, r, 2))
+
+    return (row(0), row(1), row(2)), (A.entry(P, i, 0, 3), A.entry(P, i, 1, 3), A.entry(P, i, 2, 3))
+
+
+def _axis(robot: Robot, i: int) -> A.Vec3:
+    """Returns joint i's unit axis in its frame, NumPy 0/±1 folded."""
+    return (A.entry(robot.axis, i, 0), A.entry(robot.axis, i, 1), A.entry(robot.axis, i, 2))
+
+
 def _joint_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
     """Returns the pose of link i's frame in link i−1's frame: placement, then the joint's motion.
 
@@ -38,9 +53,8 @@ def _joint_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
     is the plain ``Rz(x)``. A prismatic joint moves by x u. 0-based i.
     """
     x = A.add(q_i, A.entry(robot.offset, i))
-    P_R: A.Mat3 = tuple(tuple(A.entry(robot.placement, i, r, c) for c in range(3)) for r in range(3))  # type: ignore[assignment]
-    P_p: A.Vec3 = tuple(A.entry(robot.placement, i, r, 3) for r in range(3))  # type: ignore[assignment]
-    u = tuple(A.entry(robot.axis, i, k) for k in range(3))
+    P_R, P_p = _placement(robot, i)
+    u = _axis(robot, i)
     if robot.joints[i] == "prismatic":
         return P_R, A.vadd(P_p, A.matvec(P_R, A.vscale(x, u)))
     c, s = A.cos_sin(x)
@@ -51,9 +65,8 @@ def _joint_transform(robot: Robot, i: int, q_i: A.Scalar) -> Frame:
         for k in range(3):
             uu = A.mul(u[r], u[k])
             row.append(A.add(uu, A.add(A.mul(c, A.sub(1.0 if r == k else 0.0, uu)), A.mul(s, skew[r][k]))))
-        rows.append(tuple(row))
-    R_x: A.Mat3 = tuple(rows)  # type: ignore[assignment]
-    return A.matmul(P_R, R_x), P_p
+        rows.append((row[0], row[1], row[2]))
+    return A.matmul(P_R, (rows[0], rows[1], rows[2])), P_p
 
 
 def link_frames(robot: Robot, q: jax.Array | Sequence[A.Scalar]) -> list[Frame]:
@@ -89,10 +102,7 @@ def joint_axes(robot: Robot, frames: list[Frame]) -> list[tuple[A.Vec3, A.Vec3]]
     Joint i's axis is ``R_i u_i`` through the origin of link i's frame (its joint frame after the
     motion: the motion leaves the axis where it is).
     """
-    return [
-        (A.matvec(R, tuple(A.entry(robot.axis, i, k) for k in range(3))), p)  # type: ignore[misc]
-        for i, (R, p) in enumerate(frames[1 : robot.n + 1])
-    ]
+    return [(A.matvec(R, _axis(robot, i)), p) for i, (R, p) in enumerate(frames[1 : robot.n + 1])]
 
 
 def jacobian_from_frames(robot: Robot, frames: list[Frame]) -> list[list[A.Scalar]]:

@@ -421,12 +421,12 @@ def from_joints(
     """
     if not isinstance(name, str):
         _fail("name", "a string", name)
-    p_arr = np.array(placement, dtype=float) if np.ndim(placement) == 3 else None
-    if p_arr is None or p_arr.shape[0] < 1 or p_arr.shape[1:] != (4, 4):
+    shape = np.shape(placement)
+    if len(shape) != 3 or shape[0] < 1 or shape[1:] != (4, 4):
         _fail("placement", "an (n, 4, 4) stack of n >= 1 rigid transforms", placement)
-    n = p_arr.shape[0]
+    n = int(shape[0])
     allowed_p = f"({n}, 4, 4) finite rigid transforms (orthonormal rotation with det +1, last row 0 0 0 1)"
-    p_arr = _table(p_arr, "placement", (n, 4, 4), allowed_p)
+    p_arr = _table(placement, "placement", (n, 4, 4), allowed_p)
     for i, T in enumerate(p_arr):
         if not _is_rigid(T):
             _fail(f"placement[{i}]", allowed_p, T.tolist())
@@ -537,10 +537,9 @@ def from_dh(
     """
     if convention not in CONVENTIONS:
         _fail("convention", f"one of {CONVENTIONS}", convention)
-    a_arr = np.array(a, dtype=float) if np.ndim(a) == 1 else None
-    if a_arr is None or a_arr.size < 1:
+    if np.ndim(a) != 1 or np.size(a) < 1:
         _fail("a", "a 1-D sequence of n >= 1 link lengths (m)", a)
-    n = a_arr.size
+    n = int(np.size(a))
     a_arr = _table(a, "a", (n,), f"{n} finite numbers (m)")
     d_arr = _table(d, "d", (n,), f"{n} finite numbers (m)")
     alpha_arr = _table(alpha, "alpha", (n,), f"{n} finite numbers (rad)")
