@@ -6,8 +6,9 @@ archive``, taking turns (A, B, A, B ...) in each of ``--rounds`` rounds:
 
 - ``swarm``: one PSO swarm evaluation (``particles_per_second.worker_vmap``: ``pso._evaluate``
   of ``swarm_ise`` over the host devices, XLA CPU's multi-output fusion as the command runs it),
-  float32, ``--particles`` (default 10,000) x ``--steps`` (default 500), with XLA's cost analysis
-  (flops and bytes per particle-step: machine-independent) and every particle's ISE hash;
+  float32, ``--particles`` (default 10,000) x ``--steps`` (default 500), its rate per wall and
+  per CPU second, every particle's ISE hash, and XLA's flops per particle of the step and its
+  stages (``benchmarks/stages.py``, machine-independent);
 - ``tune``: the paper-sized ``jaxforce.tune`` (10 particles x 15 iterations, paper PSO, the
   paper's 2000 steps, float32), its warm median.
 
@@ -68,14 +69,12 @@ def _measure(spec: dict) -> dict:
                 "cost": True,
             }
         )
-        cost = rec["cost"] or {}
-        work = spec["particles"] * spec["steps"]
         return {
             "rate": rec["particle_steps_per_s"],
             "median_s": rec["median_s"],
             "compile_s": rec["compile_s"],
-            "flops_per_particle_step": cost.get("flops", float("nan")) / work,
-            "bytes_per_particle_step": cost.get("bytes accessed", float("nan")) / work,
+            "particle_steps_per_cpu_s": rec["particle_steps_per_cpu_s"],
+            "stage_flops": _stage_flops(pps, 1000),
             "sha1": rec["ise_sha1"],
         }
     jax, _, _ = pps._setup_jax({"dtype": "float32", "cpu_devices": spec["devices"]})
@@ -94,6 +93,24 @@ def _measure(spec: dict) -> dict:
         "compile_s": rec["first_call_s"] - rec["median_s"],
         "sha1": str(np.asarray(r.params).tobytes().hex()) + str(float(r.fitness)),
     }
+
+
+def _stage_flops(pps, n: int) -> dict:
+    """Returns XLA's flops per particle of each straight-line stage program of the step
+    (``benchmarks/stages.py``: FK, Jacobian, IK, RNEA, forward dynamics, the whole step) for a
+    swarm of ``n``: machine-independent (a scan's or a map's body is counted once, so the swarm
+    program's own cost analysis does not count the steps)."""
+    import jax
+
+    from benchmarks import stages
+
+    out = {}
+    for name, fn, args in stages.programs(
+        pps._task({"steps": 1, "k_env": 500.0}), pps.particles(n), "float32"
+    ):
+        cost = pps._cost(jax.jit(fn).lower(*args).compile())
+        out[name] = cost.get("flops", float("nan")) / n
+    return out
 
 
 def summary(record: dict) -> list[dict]:
@@ -119,8 +136,10 @@ def summary(record: dict) -> list[dict]:
             "same_bits": all(side["A"][k]["sha1"] == side["B"][k]["sha1"] for k in rounds),
         }
         for s in "AB":
-            flops = [side[s][k].get("flops_per_particle_step") for k in rounds]
-            row[f"{s}_flops"] = flops[0] if flops and flops[0] is not None else None
+            stage = side[s][rounds[0]].get("stage_flops") or {}
+            row[f"{s}_flops"] = stage.get("step")
+            cpu = [side[s][k].get("particle_steps_per_cpu_s") for k in rounds]
+            row[f"{s}_per_cpu_s"] = statistics.median(cpu) if all(c is not None for c in cpu) else None
         rows.append(row)
     return rows
 
@@ -135,24 +154,27 @@ def markdown(record: dict) -> str:
         f"{record['loadavg_end'][0]:.1f} at the end.",
         "",
         "| program | A median (s) | B median (s) | B/A speed (median) | lowest | highest "
-        "| flops per particle-step A / B | same bits |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
+        "| per CPU-s A / B (median) | step flops per particle A / B | same bits |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in summary(record):
         flops = f"{r['A_flops']:,.0f} / {r['B_flops']:,.0f}" if r["A_flops"] is not None else "–"
+        cpu = f"{r['A_per_cpu_s']:,.0f} / {r['B_per_cpu_s']:,.0f}" if r["A_per_cpu_s"] is not None else "–"
         lines.append(
             f"| {r['program']} | {r['A_median_s']:.3f} | {r['B_median_s']:.3f} | {r['ratio']:.3f}x | "
-            f"{r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {flops} | {'yes' if r['same_bits'] else 'no'} |"
+            f"{r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {cpu} | {flops} | "
+            f"{'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def _run(spec: dict, timeout: float) -> dict:
-    from benchmarks import compile_times
+    from benchmarks import harness
+    from jaxforce.xla import MULTI_OUTPUT_FUSION
 
-    env = compile_times._env("default", "multi-output")  # the command's fusion, no cache
+    env = harness.clean_env(MULTI_OUTPUT_FUSION)  # the command's fusion, no cache
     env["PYTHONPATH"] = spec["tree"]
-    return compile_times.run_worker(Path(__file__).resolve(), spec, env, timeout, spec)
+    return harness.run_worker(Path(__file__).resolve(), spec, env, timeout, spec)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     if args.worker:
-        print(json.dumps(measure(json.loads(args.worker))))
+        print("\n" + json.dumps(measure(json.loads(args.worker))), flush=True)
         return 0
     if not args.baseline:
         print("joint_model_ab: --baseline COMMIT is required", file=sys.stderr)
@@ -230,9 +252,9 @@ def main(argv: list[str] | None = None) -> int:
                     got = f"{row['median_s']:.4f} s" if row["ok"] else f"failed: {row['error']}"
                     print(f"round {round_} {program} {side}: {got} ({took:.0f} s)", flush=True)
         record["loadavg_end"] = list(os.getloadavg())
-    from benchmarks import compile_times
+    from benchmarks import harness
 
-    compile_times.write_record(record, args.out, markdown(record))
+    harness.write_record(record, args.out, markdown(record))
     return 0
 
 

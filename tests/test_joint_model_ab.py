@@ -7,7 +7,9 @@ from benchmarks import joint_model_ab
 
 
 def _run(program, side, round_, median_s, sha="aa", flops=None, ok=True):
+    extra = {"stage_flops": {"step": flops}, "particle_steps_per_cpu_s": 10.0 / median_s} if flops else {}
     return {
+        **extra,
         "program": program,
         "side": side,
         "round": round_,
@@ -15,7 +17,6 @@ def _run(program, side, round_, median_s, sha="aa", flops=None, ok=True):
         "median_s": median_s,
         "rate": 1.0 / median_s,
         "sha1": sha,
-        "flops_per_particle_step": flops,
     }
 
 
@@ -52,5 +53,5 @@ def test_summary_pairs_each_round_and_takes_medians():
         "loadavg_end": [2.0],
     }
     table = joint_model_ab.markdown(record)
-    assert "| swarm | 1.000 | 1.000 | 1.000x | 0.800x | 1.250x | 100 / 90 | yes |" in table
-    assert "| tune | 1.000 | 1.000 | 1.000x | 1.000x | 1.000x | – | no |" in table
+    assert "| swarm | 1.000 | 1.000 | 1.000x | 0.800x | 1.250x | 10 / 10 | 100 / 90 | yes |" in table
+    assert "| tune | 1.000 | 1.000 | 1.000x | 1.000x | 1.000x | – | – | no |" in table
