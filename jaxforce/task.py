@@ -17,7 +17,9 @@ The flat names of the paper's parameters work on construction, on reading and in
 
 Defaults: the paper's case (section III; ``docs/model.md``) for the PUMA 560, and for the other
 presets a reachable start point, a wall in front of it and joint gains listed in
-``ROBOT_DEFAULTS``; any other arm needs ``start``, ``wall_normal``, ``K1`` and ``K2`` given.
+``ROBOT_DEFAULTS``; any other arm gets them from a rule (``default_rule``: the tool point of
+``q_nominal``, a table below it, critically damped joint gains at ``BANDWIDTH``), and the Task's
+repr shows the numbers picked.
 """
 
 from __future__ import annotations
@@ -328,23 +330,38 @@ ROBOT_DEFAULTS = {
 
 
 PRESET_FIELDS = ("start", "wall_normal", "K1", "K2")  # what ROBOT_DEFAULTS gives per robot
+# The rule for any other arm: joint gains critically damped (ζ = 1) at one bandwidth ω on every
+# joint, K1 = ω², K2 = 2ζω (the UR5's and the Panda's 400 and 40 are ω = 20 rad/s).
+BANDWIDTH = 20.0  # rad/s
+TABLE_NORMAL = (0.0, 0.0, -1.0)  # press down on a table
+
+
+def default_rule(robot: Robot) -> dict:
+    """Returns the start, wall normal and joint gains the rule picks for ``robot``.
+
+    Start: the tool point of ``robot.q_nominal`` (``from_urdf``: the middle of the joint limits
+    unless given), computed in float64; wall normal −z (a table below the tool); K1 = ω² and
+    K2 = 2ω on every joint, ω = ``BANDWIDTH`` (critically damped).
+    """
+    from jaxforce.kinematics import link_frames, tool_point  # kinematics imports nothing from here
+
+    q = [float(x) for x in np.asarray(robot.q_nominal, dtype=float)]
+    start = tuple(float(x) for x in tool_point(robot, link_frames(robot, q)))
+    n = robot.n
+    return dict(start=start, wall_normal=TABLE_NORMAL, K1=(BANDWIDTH**2,) * n, K2=(2.0 * BANDWIDTH,) * n)
 
 
 def robot_defaults(robot: Robot, given: Any = ()) -> dict:
     """Returns the default start, wall normal and joint gains of ``Task(robot=robot)``.
 
-    For a robot without presets (any arm but the ones in ``ROBOT_DEFAULTS``) it returns {} when
-    all four are in ``given``, else raises ValueError naming the missing ones.
+    The presets' numbers (``ROBOT_DEFAULTS``, by ``Robot.name``), else those of ``default_rule``
+    that ``given`` does not hold (the rule is not computed when all four are given).
     """
     if robot.name in ROBOT_DEFAULTS:
         return ROBOT_DEFAULTS[robot.name]
-    missing = [name for name in PRESET_FIELDS if name not in given]
-    if missing:
-        raise ValueError(
-            f"Task.robot: robot {robot.name!r} has no preset start point, wall and gains; "
-            f"give {', '.join(missing)} (presets exist for {sorted(ROBOT_DEFAULTS)})"
-        )
-    return {}
+    if all(name in given for name in PRESET_FIELDS):
+        return {}
+    return default_rule(robot)
 
 
 @_pytree
@@ -794,9 +811,15 @@ def _reach_text(robot: Robot) -> str:
 
 
 def _reach_radius(robot: Robot) -> float:
-    """Returns an upper bound of the distance of the tool from the first joint's origin (m)."""
+    """Returns an upper bound of the distance of the tool from the first joint's origin (m): the
+    placements of the joints after it, their prismatic travel and the tool's offset."""
+    placement = np.asarray(robot.placement, dtype=float)
     tool = np.asarray(robot.tool, dtype=float)
-    return float(np.sum(np.abs(robot.a)) + np.sum(np.abs(robot.d[1:])) + np.linalg.norm(tool[:3, 3]))
+    travel = sum(
+        float(np.max(np.abs(robot.qlim[i]))) for i, kind in enumerate(robot.joints) if kind == "prismatic"
+    )
+    links = float(np.sum(np.linalg.norm(placement[1:, :3, 3], axis=1)))
+    return links + travel + float(np.linalg.norm(tool[:3, 3]))
 
 
 def _reachable(robot: Robot, p: np.ndarray) -> bool:
@@ -808,8 +831,11 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
 def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
     base = np.asarray(robot.base, dtype=float)
     local = base[:3, :3].T @ (p - base[:3, 3])
+    placement = np.asarray(robot.placement, dtype=float)
     if robot.name == "Puma560":
-        a2, a3, d3, d4 = (float(robot.a[1]), float(robot.a[2]), float(robot.d[2]), float(robot.d[3]))
+        # standard DH rows in the placements: joint i + 1's holds (a_i, 0, d_i)
+        a2, a3 = float(placement[2, 0, 3]), float(placement[3, 0, 3])
+        d3, d4 = float(placement[3, 2, 3]), float(placement[4, 2, 3])
         x, y, z = local
         r2 = x * x + y * y - d3 * d3
         if r2 < 0:
@@ -817,7 +843,7 @@ def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
         rho = math.sqrt(r2 + z * z)
         forearm = math.hypot(a3, d4)
         return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
-    local = local - np.array([0.0, 0.0, float(robot.d[0])])
+    local = local - placement[0, :3, 3]
     return bool(np.linalg.norm(local) < _reach_radius(robot))
 
 

@@ -116,25 +116,10 @@ def test_x_goal_is_checked_along_a_tilted_wall_normal():
 
 
 def _as_from_dh(robot, name):
-    return jf.from_dh(
-        robot.a,
-        robot.d,
-        robot.alpha,
-        robot.mass,
-        robot.com,
-        robot.inertia,
-        convention=robot.convention,
-        offset=robot.offset,
-        base=robot.base,
-        tool=robot.tool,
-        qlim=robot.qlim,
-        armature=robot.armature,
-        viscous=robot.viscous,
-        coulomb=robot.coulomb,
-        q_nominal=robot.q_nominal,
-        gravity=robot.gravity,
-        name=name,
-    )
+    from tests.test_kinematics import _dh_args
+
+    args = _dh_args(robot)
+    return jf.from_dh(**{**args, "armature": robot.armature, "name": name})
 
 
 def _as_toolbox(robot, name, monkeypatch):
@@ -170,16 +155,25 @@ def test_a_task_builds_for_an_arm_without_presets(builder, monkeypatch):
         np.testing.assert_array_equal(x, y)
 
 
-def test_an_arm_without_presets_names_exactly_the_missing_fields():
+def test_an_arm_without_presets_gets_the_rule_and_reports_it(x64):
+    """The rule: the tool point of q_nominal (here independently the preset's rounded start),
+    n = -z, K1 = ω², K2 = 2ω at ω = BANDWIDTH (the presets' 400 and 40), all in the repr."""
     arm = dataclasses.replace(jf.ur5(), name="myarm")
-    preset = jf.task.ROBOT_DEFAULTS["UR5"]
-    with pytest.raises(ValueError, match=r"give start, wall_normal, K1, K2 \(presets"):
-        jf.Task(robot=arm)
-    with pytest.raises(ValueError, match=r"give wall_normal, K2 \(presets"):
-        jf.Task(robot=arm, start=preset["start"], K1=preset["K1"])
-    wall = jf.task.Wall(normal=preset["wall_normal"], offset=0.532)
-    with pytest.raises(ValueError, match=r"give K1 \(presets"):  # a Wall object gives the normal
-        jf.Task(robot=arm, start=preset["start"], K2=preset["K2"], wall=wall)
+    t = jf.Task(robot=arm)
+    np.testing.assert_allclose(t.start, jf.task.ROBOT_DEFAULTS["UR5"]["start"], atol=1e-3)
+    np.testing.assert_allclose(t.start, np.asarray(jf.fk(arm, arm.q_nominal))[:3, 3], atol=1e-12)
+    assert tuple(t.wall_normal) == (0.0, 0.0, -1.0) and jf.task.BANDWIDTH == 20.0
+    assert tuple(t.K1) == (400.0,) * 6 and tuple(t.K2) == (40.0,) * 6
+    assert float(t.x_wall) == pytest.approx(-t.start[2] + jf.task.WALL_GAP)
+    for shown in (
+        "start=array([0.4869 ",
+        "normal=array([ 0.,  0., -1.])",
+        "K1=array([400., ",
+        "K2=array([40., ",
+    ):
+        assert shown in repr(t)
+    given = jf.Task(robot=arm, K1=(100.0,) * 6)  # what is given wins, the rest from the rule
+    assert tuple(given.K1) == (100.0,) * 6 and tuple(given.K2) == (40.0,) * 6
 
 
 # --- replace is the constructor: Task(**a).replace(**b) == Task(**{**a, **b}) ---------------------
