@@ -785,22 +785,33 @@ def _start_miss(robot: Robot, start: tuple, damping: float, posture_gain: float)
 
 def _tool_and_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Returns the (4, 4) tool pose and the (6, n) geometric Jacobian [v; ω] at q, in NumPy
-    (the conventions of ``kinematics.link_frames`` and ``kinematics.joint_axes``)."""
-    frames = [np.asarray(robot.base, dtype=float)]
-    theta = q + np.asarray(robot.offset, dtype=float)
+    (the joint model of ``kinematics.link_frames`` and ``kinematics.joint_axes``: a placement,
+    then a turn about or a slide along the joint's unit axis)."""
+    T = np.asarray(robot.base, dtype=float)
+    placement, axis = np.asarray(robot.placement, dtype=float), np.asarray(robot.axis, dtype=float)
+    x = q + np.asarray(robot.offset, dtype=float)
+    axes = []
     for i in range(robot.n):
-        ct, st = math.cos(theta[i]), math.sin(theta[i])
-        ca, sa = math.cos(float(robot.alpha[i])), math.sin(float(robot.alpha[i]))
-        a, d = float(robot.a[i]), float(robot.d[i])
-        if robot.convention == "modified":  # Rx(α) Tx(a) Rz(θ) Tz(d)
-            A_i = [[ct, -st, 0, a], [ca * st, ca * ct, -sa, -sa * d], [sa * st, sa * ct, ca, ca * d]]
-        else:  # Rz(θ) Tz(d) Tx(a) Rx(α)
-            A_i = [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d]]
-        frames.append(frames[-1] @ np.array(A_i + [[0.0, 0.0, 0.0, 1.0]]))
-    tool = frames[-1] @ np.asarray(robot.tool, dtype=float)
-    first = 1 if robot.convention == "modified" else 0
-    axes = [(F[:3, 2], F[:3, 3]) for F in frames[first : first + robot.n]]
-    J = np.array([np.concatenate([np.cross(z, tool[:3, 3] - o), z]) for z, o in axes]).T
+        T = T @ placement[i]
+        u = axis[i]
+        motion = np.eye(4)
+        if robot.joints[i] == "prismatic":
+            motion[:3, 3] = x[i] * u
+        else:
+            skew = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+            uu = np.outer(u, u)
+            motion[:3, :3] = uu + math.cos(x[i]) * (np.eye(3) - uu) + math.sin(x[i]) * skew
+        T = T @ motion
+        axes.append((robot.joints[i], T[:3, :3] @ u, T[:3, 3]))
+    tool = T @ np.asarray(robot.tool, dtype=float)
+    J = np.array(
+        [
+            np.concatenate([z, np.zeros(3)])
+            if kind == "prismatic"
+            else np.concatenate([np.cross(z, tool[:3, 3] - o), z])
+            for kind, z, o in axes
+        ]
+    ).T
     return tool, J
 
 

@@ -369,7 +369,9 @@ def test_a_start_point_the_start_ik_misses_is_refused(arm, point):
     with pytest.raises(ValueError, match=r"Task\.start must be a point the arm reaches .* ends \d") as err:
         jf.Task(robot=robot, start=point)
     miss = float(re.search(r"ends ([0-9.e+-]+) m", str(err.value)).group(1))
-    assert miss > 0.1  # the loop's own start pose ends 0.21 m (UR5) and 0.98 m (Panda) away in float32
+    # outside the workspace: 20,000 uniform random configurations come no closer than 0.106 m (UR5)
+    # and 0.082 m (Panda); the start IK ends 0.093 m (UR5) and 0.72 m (Panda) away in float64
+    assert miss > 0.05
     assert "within 1." in str(err.value)  # the arm's reach
 
 
