@@ -36,7 +36,7 @@ of the worker for the first call (all threads): on a shared machine it moves les
 XLA_FLAGS is removed from the workers' environment (XLA CPU's default fusion emitters), or set to
 the classic emitters with ``--emitters classic`` (``--xla_cpu_use_fusion_emitters=false``), and
 with ``--fusion multi-output`` to XLA CPU's multi-output fusion as well
-(``jaxforce.xla.MULTI_OUTPUT_FUSION``). The ``cli_*`` cases run the command as users get it: it
+(``jaxforce.fusion.MULTI_OUTPUT_FUSION``). The ``cli_*`` cases run the command as users get it: it
 sets the multi-output fusion itself (``--xla-fusion``), whatever ``--fusion`` says.
 
 Examples::
@@ -210,7 +210,7 @@ def _hlo_sizes(compiled) -> dict:
 
 def _flags(emitters: str, fusion: str = "default") -> str | None:
     """Returns the workers' XLA_FLAGS for the ``--emitters`` and ``--fusion`` choices (None: unset)."""
-    from jaxforce.xla import MULTI_OUTPUT_FUSION  # the driver only: workers set no flags
+    from jaxforce.fusion import MULTI_OUTPUT_FUSION  # the driver only: workers set no flags
 
     flags = [CLASSIC] if emitters == "classic" else []
     if fusion == "multi-output":
@@ -366,7 +366,7 @@ def main(argv=None) -> int:
         "--fusion",
         choices=("default", "multi-output"),
         default="default",
-        help="XLA CPU fusion of the jitted cases: 'multi-output' adds jaxforce.xla.MULTI_OUTPUT_FUSION "
+        help="XLA CPU fusion of the jitted cases: 'multi-output' adds jaxforce.fusion.MULTI_OUTPUT_FUSION "
         "to their XLA_FLAGS (default: XLA's own); the cli_* cases run the command as it is, which "
         "sets it itself",
     )

@@ -32,10 +32,8 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -46,7 +44,7 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import compile_times  # noqa: E402
+from benchmarks import harness  # noqa: E402
 from jaxforce.fusion import MULTI_OUTPUT_FUSION, OFF_SWITCH  # noqa: E402
 
 SCHEMA = 1
@@ -106,12 +104,12 @@ def measure(spec: dict) -> dict:
 
 
 def _run(config: str, spec: dict, args) -> dict:
-    env = compile_times._env("default")  # XLA_FLAGS and the compilation cache removed
+    env = harness.clean_env(None)  # XLA_FLAGS and the compilation cache removed
     env.pop(OFF_SWITCH, None)
     env.update(CONFIGS[config])
     load = list(os.getloadavg())
     script = Path(__file__).resolve()
-    row = compile_times.run_worker(script, spec, env, args.timeout, {"config": config, **spec})
+    row = harness.run_worker(script, spec, env, args.timeout, {"config": config, **spec})
     return dict(row, loadavg_start=load, loadavg_end=list(os.getloadavg()))
 
 
@@ -163,26 +161,44 @@ def meets_target(record: dict) -> dict[int, bool]:
     return out
 
 
-def markdown(record: dict) -> str:
-    """Returns the Markdown table of a record (``summary``), with one line saying how it ran."""
+def markdown(record: dict, current: bool = True) -> str:
+    """Returns the Markdown table of a record (``summary``), with one line saying how it ran. A
+    record that is not ``current`` (``harness.current``) gives no seconds or rates, only the
+    ratios to the ``command`` run of the same round and the bits."""
     loads = [r["loadavg_start"][0] for r in record["runs"]]
-    lines = [
-        f"Record {record['host']} {record['date'][:16]}, `jaxforce.tune(task, key, n, 1)` on the paper's "
+    what = (
+        f"`jaxforce.tune(task, key, n, 1)` on the paper's "
         f"task over {record['steps']} steps, float32, {record['devices']} devices, "
         f"{record['repeats']} steady calls per run, {record['rounds']} rounds; 1-minute load average "
         f"{min(loads):.1f} to {max(loads):.1f} at the runs' starts. Ratios against the `command` run "
-        "of the same round.",
-        "",
-        "| particles | configuration | first call s (median) | vs command: median | lowest | highest "
-        "| particle-steps/s (median) | vs command: median | lowest | highest | CPU s | same bits |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "of the same round."
+    )
+    lines = [harness.heading(record, what), ""]
+    if not current:
+        lines += [harness.stale_note(record), ""]
+    first, rate, cpu = (
+        ("| first call s (median) ", "| particle-steps/s (median) ", " CPU s |") if current else ("", "", "")
+    )
+    lines += [
+        f"| particles | configuration {first}| first call vs command: median | lowest | highest "
+        f"{rate}| rate vs command: median | lowest | highest |{cpu} same bits |",
+        "|---:|---|"
+        + ("---:|" if current else "")
+        + "---:|---:|---:|"
+        + ("---:|" if current else "")
+        + "---:|---:|---:|"
+        + ("---:|" if current else "")
+        + "---|",
     ]
     for r in summary(record):
         f, q = r["first_call_ratio"], r["rate_ratio"]
+        a = f"{r['first_call_s']:.1f} | " if current else ""
+        b = f"{r['median_rate']:,.0f} | " if current else ""
+        c = f" {r['cpu_s']:.1f} |" if current else ""
         lines.append(
-            f"| {r['n']:,} | {r['config']} | {r['first_call_s']:.1f} | {f[0]:.2f}x | {f[1]:.2f}x | "
-            f"{f[2]:.2f}x | {r['median_rate']:,.0f} | {q[0]:.2f}x | {q[1]:.2f}x | {q[2]:.2f}x | "
-            f"{r['cpu_s']:.1f} | {'yes' if r['same_bits'] else 'no'} |"
+            f"| {r['n']:,} | {r['config']} | {a}{f[0]:.2f}x | {f[1]:.2f}x | "
+            f"{f[2]:.2f}x | {b}{q[0]:.2f}x | {q[1]:.2f}x | {q[2]:.2f}x |{c} "
+            f"{'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -219,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     if args.worker:
-        print(json.dumps(measure(json.loads(args.worker))))
+        harness.reply(measure(json.loads(args.worker)))
         return 0
     for name in ("steps", "repeats", "rounds", "devices"):
         if getattr(args, name) < 1:
@@ -228,18 +244,17 @@ def main(argv: list[str] | None = None) -> int:
     if min(args.sizes) < 1:
         print(f"fusion_helper: --sizes must be >= 1, got {args.sizes}", file=sys.stderr)
         return 2
-    record = {
-        "schema": SCHEMA,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "host": platform.node(),
-        "command": "python benchmarks/fusion_helper.py" + (" " + " ".join(argv) if argv else ""),
-        "sizes": args.sizes,
-        "steps": args.steps,
-        "repeats": args.repeats,
-        "rounds": args.rounds,
-        "devices": args.devices,
-        "runs": [],
-    }
+    record = harness.new_record(
+        "fusion_helper.py",
+        argv,
+        SCHEMA,
+        sizes=args.sizes,
+        steps=args.steps,
+        repeats=args.repeats,
+        rounds=args.rounds,
+        devices=args.devices,
+        runs=[],
+    )
     for round_ in range(args.rounds):
         for n in args.sizes:
             for config in order(round_):
@@ -256,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
                 # the record so far, so that a session cut short keeps the rounds it finished
                 Path(args.out).parent.mkdir(parents=True, exist_ok=True)
                 Path(args.out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    compile_times.write_record(record, args.out, markdown(record))
+    harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -4,7 +4,7 @@ Two programs of the paper's case, each in a fresh process per run, the baseline 
 A) and the candidate (``--candidate``, B, default ``HEAD``), commits unpacked with ``git
 archive``, taking turns (A, B, A, B ...) in each of ``--rounds`` rounds:
 
-- ``swarm``: one PSO swarm evaluation (``particles_per_second.worker_vmap``: ``pso._evaluate``
+- ``swarm``: one PSO swarm evaluation (``particles_per_second.worker_vmap``: ``pso.evaluate``
   of ``swarm_ise`` over the host devices, XLA CPU's multi-output fusion as the command runs it),
   float32, ``--particles`` (default 10,000) x ``--steps`` (default 500), its rate per wall and
   per CPU second, every particle's ISE hash, and XLA's flops per particle of the step and its
@@ -170,7 +170,7 @@ def markdown(record: dict) -> str:
 
 def _run(spec: dict, timeout: float) -> dict:
     from benchmarks import harness
-    from jaxforce.xla import MULTI_OUTPUT_FUSION
+    from jaxforce.fusion import MULTI_OUTPUT_FUSION
 
     env = harness.clean_env(MULTI_OUTPUT_FUSION)  # the command's fusion, no cache
     env["PYTHONPATH"] = spec["tree"]

@@ -84,13 +84,13 @@ def throughput(n: int = 160, repeats: int = 3) -> dict:
     """Returns particle-steps/s of a vmapped float32 swarm (k_env = 5000 N/m, log-uniform gains) on
     the ISE path ``tune`` takes for ``"ise"`` and on the metrics path of the other objectives;
     the timed calls are interleaved, the median kept."""
-    from jaxforce.tune import _fitness_fns
+    from jaxforce.tune import fitness_fns
 
     task = jf.Task(k_env=5000.0)
     x = 10 ** jax.random.uniform(jax.random.key(0), (n, 3), minval=-1.0, maxval=3.0)
     paths = {
-        "ise": jax.jit(_fitness_fns(objectives.ise)[0]),
-        OBJECTIVE: jax.jit(_fitness_fns(objectives.resolve(OBJECTIVE))[0]),
+        "ise": jax.jit(fitness_fns(objectives.ise)[0]),
+        OBJECTIVE: jax.jit(fitness_fns(objectives.resolve(OBJECTIVE))[0]),
     }
     for f in paths.values():
         f(x, task).block_until_ready()

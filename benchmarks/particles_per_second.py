@@ -30,9 +30,9 @@ process (roofline fraction = achieved / peak GFLOP/s), and from the whole step's
 a GPU cost model (``stages.H100``) that a first GPU run can be checked against.
 
 JAX workers run with XLA CPU's multi-output fusion, as the ``jaxforce`` command does
-(``--xla-fusion``, recorded in the machine's ``xla_flags``; ``jaxforce.xla.MULTI_OUTPUT_FUSION``),
+(``--xla-fusion``, recorded in the machine's ``xla_flags``; ``jaxforce.fusion.MULTI_OUTPUT_FUSION``),
 and with ``--cpu-devices`` host CPU devices (default one per core, ``jax_num_cpu_devices``); they
-evaluate the swarm as ``tune`` does, through ``pso._evaluate``:
+evaluate the swarm as ``tune`` does, through ``pso.evaluate``:
 padded and split over every device (``jaxforce.mesh``; a swarm of fewer than 16 particles per
 device runs whole on one), recorded as ``devices``; XLA's cost analysis of a sharded program is
 one device's part, so it is multiplied by the devices. The stage table and the elementwise peak
@@ -261,7 +261,7 @@ def worker_info(spec):
 
 def worker_vmap(spec):
     """One swarm size: compile, first call, steady state, memory and XLA cost of one PSO swarm
-    evaluation (``pso._evaluate`` of ``swarm_ise``: split over the devices exactly as in ``tune``;
+    evaluation (``pso.evaluate`` of ``swarm_ise``: split over the devices exactly as in ``tune``;
     ``spec["chunk"]``, if given, its particles per slice instead of ``swarm_ise``'s default)."""
     jax, jnp, devices = _setup_jax(spec)
     from jaxforce import mesh, pso
@@ -278,7 +278,7 @@ def worker_vmap(spec):
     record["chunk"] = chunk
 
     def evaluate(positions, task):
-        return pso._evaluate(functools.partial(swarm_ise, chunk=chunk), positions, (task,))
+        return pso.evaluate(functools.partial(swarm_ise, chunk=chunk), positions, (task,))
 
     rss_before = rss_mib()
     t0 = time.perf_counter()
@@ -686,7 +686,7 @@ def _worker_main(spec_json: str) -> int:
 def _xla_flags(args) -> str:
     """Returns the XLA_FLAGS the workers run with: the caller's, with the --xla-fusion and the
     --xla-emitters choices."""
-    from jaxforce.xla import xla_flags_with_fusion  # the driver only: workers set no flags
+    from jaxforce.fusion import xla_flags_with_fusion  # the driver only: workers set no flags
 
     flags = xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), args.xla_fusion)
     if args.xla_emitters == "classic" and "xla_cpu_use_fusion_emitters" not in flags:
@@ -1170,7 +1170,7 @@ def _parse(argv):
         "--xla-fusion",
         default="multi-output",
         choices=["multi-output", "default"],
-        help="XLA CPU fusion: 'multi-output' (default) adds jaxforce.xla.MULTI_OUTPUT_FUSION, as the "
+        help="XLA CPU fusion: 'multi-output' (default) adds jaxforce.fusion.MULTI_OUTPUT_FUSION, as the "
         "jaxforce command does; 'default' removes XLA_FLAGS' --xla_backend_extra_options (XLA's own "
         "fusion, what a Python caller gets who does not set it)",
     )

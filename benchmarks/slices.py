@@ -1,7 +1,7 @@
 """Throughput of the swarm evaluation by slice size (``tune.swarm_ise``'s ``chunk``).
 
 The program is the benchmark's (``particles_per_second.worker_vmap``): one PSO swarm evaluation
-(``pso._evaluate`` of ``swarm_ise``, split over ``--devices`` host devices, XLA CPU's
+(``pso.evaluate`` of ``swarm_ise``, split over ``--devices`` host devices, XLA CPU's
 multi-output fusion as the ``jaxforce`` command runs it), ISE only, each device's particles run
 at most ``chunk`` at a time. ``--chunks`` lists the slice sizes; ``0`` is no slicing (one slice
 as large as a device's part). Every size runs in a fresh process, all sizes one after another
@@ -70,7 +70,7 @@ def measure(spec: dict) -> dict:
 
 
 def _run(spec: dict, args) -> dict:
-    from jaxforce.xla import MULTI_OUTPUT_FUSION
+    from jaxforce.fusion import MULTI_OUTPUT_FUSION
 
     env = harness.clean_env(MULTI_OUTPUT_FUSION)  # the command's fusion, no cache
     return harness.run_worker(Path(__file__).resolve(), spec, env, args.timeout, spec)

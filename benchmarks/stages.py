@@ -78,12 +78,12 @@ def programs(task, impedance: np.ndarray, dtype: str, seed: int = 0) -> list[tup
     from jaxforce._barrier import cuts, opaque_one
     from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
     from jaxforce.kinematics import ik_rp, jacobian_from_frames, link_frames, tool_frame
-    from jaxforce.simulate import _in_run_dtype
+    from jaxforce.simulate import in_run_dtype
 
     rng = np.random.default_rng(seed)
     n = len(impedance)
     params = jnp.asarray(impedance, dtype)
-    params, task = _in_run_dtype(params, task)
+    params, task = in_run_dtype(params, task)
     robot = task.robot
     nj = robot.n
     consts = loop.prepare(params[0], task)
@@ -125,10 +125,10 @@ def programs(task, impedance: np.ndarray, dtype: str, seed: int = 0) -> list[tup
         )
 
     def rnea(c, frames, qd, qdd_ref, f):
-        return tuple(rnea_frames(robot, frames, qd, qdd_ref, True, loop._wrench(c, f)))
+        return tuple(rnea_frames(robot, frames, qd, qdd_ref, True, loop.wrench(c, f)))
 
     def forward_dynamics(c, frames, qd, tau, f):
-        return tuple(forward_dynamics_frames(robot, frames, qd, tau, loop._wrench(c, f)))
+        return tuple(forward_dynamics_frames(robot, frames, qd, tau, loop.wrench(c, f)))
 
     def step(k, c, s):
         return loop.step(task, c, s, k)[0]

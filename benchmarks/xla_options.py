@@ -1,7 +1,7 @@
 """Throughput of the swarm evaluation under XLA CPU options, each in a fresh process.
 
 The program is the benchmark's (``particles_per_second``): one PSO swarm evaluation
-(``pso._evaluate`` of ``swarm_ise``, split over ``--devices`` host devices), float32, ISE only.
+(``pso.evaluate`` of ``swarm_ise``, split over ``--devices`` host devices), float32, ISE only.
 Every option runs in its own process with ``XLA_FLAGS`` set to it alone (XLA reads its options
 when the backend starts); the default (``XLA_FLAGS`` unset) runs before the first option and
 after every option, so each option is compared with the default's runs on either side of it (the
@@ -38,7 +38,7 @@ from benchmarks import harness  # noqa: E402
 SCHEMA = 1
 OUT = HERE / "results" / "xla" / "xla_options.json"
 # (option, what it changes). The first is XLA CPU's multi-output fusion (what the jaxforce command
-# sets: jaxforce.xla.MULTI_OUTPUT_FUSION), the second its emitter choice (the classic emitters
+# sets: jaxforce.fusion.MULTI_OUTPUT_FUSION), the second its emitter choice (the classic emitters
 # compile the derivative programs faster); the others are the code-generation and runtime options
 # of XLA CPU that bear on an elementwise program.
 OPTIONS = (

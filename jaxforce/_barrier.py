@@ -24,7 +24,7 @@ without recomputing expensive shared values. ``share`` marks those (the joints' 
 sines, the torques and accelerations, the Cholesky factors and substitutions of the linear
 solves, the CRBA's composite inertias) and cuts them only in a ``cuts(one, everywhere=False)``
 block, which leaves ``cut`` off. They are for XLA's default fusion, which copies producers into
-their users; under its multi-output fusion (``jaxforce.xla.MULTI_OUTPUT_FUSION``, set by the
+their users; under its multi-output fusion (``jaxforce.fusion.MULTI_OUTPUT_FUSION``, set by the
 command line) no value is copied, the shares cost a division each and change little, and the
 recomputation they cannot reach (the Newton–Euler recursions') goes too.
 """

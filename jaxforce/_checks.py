@@ -7,7 +7,7 @@ value is skipped, unless the rule runs in *checked* mode (``traced=True``, used 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NoReturn
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +15,11 @@ import numpy as np
 from jax.experimental import checkify
 
 RUN_DTYPES = ("float32", "float64")  # the dtypes the closed loop runs in
+
+
+def fail(name: str, allowed: str, value: Any) -> NoReturn:
+    """Raises ValueError("NAME must be ALLOWED, got VALUE"): the library's message for a bad argument."""
+    raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
 def is_concrete(x: Any) -> bool:

@@ -23,7 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from jaxforce.xla import XLA_FUSIONS, xla_flags_with_fusion
+from jaxforce.fusion import XLA_FUSIONS, xla_flags_with_fusion
+from jaxforce.pso import MAX_INDEX
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -51,7 +52,6 @@ def _die(prog: str, message: str, status: int = 2) -> None:
 
 # The largest seed jax.random.key takes (an int64) and the largest sizes XLA indexes (int32).
 MAX_SEED = 2**63 - 1
-MAX_INDEX = 2**31 - 1
 
 
 # ------------------------------------------------------------------------------------------

@@ -100,6 +100,27 @@ class NotExportable(HelperError):
     """The program cannot be exported (it has a host callback): it is compiled here, silently."""
 
 
+XLA_FUSIONS = ("multi-output", "default")  # the choices of xla_flags_with_fusion (``--xla-fusion``)
+
+
+def xla_flags_with_fusion(flags: str, fusion: str | None) -> str:
+    """Returns XLA_FLAGS ``flags`` with the ``fusion`` choice: ``"multi-output"`` adds
+    ``MULTI_OUTPUT_FUSION`` (and replaces any other --xla_backend_extra_options), ``"default"``
+    removes every --xla_backend_extra_options, None adds it unless ``flags`` already has one.
+    For a process about to start JAX (the ``jaxforce`` command, a benchmark's worker): XLA reads
+    ``XLA_FLAGS`` once, when its backend starts. Raises ValueError for any other ``fusion``."""
+    if fusion is not None and fusion not in XLA_FUSIONS:
+        raise ValueError(f"fusion must be one of {XLA_FUSIONS} or None, got {fusion!r}")
+    if fusion is None:
+        if "xla_backend_extra_options" in flags:
+            return flags
+        fusion = "multi-output"
+    kept = [f for f in flags.split() if not f.startswith("--xla_backend_extra_options")]
+    if fusion == "multi-output":
+        kept.append(MULTI_OUTPUT_FUSION)
+    return " ".join(kept)
+
+
 def helper_flags(flags: str) -> str:
     """Returns the helper's ``XLA_FLAGS``: the caller's ``flags`` with ``MULTI_OUTPUT_FUSION``."""
     return f"{flags} {MULTI_OUTPUT_FUSION}".strip()

@@ -215,8 +215,9 @@ def wall_contact(task: Task, consts: Consts, robot, frames: list[Frame], qd: tup
     return contact_force(x, xd, k_env, task.b_env, x_wall), p, x
 
 
-def _wrench(consts: Consts, f: jax.Array) -> tuple:
-    """Returns the wrench [f n; 0] the tool exerts on the wall, base frame, about the tool point."""
+def wrench(consts: Consts, f: jax.Array) -> tuple:
+    """Returns the wrench [f n; 0] the tool exerts on the wall (contact force ``f`` along the
+    wall normal), base frame, moment about the tool point: the external wrench of ``rnea``."""
     return A.vscale(f, consts.normal) + (0.0, 0.0, 0.0)
 
 
@@ -287,7 +288,7 @@ def inner(
     qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
     qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
     qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
-    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas)))))
+    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, wrench(consts, f_meas)))))
     return q_des, qd_des, tau
 
 
@@ -308,7 +309,7 @@ def plant(
     arm = task.plant if task.plant is not None else task.robot
 
     def qdd(frames, qd, f):
-        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f)))))
+        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, wrench(consts, f)))))
 
     def accel(q, qd, t):
         frames = link_frames(arm, q)

@@ -39,6 +39,15 @@ def swarm_mesh(n_particles: int | None = None) -> Mesh | None:
     return Mesh(np.asarray(devices), (AXIS,))
 
 
+def layout(n_particles: int) -> tuple[Mesh | None, int, int]:
+    """Returns (mesh, blocks, rows): how a swarm of ``n_particles`` is split over the devices --
+    ``swarm_mesh(n_particles)``, the number of equal blocks (one per device; 1 when the swarm is
+    not split) and the rows of each block, the swarm padded up to ``blocks * rows`` rows."""
+    swarm = swarm_mesh(n_particles)
+    blocks = 1 if swarm is None else swarm.size
+    return swarm, blocks, -(-n_particles // blocks)
+
+
 def shard_rows(x: jax.Array, mesh: Mesh) -> jax.Array:
     """Returns ``x`` constrained to have its leading axis split over ``mesh`` (inside jit).
 

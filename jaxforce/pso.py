@@ -2,7 +2,7 @@
 
 The optimiser knows nothing about robots (like evosax/optax): it takes a fitness function of the
 whole swarm, ``fitness_fn(positions (n, d), *args) -> (n,)``, called once per iteration, and a box
-``[lower, upper]``; on several devices each evaluation is split over all of them (``_evaluate``),
+``[lower, upper]``; on several devices each evaluation is split over all of them (``evaluate``),
 unless the swarm is too small for that to pay (``mesh.swarm_mesh``).
 Two update rules are provided (paper section II.G, eq. 19-22):
 
@@ -144,19 +144,21 @@ def _search_box(
     return to_search_space(lower, log_space), to_search_space(upper, log_space)
 
 
-def _evaluate(fitness_fn: FitnessFn, params: jax.Array, args: Any) -> jax.Array:
-    """Returns the (n,) fitness of the (n, d) ``params``, split over every device when there are
-    several and the swarm is not too small to split (``mesh.swarm_mesh``).
+def evaluate(fitness_fn: FitnessFn, params: jax.Array, args: Any = ()) -> jax.Array:
+    """Returns the (n,) fitness ``fitness_fn(params, *args)`` of the (n, d) ``params``, split
+    over every device when there are several and the swarm is not too small to split
+    (``mesh.layout``): one evaluation of ``minimize``'s swarm, as each iteration runs it.
 
     The swarm is padded to a multiple of the device count with copies of particle 0, so any swarm
     size that is split spreads over all devices; the padding's fitness is dropped and the rest is
     gathered whole on every device, so everything after the evaluation runs as on one device.
+    Raises ValueError when ``fitness_fn`` does not return one value per particle.
     """
     n = params.shape[0]
-    devices = mesh.swarm_mesh(n)
+    devices, blocks, rows = mesh.layout(n)
     if devices is None:
         return _checked_fitness(fitness_fn(params, *args), n)
-    pad = -n % devices.size
+    pad = blocks * rows - n
     padded = jnp.concatenate([params, jnp.broadcast_to(params[:1], (pad, *params.shape[1:]))])
     f = _checked_fitness(fitness_fn(mesh.shard_rows(padded, devices), *args), n + pad)
     return mesh.replicate(f[:n], devices)
@@ -358,7 +360,7 @@ def step(
         x = jnp.where(first, s.position, x)
         v = jnp.where(first, s.velocity, v)
 
-        f = _evaluate(fitness_fn, _params_in_box(x, lower_p, upper_p, log_space), args)
+        f = evaluate(fitness_fn, _params_in_box(x, lower_p, upper_p, log_space), args)
         f = _sanitize(f).astype(dtype)
 
         improved = f < s.pbest_fitness

@@ -32,10 +32,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, NoReturn
+from typing import Any
 
 import jax
 import numpy as np
+
+from jaxforce._checks import fail as _fail
 
 CONVENTIONS = ("standard", "modified")
 JOINT_TYPES = ("revolute", "prismatic")
@@ -329,10 +331,6 @@ def panda(armature: bool = True) -> Robot:
         convention="modified",
         name="Panda",
     )
-
-
-def _fail(name: str, allowed: str, value: Any) -> NoReturn:
-    raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
 def _table(x: Any, name: str, shape: tuple[int, ...], allowed: str) -> np.ndarray:

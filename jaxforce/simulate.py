@@ -52,7 +52,9 @@ def _cast(tree, dtype):
     return jax.tree.map(cast, tree)
 
 
-def _in_run_dtype(params: jax.Array, task: Task) -> tuple[jax.Array, Task]:
+def in_run_dtype(params: jax.Array, task: Task) -> tuple[jax.Array, Task]:
+    """Returns (params, task) in the dtype the closed loop runs in: the params' floating dtype
+    (JAX's default float for integer params), every floating leaf of ``task`` cast to it."""
     params = jnp.asarray(params)
     dtype = params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.result_type(float)
     return params.astype(dtype), _cast(task, dtype)
@@ -63,7 +65,7 @@ def rollout(params: jax.Array, task: Task, records: bool = True) -> tuple[loop.L
 
     ``records=False`` drops the records (None), so memory does not grow with the horizon.
     """
-    params, task = _in_run_dtype(params, task)
+    params, task = in_run_dtype(params, task)
     consts = loop.prepare(params, task)
 
     def body(state, k):
@@ -118,7 +120,7 @@ def _ise_and_gradient(params: jax.Array, task: Task) -> tuple[jax.Array, jax.Arr
     """Returns (ISE fitness, its gradient in params) by forward sensitivities: one ``lax.scan`` of
     ``loop.step`` whose carry is the state and its derivative along each parameter direction
     (the step's JVP, vmapped over the directions; the primal is computed once)."""
-    params, task = _in_run_dtype(params, task)
+    params, task = in_run_dtype(params, task)
     basis = jnp.eye(params.shape[0], dtype=params.dtype)
     consts = loop.prepare(params, task)
     _, c_others, c_spec = _split(consts)

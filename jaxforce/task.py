@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxforce._checks import is_concrete, overflow_message, require
+from jaxforce._checks import fail, is_concrete, overflow_message, require
 from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
 from jaxforce.integrators import INTEGRATORS
@@ -89,7 +89,7 @@ def _pytree(cls):
 
 
 def _fail(name: str, allowed: str, value: Any) -> None:
-    raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
+    fail(f"Task.{name}", allowed, value)
 
 
 def _xp(v: Any) -> Any:

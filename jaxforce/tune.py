@@ -70,9 +70,7 @@ def swarm_ise(positions: jax.Array, task: Task, chunk: int | None = None) -> jax
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be None or an integer >= 1 (particles per slice), got {chunk!r}")
     n = positions.shape[0]
-    swarm = mesh.swarm_mesh(n)
-    blocks = 1 if swarm is None else swarm.size
-    rows = -(-n // blocks)  # per block
+    swarm, blocks, rows = mesh.layout(n)  # pso.evaluate's blocks
     if chunk is None:
         device = jax.devices()[0] if swarm is None else swarm.devices.flat[0]
         chunk = CHUNK if device.platform == "cpu" else rows
@@ -93,9 +91,11 @@ def _pad(x: jax.Array, size: int) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=64)
-def _fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
-    """Returns (swarm fitness, one-particle fitness) of ``objective``: the ISE's own fast path for
-    ``objectives.ise``; cached so that the same objective gives the same static functions."""
+def fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
+    """Returns (swarm fitness, one-particle fitness) of ``objective``, what ``tune`` minimises:
+    ``swarm(positions (n, 3), task) -> (n,)`` and ``one(params (3,), task) -> ()``; for
+    ``objectives.ise`` the ISE's own fast path (``swarm_ise``, ``simulate``'s jitted ISE). Cached,
+    so the same objective gives the same static functions (and compiled programs)."""
     if objective is objectives.ise:
         return swarm_ise, _ise
 
@@ -126,7 +126,7 @@ def _tune(
 ) -> TuneResult:
     lower = jnp.asarray(lower, dtype=jnp.result_type(float))
     upper = jnp.asarray(upper, dtype=jnp.result_type(float))
-    swarm_fitness, one_fitness = _fitness_fns(objective)
+    swarm_fitness, one_fitness = fitness_fns(objective)
 
     def run(key: jax.Array) -> pso.PSOResult:
         return pso.minimize(

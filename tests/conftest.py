@@ -1,7 +1,7 @@
 """Shared fixtures. x64 is switched on per test (never at import), as the library leaves it alone.
 
 The test run asks XLA CPU for its classic fusion emitters and for the multi-output fusion that
-the ``jaxforce`` command uses (``jaxforce.xla.MULTI_OUTPUT_FUSION``): together they compile the
+the ``jaxforce`` command uses (``jaxforce.fusion.MULTI_OUTPUT_FUSION``): together they compile the
 closed loop in about a quarter of the time of XLA's defaults (benchmarks/RESULTS.md), and the
 suite compiles it dozens of times. Nothing needs them: ``test_grad_default_emitters.py`` checks
 differentiation with XLA's default settings in a process of its own, ``test_fusion.py`` that

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from jaxforce.cli import main
-from jaxforce.xla import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
+from jaxforce.fusion import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
 
 COMMANDS = ("reproduce", "simulate", "tune")
 

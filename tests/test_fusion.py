@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxforce.xla import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
+from jaxforce.fusion import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
 
 ROOT = Path(__file__).resolve().parents[1]
 

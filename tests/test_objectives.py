@@ -86,9 +86,9 @@ def test_nan_values_and_failed_runs_score_inf(swarm_metrics):
 
 
 def test_tune_takes_the_ise_fast_path_and_traces_user_objectives():
-    from jaxforce.tune import _fitness_fns, swarm_ise
+    from jaxforce.tune import fitness_fns, swarm_ise
 
-    assert _fitness_fns(O.ise)[0] is swarm_ise  # "ise": the vmapped ise tune always used
+    assert fitness_fns(O.ise)[0] is swarm_ise  # "ise": the vmapped ise tune always used
     # a user objective goes through jit, vmap and the PSO scan (traced, not compiled: cheap)
     out = jax.eval_shape(
         lambda key: jf.tune(SHORT, key, 6, 3, objective=nan_above_31_newtons), jax.random.key(0)

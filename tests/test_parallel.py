@@ -164,7 +164,7 @@ _SLICES_ON_TWO_DEVICES = textwrap.dedent("""
     task = jf.Task(duration=0.3)
     P = jnp.asarray(json.loads(input()), jnp.float32)
     # 25 particles per device, run 8 at a time: 4 slices per device, the last padded
-    split = jax.jit(lambda p: pso._evaluate(functools.partial(swarm_ise, chunk=8), p, (task,)))(P)
+    split = jax.jit(lambda p: pso.evaluate(functools.partial(swarm_ise, chunk=8), p, (task,)))(P)
     print("RESULT" + json.dumps(dict(devices=jax.device_count(), split=np.asarray(split).tolist())))
 """)
 

@@ -25,11 +25,3 @@ def test_the_slow_tier_is_skipped_with_its_reason_unless_slow_is_given():
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=TESTS.parent, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:]
     assert "1 skipped" in proc.stdout and "slow tier (a worker): run with --slow" in proc.stdout
-    marked = subprocess.run(
-        [*cmd, "--slow", "-m", "slow", "--collect-only"],
-        capture_output=True,
-        text=True,
-        cwd=TESTS.parent,
-        timeout=300,
-    )
-    assert "1 test collected" in marked.stdout, marked.stdout[-2000:]

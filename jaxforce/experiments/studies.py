@@ -33,7 +33,7 @@ from jaxforce.experiments.results import (
 )
 from jaxforce.experiments.runtime import Progress
 from jaxforce.robot import puma560, with_payload
-from jaxforce.simulate import Trajectory, _simulate, metrics, simulate
+from jaxforce.simulate import Trajectory, metrics, simulate
 from jaxforce.task import Task
 from jaxforce.tune import tune
 
@@ -45,7 +45,7 @@ def _simulate_grid(params: jax.Array, task: Task, envs: dict) -> tuple[Trajector
     """Returns (trajectories, metrics) of every gain set (P, 3) in every environment (leading P, E)."""
 
     def one(p: jax.Array, env: dict) -> tuple[Trajectory, dict]:
-        traj = _simulate(p, robust.in_environment(task, env))
+        traj = simulate(p, robust.in_environment(task, env))
         return traj, metrics(traj)
 
     return jax.vmap(lambda p: jax.vmap(lambda env: one(p, env))(envs))(params)
