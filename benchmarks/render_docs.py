@@ -23,6 +23,13 @@
   ``<!-- slices:table -->`` from benchmarks/results/slices/slices.json (``python
   benchmarks/slices.py``).
 
+Every rendered table starts with its record's date and commit, and quotes the record's seconds
+and rates only while the record measured today's ``jaxforce/`` (``harness.current``: the git tree
+of ``jaxforce/`` it ran, ``jaxforce.experiments.provenance``); a record of older code is rendered
+with its ratios, counts and flops and the command that measures it again. So after any change of
+the code, rendering again (no benchmark rerun) makes the docs true, and tests/test_docs.py fails
+until that is done; it needs git and the checkout, and fails (never skips) without them.
+
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
 """
