@@ -83,7 +83,7 @@ def _positive(text: str) -> float:
 
 
 def _integer(minimum: int, maximum: int = MAX_INDEX):
-    allowed = f"an integer >= {minimum}" if maximum == MAX_INDEX else f"an integer in [{minimum}, {maximum}]"
+    allowed = f"an integer in [{minimum}, {maximum}]"  # the bound a value breaks, low or high
 
     def parse(text: str) -> int:
         try:

@@ -252,6 +252,14 @@ class Switch:
         if _shape(st) != () or _not_numbers(st):
             _fail("switch_time", allowed, st)
         require(_values(st) >= 0, f"Task.switch_time must be {allowed}", st, traced)  # NaN >= 0 is False
+        changes = self.k_env_after is not None or self.x_wall_after is not None
+        if changes and is_concrete(st) and not math.isfinite(float(_values(st))):
+            _fail(
+                "switch_time",
+                "a finite time >= 0 (s) when k_env_after or x_wall_after is given (at inf the wall "
+                "never changes)",
+                st,
+            )
         _check_number(
             "k_env_after", self.k_env_after, 0.0, False, "None or a finite number >= 0 (N/m)", traced
         )
@@ -622,10 +630,11 @@ def _validate(task: Task, traced: bool = False) -> None:
 
 def _check_start_ik(task: Task) -> None:
     """Refuses a start point the start IK does not reach within ``START_TOLERANCE`` (concrete only)."""
-    values = (task.start, task.ik_damping, task.posture_gain)
-    if not all(is_concrete(v) for v in values) or task.robot is None:
+    # A property of the point: the loop's start IK at the default damping and posture gain (a
+    # large ik_damping slows the IK down, which is the user's choice, not an unreachable point).
+    if not is_concrete(task.start) or task.robot is None:
         return
-    miss = start_miss(task.robot, *values)
+    miss = start_miss(task.robot, task.start)
     if not miss <= START_TOLERANCE:  # NaN too
         start = ", ".join(f"{float(c):g}" for c in np.asarray(task.start, dtype=float))
         _fail(
@@ -646,6 +655,14 @@ def _check_geometry(task: Task, traced: bool) -> None:
     xp = np if concrete else jnp
     x_start = xp.sum(xp.asarray(normal) * xp.asarray(start))
     x_text = f"{float(x_start):g}" if is_concrete(x_start) else "n·start"
+    require(
+        _values(task.x_wall) >= x_start,
+        f"Task.x_wall must be >= the start point's x along the wall normal = {x_text} (wall_normal "
+        "points into the wall, the way the tool presses: for a wall whose outward normal is m, "
+        "give wall_normal = -m)",
+        task.x_wall,
+        traced,
+    )
     require(
         _values(task.x_goal) >= x_start,
         f"Task.x_goal must be >= the start point's x along the wall normal = {x_text} "

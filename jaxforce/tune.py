@@ -13,13 +13,16 @@ walls. It runs 880 closed loops (80 particles × 11 evaluations) against 160 for
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import sys
 import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxforce import mesh, objectives, pso, refine
 from jaxforce._checks import check_samples, is_concrete
@@ -175,6 +178,7 @@ def tune(
     learning_rate: float = 0.05,
     objective: str | objectives.Objective = "ise",
     restarts: int = 1,
+    progress: bool = False,
 ) -> TuneResult:
     """Returns impedance parameters (m, b, k) minimising ``objective`` on ``task`` (default: ISE, eq. 23).
 
@@ -196,8 +200,21 @@ def tune(
 
     When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
     jit/vmap, a RuntimeWarning says so.
+
+    Quiet by default. ``progress=True`` prints to stderr, when called, that the first call of a
+    task structure compiles the closed loop, and then each PSO evaluation's best and mean fitness
+    (through ``callback``'s ``jax.debug.callback``, after any ``callback`` given: a host callback
+    in the program, which JAX's persistent compilation cache does not store).
     """
     objective_fn = objectives.resolve(objective)
+    if progress:
+        print(
+            f"tune: {variant} PSO, {n_particles} particles × {iters} iterations (the first call of a "
+            "task structure compiles the closed loop: ~10 s on a CPU) ...",
+            file=sys.stderr,
+            flush=True,
+        )
+        callback = PrintIterations(iters, callback)
     if log_space is None:
         log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
@@ -223,6 +240,22 @@ def tune(
     )
     warn_if_all_failed(result, task)
     return result
+
+
+@dataclasses.dataclass(frozen=True)
+class PrintIterations:
+    """A PSO ``callback`` that prints each evaluation's best and mean fitness to stderr, after
+    calling ``then`` (another callback or None). Compares by value, so that repeated ``tune``
+    calls with ``progress=True`` share one compiled program."""
+
+    iters: int
+    then: Callable | None = None
+
+    def __call__(self, iteration: Any, best: Any, mean: Any) -> None:
+        if self.then is not None:
+            self.then(iteration, best, mean)
+        it, b, m = int(np.max(iteration)), float(np.min(best)), float(np.min(mean))
+        print(f"tune: evaluation {it}/{self.iters}: best {b:.6g}, mean {m:.6g}", file=sys.stderr, flush=True)
 
 
 def warn_if_all_failed(result: TuneResult, task: Task) -> None:
@@ -263,9 +296,24 @@ def tune_sweep(
         raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
     check_dtype(task, dtype)
     task, k_envs, key = mesh.global_inputs((task, k_envs, key))
-    result = _sweep(task, k_envs, key, n_particles, iters, tuple(sorted(options.items())))
+    static = tuple(sorted((name, _static_option(name, v)) for name, v in options.items()))
+    result = _sweep(task, k_envs, key, n_particles, iters, static)
     warn_if_all_failed(result, task)
     return result
+
+
+def _static_option(name: str, value: Any) -> Any:
+    """Returns an option of ``tune_sweep`` in a form jit can key on: an array (``lower=np.array(...)``)
+    as nested tuples of Python numbers; a traced array raises ValueError naming the option."""
+    if isinstance(value, jax.core.Tracer):
+        raise ValueError(f"tune_sweep's {name} must be concrete (it is compiled in), got a traced array")
+    if isinstance(value, (np.ndarray, jax.Array)):
+        return np.asarray(value).tolist() if np.ndim(value) == 0 else _tuples(np.asarray(value).tolist())
+    return value
+
+
+def _tuples(x: Any) -> Any:
+    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
 
 
 @functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))

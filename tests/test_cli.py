@@ -95,7 +95,7 @@ def test_python_m_jaxforce_reports_bad_argument_without_traceback():
     )
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "jaxforce tune: error: argument --particles: must be an integer >= 1, got '0'"
+        "jaxforce tune: error: argument --particles: must be an integer in [1, 2147483647], got '0'"
     ]
 
 

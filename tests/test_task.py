@@ -331,7 +331,6 @@ def _typed(kind, x):
 )
 def test_a_number_of_any_real_type_gives_one_program(field, kinds):
     value = {"x_goal": 0.0, "x_wall": 0.0, "x_wall_after": 0.0, "switch_time": 1.0, "rls_forgetting": 1.0}
-    value.update(ik_damping=0.0)  # 2.0 would leave the start IK 4 cm short: refused
     x = value.get(field, 2.0)  # exact in every type; x_*: a wall through the start point (n = +z)
     start = {"wall_normal": (0.0, 0.0, 1.0), "x_wall": 0.0} if field.startswith("x_") else {}
     traces = []
@@ -399,3 +398,21 @@ def test_every_preset_start_is_reached_by_the_loops_start_pose(arm):
     miss = float(np.linalg.norm(p - np.asarray(task.start)))
     assert miss < jf.task.START_TOLERANCE / 100  # measured <= 1.2e-7 m in float32
     assert jf.task.start_miss(robot, task.start) < 1e-6  # NumPy float64: measured <= 4.5e-11 m
+
+
+def test_a_switch_without_a_time_is_refused():
+    for change in (dict(k_env_after=2000.0), dict(x_wall_after=0.62)):
+        with pytest.raises(ValueError, match=r"Task\.switch_time must be a finite time >= 0 \(s\) when"):
+            jf.Task(**change)  # was accepted: a switch at t = inf, which never happens
+        with pytest.raises(ValueError, match=r"Task\.switch_time must be a finite time"):
+            jf.Task(switch_time=float("inf"), **change)
+        assert float(jf.Task(switch_time=1.0, **change).switch_time) == 1.0
+
+
+def test_an_outward_normal_that_puts_the_start_inside_the_wall_is_refused():
+    # a table 0.1 m below the Panda's tool point; the outward normal +z instead of the pressing -z
+    start = jf.task.ROBOT_DEFAULTS["Panda"]["start"]
+    with pytest.raises(ValueError, match=r"Task\.x_wall must be >= .* give wall_normal = -m"):
+        jf.Task(robot=jf.panda(), wall_normal=(0.0, 0.0, 1.0), x_wall=start[2] - 0.1)
+    t = jf.Task(robot=jf.panda(), wall_normal=(0.0, 0.0, -1.0), x_wall=-(start[2] - 0.1))  # as meant
+    assert float(t.x_wall) - float(np.dot(t.wall_normal, t.start)) == pytest.approx(0.1)

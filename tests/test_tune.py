@@ -42,6 +42,29 @@ def test_sweep_is_one_vmapped_call_matching_single_tunes():
         np.testing.assert_allclose(np.asarray(sweep.fitness[i]), np.asarray(single.fitness), rtol=1e-4)
 
 
+def test_sweep_takes_bounds_as_arrays():
+    task, k_envs = jf.Task(duration=0.5), jnp.array([500.0, 2000.0])
+    lo, hi = (0.1, 0.5, 0.1), (100.0, 500.0, 100.0)
+    as_tuples = jf.tune_sweep(task, k_envs, jax.random.key(0), 6, 3, lower=lo, upper=hi)
+    # was "non-hashable static argument"; the same program as the tuples' (one compile), the same bits
+    as_arrays = jf.tune_sweep(task, k_envs, jax.random.key(0), 6, 3, lower=np.array(lo), upper=jnp.array(hi))
+    np.testing.assert_array_equal(np.asarray(as_arrays.params), np.asarray(as_tuples.params))
+    np.testing.assert_array_equal(np.asarray(as_arrays.fitness), np.asarray(as_tuples.fitness))
+
+
+def test_tune_is_quiet_unless_progress_is_asked_for(capsys):
+    task = jf.Task(duration=0.5)
+    quiet = jf.tune(task, jax.random.key(0), 6, 3)
+    assert capsys.readouterr().err == ""
+    loud = jf.tune(task, jax.random.key(0), 6, 3, progress=True)
+    jax.effects_barrier()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert "compiles the closed loop" in lines[0]
+    assert [line.split(":")[1].strip() for line in lines[1:]] == [f"evaluation {i}/3" for i in range(4)]
+    assert f"best {float(loud.pso_fitness):.6g}, mean" in lines[-1]
+    np.testing.assert_array_equal(np.asarray(loud.params), np.asarray(quiet.params))  # the same swarm
+
+
 def test_bad_tune_options_raise():
     with pytest.raises(ValueError, match="refine_steps"):
         jf.tune(jf.Task(duration=0.1), jax.random.key(0), refine_steps=-1)
