@@ -32,7 +32,7 @@ def test_steady_force_is_the_series_spring_value(arm_run):
     m, b, k = PARAMS
     assert not traj.failed
     f_ss = float(task.k_env) * float(task.f_desired) / (float(task.k_env) + k)
-    np.testing.assert_allclose(traj.f[-1], f_ss, rtol=0.02)
+    np.testing.assert_allclose(traj.f[-1], f_ss, rtol=1e-3)  # measured 1.2e-4 on both arms (float64)
 
 
 def test_tool_rests_on_the_plane_at_the_spring_compression(arm_run):

@@ -19,12 +19,14 @@ def _setup(task, params=PARAMS):
     return params, task, consts, loop.init(params, task, consts)
 
 
-def _pressed(task, consts, state, depth):
-    """Returns ``state`` with the arm moved so the tool is ``depth`` past the wall (one IK solve)."""
+def _pressed(task, consts, state, depth, sideways=(0.0, 0.0, 0.0)):
+    """Returns ``state`` with the arm moved so the tool is ``depth`` past the wall and ``sideways``
+    off the start line (one IK solve)."""
     R0 = consts.R0
     p = np.asarray(consts.p_tangent) + (float(task.x_wall) + depth) * np.asarray(consts.normal)
+    p = p + np.asarray(sideways)
     T = jnp.asarray(jf.fk(task.robot, jnp.stack(state.q))).at[:3, :3].set(jnp.asarray(R0)).at[:3, 3].set(p)
-    q, residual = jf.ik(task.robot, T, jnp.stack(state.q), iters=30)
+    q, residual = jf.ik(task.robot, T, jnp.stack(state.q), iters=60)
     assert float(residual) < 1e-10
     return state._replace(q=tuple(q))
 
@@ -122,6 +124,18 @@ def test_plant_of_the_controllers_own_model_realises_the_computed_acceleration(x
     np.testing.assert_allclose(qdd, np.stack(qdd_ref), rtol=1e-9, atol=1e-9)
 
 
+def test_step_flags_a_tool_that_goes_sideways_out_of_the_box(x64):
+    """The failure rule's other half: on the wall plane, farther than WORKSPACE_RADIUS from the
+    start line (across n) fails; just inside does not."""
+    params, task, consts, state = _setup(jf.Task())
+    for side, fails in ((0.29, False), (0.31, True)):
+        moved = _pressed(task, consts, state, 0.0, sideways=(0.0, 0.0, side))  # along z, across n = +x
+        tool = np.asarray(jf.fk(task.robot, jnp.stack(moved.q)))[:3, 3]
+        np.testing.assert_allclose(tool - np.asarray(consts.p_tangent), (0.6, 0.0, side), atol=1e-9)
+        new, _ = loop.step(task, consts, moved, jnp.asarray(0.0))
+        assert bool(new.failed) == fails, side
+
+
 def test_step_flags_a_tool_that_leaves_the_workspace(x64):
     params, task, consts, state = _setup(jf.Task())
     far = _pressed(task, consts, state, -0.31)  # 0.31 m in front of the wall
@@ -129,26 +143,28 @@ def test_step_flags_a_tool_that_leaves_the_workspace(x64):
     assert bool(new.failed) and not bool(state.failed)
 
 
+# Each option with a tolerance about 10x the relative miss measured at t = 0.8 s (float32):
+# rk4 3.2e-3, full 3.8e-6, none 3.4e-6, delay 4.9e-3 (still settling), damped wall 2.8e-4.
 @pytest.mark.parametrize(
-    "options",
+    "options, rtol",
     [
-        dict(integrator="rk4"),
-        dict(feedforward="full"),
+        (dict(integrator="rk4"), 0.03),
+        (dict(feedforward="full"), 4e-5),
         # without feedforward the servo lags by K2 q̇_d / K1: stiff joint gains keep that small
-        dict(feedforward="none", K1=(4e4,) * 6, K2=(400.0,) * 6),
-        dict(sensor_delay=3),
-        dict(b_env=20.0),
+        (dict(feedforward="none", K1=(4e4,) * 6, K2=(400.0,) * 6), 4e-5),
+        (dict(sensor_delay=3), 0.05),
+        (dict(b_env=20.0), 3e-3),
     ],
     ids=["rk4", "full-feedforward", "no-feedforward-stiff-servo", "sensor-delay", "damped-wall"],
 )
-def test_every_step_option_settles_at_the_series_spring_force(options):
+def test_every_step_option_settles_at_the_series_spring_force(options, rtol):
     # A stiff impedance and a fast reference: every option must reach f = k_env f_d / (k_env + k)
     # (the analytic rest point of impedance and wall springs in series; delay and wall damping
     # change the transient only).
     task = jf.Task(duration=0.8, ref_time_constant=0.05, **options)
     traj = jf.simulate(jnp.array([0.2, 20.0, 100.0]), task)
     assert not bool(traj.failed)
-    np.testing.assert_allclose(float(traj.f[-1]), 500.0 * 30.0 / 600.0, rtol=0.02)
+    np.testing.assert_allclose(float(traj.f[-1]), 500.0 * 30.0 / 600.0, rtol=rtol)
 
 
 def test_batched_like_changes_no_value_and_batches_every_leaf_under_vmap():

@@ -28,14 +28,16 @@ def test_run_metrics_match_the_stored_trajectory(swarm_metrics):
         traj = jax.tree.map(np.asarray, jf.simulate(PARAMS[i], SHORT))
         err = np.abs(traj.f_ref.astype(float) - traj.f)
         dt = SHORT.dt
-        # float32, two programs below (run_metrics keeps the derivative cuts, ise and simulate
-        # the forward shares): equal to about 1e-5
+        # float32, two programs (run_metrics keeps the derivative cuts, ise and simulate the
+        # forward shares), so equal to rounding, not bit for bit. Measured relative differences
+        # (max of the two runs): ise 8.8e-6, iae 2.9e-6, itae 2.1e-6, peak 1.5e-5, steady 3.9e-6,
+        # final 3.1e-5; each tolerance about 10x its own.
         np.testing.assert_allclose(m.ise[i], float(jf.ise(PARAMS[i], SHORT)), rtol=1e-4)
-        np.testing.assert_allclose(m.iae[i], np.sum(err) * dt, rtol=1e-4)
-        np.testing.assert_allclose(m.itae[i], np.sum(traj.t * err) * dt, rtol=1e-4)
-        np.testing.assert_allclose(m.peak_force[i], np.max(traj.f), rtol=1e-4)
-        np.testing.assert_allclose(m.steady_force[i], np.mean(traj.f[-len(traj.t) // 10 :]), rtol=1e-4)
-        np.testing.assert_allclose(m.final_force[i], traj.f[-1], rtol=1e-4)
+        np.testing.assert_allclose(m.iae[i], np.sum(err) * dt, rtol=3e-5)
+        np.testing.assert_allclose(m.itae[i], np.sum(traj.t * err) * dt, rtol=2e-5)
+        np.testing.assert_allclose(m.peak_force[i], np.max(traj.f), rtol=1.5e-4)
+        np.testing.assert_allclose(m.steady_force[i], np.mean(traj.f[-len(traj.t) // 10 :]), rtol=4e-5)
+        np.testing.assert_allclose(m.final_force[i], traj.f[-1], rtol=3e-4)
         ref = jf.metrics(traj)
         # overshoot = 100 (peak - f_d) / f_d: the peak's tolerance, carried through
         tol = 100 * 1e-4 * float(np.max(traj.f)) / float(SHORT.f_desired)

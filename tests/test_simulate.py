@@ -101,7 +101,7 @@ def test_vmapped_ise_equals_the_loop_and_float32_is_close(x64):
     f32 = np.asarray(jax.jit(swarm_ise)(jnp.asarray(P[:61], jnp.float32), SHORT))
     assert f32.dtype == np.float32
     ok = finite & (looped < 1e4)
-    np.testing.assert_allclose(f32[ok], looped[ok], rtol=1e-2)
+    np.testing.assert_allclose(f32[ok], looped[ok], rtol=1e-3)  # measured: at most 9.2e-5 (60 runs)
 
 
 def test_swarm_ise_runs_a_large_swarm_on_a_cpu_in_slices_of_at_most_chunk():

@@ -1,0 +1,54 @@
+"""Every fenced ```python block of README.md and docs/*.md runs as written, each in a fresh Python
+process (a block may configure JAX before it starts, as the README tells readers to), from an empty
+directory. A block that cannot run here says so on the line above its fence,
+``<!-- not run: why -->``, and is skipped with that reason. The processes inherit the suite's
+XLA flags and persistent compilation cache (``conftest.py``)."""
+
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FENCE = re.compile(r"^(?P<indent>[ ]*)```python[ ]*\n(?P<code>.*?)^(?P=indent)```[ ]*$", re.S | re.M)
+NOT_RUN = re.compile(r"<!--\s*not run:\s*(?P<why>.*?)\s*-->\s*$")
+
+
+def doc_blocks():
+    """Yields pytest params (code, skip reason or None), one per ```python block, id file:line."""
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        text = path.read_text()
+        for m in FENCE.finditer(text):
+            line = text.count("\n", 0, m.start()) + 1
+            before = text[: m.start()].rstrip("\n").splitlines()
+            skip = NOT_RUN.search(before[-1]) if before else None
+            code = textwrap.dedent(m.group("code"))
+            yield pytest.param(code, skip and skip.group("why"), id=f"{path.relative_to(ROOT)}:{line}")
+
+
+BLOCKS = list(doc_blocks())
+
+
+def test_the_collector_finds_the_blocks_and_their_markers():
+    ids = [p.id for p in BLOCKS]
+    assert len(ids) >= 10 and any(i.startswith("README.md:") for i in ids)
+    assert [p.values[1] for p in BLOCKS if p.values[1]] == ["it needs four hosts"]
+
+
+@pytest.mark.parametrize("code, skip", BLOCKS)
+def test_doc_block_runs_as_written(code, skip, tmp_path):
+    if skip:
+        pytest.skip(skip)
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, f"the block failed:\n{code}\n{proc.stderr[-3000:]}"
