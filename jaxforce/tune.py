@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxforce import mesh, objectives, pso, refine
+from jaxforce import fusion, mesh, objectives, pso, refine
 from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
 from jaxforce.task import Task, check_dtype, failure_hint
@@ -144,6 +144,7 @@ def _tune(
             log_space=log_space,
             boundary=boundary,
             callback=callback,
+            fused=True,
         )
 
     if restarts == 1:
@@ -297,7 +298,7 @@ def tune_sweep(
     check_dtype(task, dtype)
     task, k_envs, key = mesh.global_inputs((task, k_envs, key))
     static = tuple(sorted((name, _static_option(name, v)) for name, v in options.items()))
-    result = _sweep(task, k_envs, key, n_particles, iters, static)
+    result = fusion.call(_sweep, task, k_envs, key, n_particles=n_particles, iters=iters, options=static)
     warn_if_all_failed(result, task)
     return result
 
