@@ -6,6 +6,11 @@ stderr naming the argument; a run that cannot be done (out of memory, no JAX bac
 particle failed, an unwritable file, any other error) exits with status 1 and one line; never a
 traceback unless ``--debug``. Progress goes to stderr, results to stdout. ``docs/errors.md``
 lists each case.
+
+``reproduce`` resumes by default: the units of work that an interrupted run of the same
+configuration finished in ``--out`` are loaded instead of computed again (the results are the
+same bits), ``--fresh`` computes everything. Ctrl-C exits with status 130 and one line saying what
+was kept; a second run into the same ``--out`` is refused (status 1); ``experiments.store``.
 """
 
 from __future__ import annotations
@@ -383,6 +388,13 @@ def build_parser() -> argparse.ArgumentParser:
             + " (explicit options still win)"
         ),
     )
+    r.add_argument(
+        "--fresh",
+        action="store_true",
+        help="compute everything again: by default a run resumes from the units of work (PSO grids, "
+        "studies) that an interrupted run of the same configuration finished in --out/.jaxforce-units "
+        "(same results, bit for bit); a changed configuration is detected and never mixed in",
+    )
 
     s = sub.add_parser(
         "simulate",
@@ -509,6 +521,7 @@ def _print_metrics(header: str, m: dict) -> None:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from jaxforce import experiments as E
+    from jaxforce.experiments import store
 
     out = _check_out_dir(args.out)
     sizes: dict[str, Any] = dict(E.QUICK) if args.quick else {}
@@ -522,13 +535,33 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             sizes[name] = value
     config = E.Config(seed=args.seed, variant=args.variant, **sizes)
     progress = _progress(args)
-    results = E.reproduce(out, config, progress, extended=args.extended)
-    print(E.sweep_table(results))
-    print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {results.timings.total_s:.0f} s")
-    if args.extended:
-        extended = E.reproduce_extended(out, config, results, progress)
-        print(f"wrote {', '.join(E.EXTENDED_OUTPUT_FILES)} to {out}/ in {extended.total_s:.0f} s")
+    try:
+        with store.lock(out):
+            results = E.reproduce(out, config, progress, extended=args.extended, resume=not args.fresh)
+            print(E.sweep_table(results))
+            print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {results.timings.total_s:.0f} s")
+            if args.extended:
+                extended = E.reproduce_extended(out, config, results, progress)
+                print(f"wrote {', '.join(E.EXTENDED_OUTPUT_FILES)} to {out}/ in {extended.total_s:.0f} s")
+    except store.Locked as e:
+        raise _Failed(str(e)) from None
     return 0
+
+
+def _interrupted(args: argparse.Namespace) -> str:
+    """Returns the line that says what an interrupted command kept (reproduce: its units)."""
+    if args.command != "reproduce":
+        return "interrupted"
+    from jaxforce.experiments import store
+
+    units = Path(args.out) / store.UNITS
+    kept = store.kept(units) if units.is_dir() else ()
+    if not kept:
+        return "interrupted before a unit of work finished; nothing was kept"
+    return (
+        f"interrupted; kept {len(kept)} finished unit(s) of work ({', '.join(kept)}) in {units}/: "
+        "run the same command again to resume"
+    )
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -722,7 +755,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _require_backend()
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        sys.stderr.write(f"{prog}: interrupted\n")
+        sys.stderr.write(f"{prog}: {_interrupted(args)}\n")
         return 130
     except Exception as e:
         if isinstance(e, _Usage):

@@ -64,12 +64,39 @@ def quick_reproduction():
     return E.run(E.Config.quick())
 
 
+@pytest.fixture(scope="session")
+def quick_outputs(quick_reproduction, tmp_path_factory):
+    """The folder that an uninterrupted ``jaxforce reproduce --quick`` writes (its finished units of
+    work included), written in this process once per test process (reusing quick_reproduction's
+    compiled programs): the resume tests' reference."""
+    from jaxforce import experiments as E
+
+    out = tmp_path_factory.mktemp("quick_outputs")
+    E.reproduce(out, E.Config.quick())
+    return out
+
+
+@pytest.fixture(scope="session")
+def quick_extended_outputs(quick_outputs, quick_reproduction, tmp_path_factory):
+    """``quick_outputs`` with the studies of ``reproduce --extended --quick`` added, uninterrupted
+    (minutes of compiling: for the slow tier only)."""
+    import shutil
+
+    from jaxforce import experiments as E
+
+    out = tmp_path_factory.mktemp("quick_extended_outputs") / "out"
+    shutil.copytree(quick_outputs, out)
+    E.reproduce_extended(out, E.Config.quick(), E.summarize(quick_reproduction, extended=True))
+    return out
+
+
 # Test files that share a session fixture or compiled programs run on one xdist worker
 # (``--dist loadgroup``), so each expensive computation is done once per run, not once per worker.
 XDIST_GROUPS = {
     "test_experiments.py": "reproduction",
     "test_claims.py": "reproduction",
     "test_studies.py": "reproduction",
+    "test_resume.py": "reproduction",
     "test_tune.py": "tune",
     "test_parallel.py": "tune",
     "test_robust.py": "tune",

@@ -188,8 +188,8 @@ def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, m
     calls = {}
     paper = SimpleNamespace(timings=SimpleNamespace(total_s=0.0))
 
-    def reproduce(out, config, progress, extended):
-        calls.update(config=config, extended=extended)
+    def reproduce(out, config, progress, extended, resume):
+        calls.update(config=config, extended=extended, resume=resume)
         return paper
 
     def reproduce_extended(out, config, paper_results, progress):
@@ -203,6 +203,7 @@ def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, m
         ["reproduce", "--quick", "--extended", "--quiet", "--out", str(tmp_path)], capsys
     )
     assert status == 0 and calls["extended"] is True and str(calls["out"]) == str(tmp_path)
+    assert calls["resume"] is True  # resumes by default (--fresh: False)
     assert calls["config"] == E.Config.quick() and calls["paper"] is paper and calls["same_config"]
     assert "extended.md" in out
 

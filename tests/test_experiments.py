@@ -15,7 +15,7 @@ import pytest
 
 from jaxforce import experiments as E
 from jaxforce.cli import main
-from jaxforce.experiments import figures, report, results
+from jaxforce.experiments import figures, report, results, store
 from jaxforce.experiments.results import PaperResults
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -54,7 +54,8 @@ def png_size_and_dpi(path):
 def test_reproduce_writes_every_file(out_dir):
     for name in E.OUTPUT_FILES:
         assert (out_dir / name).stat().st_size > 0, name
-    assert set(E.OUTPUT_FILES) == {p.name for p in out_dir.iterdir()}
+    # and the finished units of work, for a resumed run (tests/test_resume.py)
+    assert {*E.OUTPUT_FILES, store.UNITS} == {p.name for p in out_dir.iterdir()}
 
 
 def test_figures_share_one_dpi_and_width(out_dir):

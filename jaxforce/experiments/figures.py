@@ -9,7 +9,7 @@ so nothing global changes and it runs headless.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 
 from jaxforce.experiments.config import FIXED_K_ENV, PAPER_SETTLE_ITERATION, RETUNED_K_ENV
 from jaxforce.experiments.results import ExtendedResults, PaperResults
+from jaxforce.experiments.store import write_atomic
 from jaxforce.simulate import Trajectory
 
 DPI = 150
@@ -370,13 +371,13 @@ def extended_figures(results: ExtendedResults, switch_traj: Trajectory) -> dict[
 
 
 def save(figures: dict[str, Figure], names: dict[str, str], out: Path) -> list[Path]:
-    """Writes the figures as PNGs at DPI into ``out``; returns their paths."""
-    paths = []
-    for name, fig in figures.items():
-        path = Path(out) / names[name]
-        fig.savefig(path, dpi=DPI)
-        paths.append(path)
-    return paths
+    """Writes the figures as PNGs at DPI into ``out``, each atomically (``store.write_atomic``);
+    returns their paths."""
+
+    def writer(fig: Figure) -> Callable[[Any], None]:
+        return lambda f: fig.savefig(f, format="png", dpi=DPI)
+
+    return [write_atomic(Path(out) / names[name], writer(fig)) for name, fig in figures.items()]
 
 
 __all__ = [

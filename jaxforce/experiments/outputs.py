@@ -1,4 +1,10 @@
-"""What ``jaxforce reproduce [--extended]`` writes into its output directory."""
+"""What ``jaxforce reproduce [--extended]`` writes into its output directory.
+
+Both functions hold the folder's lock while they run, write every file atomically and keep
+their finished units of work in ``out/.jaxforce-units`` (``store``): run again with the same
+configuration, they resume from those units (``resume=False``: start afresh) and give the results
+of an uninterrupted run.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxforce.experiments import figures, paper, report, studies
+from jaxforce.experiments import figures, paper, report, store, studies
 from jaxforce.experiments.config import Config
-from jaxforce.experiments.results import ExtendedResults, PaperResults, dumps
+from jaxforce.experiments.results import ExtendedResults, PaperResults, dumps, to_plain
 from jaxforce.experiments.runtime import CACHE, CompileCache, Progress
 
 PAPER_JSON, PAPER_MD = "results.json", "results.md"
@@ -24,16 +30,35 @@ def reproduce(
     progress: Progress | None = None,
     cache: CompileCache = CACHE,
     extended: bool = False,
+    resume: bool = True,
 ) -> PaperResults:
     """Runs the reproduction, writes ``OUTPUT_FILES`` into ``out`` and returns its results.
 
     ``extended`` only marks the command recorded in results.json (``reproduce_extended`` runs the
-    studies).
+    studies). The units of work an earlier run of ``config`` finished in ``out`` are reused unless
+    ``resume`` is False; ``store.Locked`` when another process writes into ``out``.
     """
     progress = progress or Progress()
     path = Path(out)
     path.mkdir(parents=True, exist_ok=True)
-    rep = paper.run(config, progress, cache)
+    with store.lock(path):
+        units = _units(path, config, resume, progress)
+        return _reproduce(path, config, progress, cache, extended, units)
+
+
+def _units(path: Path, config: Config, resume: bool, progress: Progress) -> Path:
+    units, why = store.open_units(path, store.fingerprint(to_plain(config)), fresh=not resume)
+    if why:
+        progress.stage(f"discarded the units of work in {units}/ ({'; '.join(why)})")
+    elif store.kept(units):
+        progress.stage(f"resuming from {', '.join(store.kept(units))} (finished earlier, in {units}/)")
+    return units
+
+
+def _reproduce(
+    path: Path, config: Config, progress: Progress, cache: CompileCache, extended: bool, units: Path
+) -> PaperResults:
+    rep = paper.run(config, progress, cache, units)
     progress.stage(f"writing figures and results into {path}/ ...")
     results = paper.summarize(rep, extended)
     history = {"standard": np.asarray(rep.standard.swarm.history_gbest[:, config.k_envs.index(500.0)])}
@@ -44,20 +69,28 @@ def reproduce(
     figures.save(
         figures.paper_figures(results, rep.fixed, rep.adaptive, history), figures.PAPER_FIGURES, path
     )
-    (path / PAPER_JSON).write_text(dumps(results), encoding="utf-8")
-    (path / PAPER_MD).write_text(report.paper_markdown(results), encoding="utf-8")
+    store.write_atomic(path / PAPER_JSON, dumps(results))
+    store.write_atomic(path / PAPER_MD, report.paper_markdown(results))
     return results
 
 
 def reproduce_extended(
-    out: os.PathLike | str, config: Config, paper_results: PaperResults, progress: Progress | None = None
+    out: os.PathLike | str,
+    config: Config,
+    paper_results: PaperResults,
+    progress: Progress | None = None,
+    resume: bool = True,
 ) -> ExtendedResults:
     """Runs the studies beyond the paper on top of ``paper_results``, writes
-    ``EXTENDED_OUTPUT_FILES`` into ``out`` and returns their results."""
+    ``EXTENDED_OUTPUT_FILES`` into ``out`` and returns their results (each study one unit of
+    work, resumed as in ``reproduce``)."""
+    progress = progress or Progress()
     path = Path(out)
     path.mkdir(parents=True, exist_ok=True)
-    ext = studies.run(config, paper_results, progress)
-    figures.save(figures.extended_figures(ext.results, ext.switch_traj), figures.EXTENDED_FIGURES, path)
-    (path / EXTENDED_JSON).write_text(dumps(ext.results), encoding="utf-8")
-    (path / EXTENDED_MD).write_text(report.extended_markdown(ext.results), encoding="utf-8")
+    with store.lock(path):
+        units = _units(path, config, resume, progress)
+        ext = studies.run(config, paper_results, progress, units)
+        figures.save(figures.extended_figures(ext.results, ext.switch_traj), figures.EXTENDED_FIGURES, path)
+        store.write_atomic(path / EXTENDED_JSON, dumps(ext.results))
+        store.write_atomic(path / EXTENDED_MD, report.extended_markdown(ext.results))
     return ext.results

@@ -16,12 +16,15 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxforce.experiments import store
 from jaxforce.experiments.config import (
     FIXED_K_ENV,
     OPTIMUM_RTOL,
@@ -180,36 +183,83 @@ class PaperRun(NamedTuple):
     load_average_start: float | None
 
 
-def run(config: Config = Config(), progress: Progress | None = None, cache: CompileCache = CACHE) -> PaperRun:
-    """Returns the ``PaperRun`` of ``config``: both PSO grids and the fixed/adaptive responses."""
+class _Evaluation(NamedTuple):
+    traj: Trajectory
+    metrics: dict
+
+
+def unit(
+    units: Path | None, name: str, tp: Any, compute: Callable[[], tuple[Any, Timing]], progress: Progress
+) -> tuple[Any, Timing]:
+    """Returns (value of type ``tp``, Timing) of the unit of work ``name``: loaded from the folder
+    ``units`` when it was finished there (with the Timing of the run that computed it), else
+    ``compute()``, kept there (``store``). ``units`` None: computed, not kept."""
+    found = store.load_unit(units, name) if units is not None else None
+    if found is not None:
+        arrays, meta = found
+        progress.stage(f"  {name}: loaded (finished by an earlier run)")
+        return store.decode(tp, arrays), Timing(*meta["timing"])
+    value, timing = compute()
+    if units is not None:
+        store.save_unit(units, name, store.encode(value), {"timing": list(timing)})
+    return value, timing
+
+
+def run(
+    config: Config = Config(),
+    progress: Progress | None = None,
+    cache: CompileCache = CACHE,
+    units: Path | None = None,
+) -> PaperRun:
+    """Returns the ``PaperRun`` of ``config``: both PSO grids and the fixed/adaptive responses.
+
+    With a ``units`` folder (``store.open_units``) each of its three units of work — the standard
+    grid, the comparison grid, the evaluation — is kept there when it finishes and loaded from
+    there when an earlier run finished it. A grid is one unit: its restarts and stiffnesses are one
+    vmapped call, whose bits are kept by not splitting it."""
     progress = progress or Progress()
     t0 = time.perf_counter()
     load_start = load_average()
     task = config.task()
     k_envs = np.asarray(config.k_envs, dtype=float)
     keys = config.restart_keys()
+    variants = list(dict.fromkeys(("standard", config.variant)))
+    done = set(store.kept(units)) if units is not None else set()
     if cache.store is not None:  # a second run: load the stored programs side by side
-        variants = dict.fromkeys(("standard", config.variant))
-        grids = [
+        calls = [
             (_grid_name(config.n_particles, config.iters, v, False), _grid_args(task, k_envs, keys))
             for v in variants
+            if f"grid-{v}" not in done
         ]
-        rows = np.zeros((2 * len(k_envs), 3)), np.zeros(2 * len(k_envs))  # the evaluation's shapes
-        cache.preload([*grids, (_EVALUATE, _evaluate_args(*rows, task))])
-    standard, t_standard = tune_grid(
-        task, k_envs, keys, config.n_particles, config.iters, "standard", progress, cache
-    )
+        if "evaluation" not in done:
+            rows = np.zeros((2 * len(k_envs), 3)), np.zeros(2 * len(k_envs))  # the evaluation's shapes
+            calls.append((_EVALUATE, _evaluate_args(*rows, task)))
+        cache.preload(calls)
+
+    def grid(variant: str) -> tuple[TuneResult, Timing]:
+        return unit(
+            units,
+            f"grid-{variant}",
+            TuneResult,
+            lambda: tune_grid(task, k_envs, keys, config.n_particles, config.iters, variant, progress, cache),
+            progress,
+        )
+
+    standard, t_standard = grid("standard")
     t_comparison: Timing | None = None
     comparison = standard
     if config.variant != "standard":
-        comparison, t_comparison = tune_grid(
-            task, k_envs, keys, config.n_particles, config.iters, config.variant, progress, cache
-        )
+        comparison, t_comparison = grid(config.variant)
     adaptive_params = np.asarray(standard.params[0])
     fixed_params = adaptive_params[config.k_envs.index(FIXED_K_ENV)]
     K = len(k_envs)
     params = np.concatenate([np.broadcast_to(fixed_params, (K, 3)), adaptive_params])
-    traj, m, t_sim = evaluate(params, np.concatenate([k_envs, k_envs]), task, progress, cache)
+
+    def evaluation() -> tuple[_Evaluation, Timing]:
+        traj, m, timing = evaluate(params, np.concatenate([k_envs, k_envs]), task, progress, cache)
+        return _Evaluation(traj, m), timing
+
+    (traj, m), t_sim = unit(units, "evaluation", _Evaluation, evaluation, progress)
 
     def part(tree: Any, sl: slice) -> Any:
         return jax.tree_util.tree_map(lambda x: x[sl], tree)

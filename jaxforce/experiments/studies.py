@@ -9,8 +9,10 @@ Batches of closed loops run as one jitted double vmap (gain sets × environments
 
 from __future__ import annotations
 
+import json
 import math
 import time
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -19,6 +21,7 @@ import numpy as np
 
 from jaxforce import robust
 from jaxforce.adapt import GainSchedule
+from jaxforce.experiments import store
 from jaxforce.experiments.config import FIXED_K_ENV, TUNE_PINNED, Config
 from jaxforce.experiments.paper import params_of
 from jaxforce.experiments.results import (
@@ -30,6 +33,8 @@ from jaxforce.experiments.results import (
     RobustResult,
     SwitchResult,
     SwitchRun,
+    loads,
+    to_plain,
 )
 from jaxforce.experiments.runtime import Progress
 from jaxforce.robot import puma560, with_payload
@@ -242,20 +247,63 @@ class ExtendedRun(NamedTuple):
     switch_traj: Trajectory  # leading axis (fixed, adaptive, oracle)
 
 
-def run(config: Config, paper: PaperResults, progress: Progress | None = None) -> ExtendedRun:
-    """Returns the three studies for ``config``, building on the reproduction ``paper`` of it."""
+def study(units: Path | None, name: str, tp: Any, compute: Any, progress: Progress, message: str) -> Any:
+    """Returns the ``tp`` result of the study ``name`` (or (result, Trajectory) for ``tp`` a pair):
+    loaded from the folder ``units`` when an earlier run finished it there, else ``compute()``,
+    kept there (``store``; None: not kept)."""
+    pair = isinstance(tp, tuple)
+    found = store.load_unit(units, name) if units is not None else None
+    if found is not None:
+        arrays, meta = found
+        progress.stage(f"{message}: loaded (finished by an earlier run)")
+        result = loads(tp[0] if pair else tp, json.dumps(meta))
+        return (result, store.decode(tp[1], arrays)) if pair else result
+    progress.stage(f"{message} ...")
+    value = compute()
+    if units is not None:
+        result, arrays = (value[0], store.encode(value[1])) if pair else (value, {})
+        store.save_unit(units, name, arrays, to_plain(result))
+    return value
+
+
+def run(
+    config: Config, paper: PaperResults, progress: Progress | None = None, units: Path | None = None
+) -> ExtendedRun:
+    """Returns the three studies for ``config``, building on the reproduction ``paper`` of it.
+
+    With a ``units`` folder (``store.open_units``) each study is a unit of work, kept there when it
+    finishes and loaded from there when an earlier run finished it (each draws from its own key
+    streams, so it gives the same bits either way)."""
     if paper.config != config:
         raise ValueError("the reproduction was run with another configuration")
     progress = progress or Progress()
     t0 = time.perf_counter()
-    progress.stage("beyond the paper 1/3: robust tuning over stiffnesses (compiling ...)")
-    robust_result = robust_study(config, paper)
-    progress.stage("beyond the paper 2/3: stiffness switch with the online adapter")
-    switch_result, traj = switch_study(
-        config.task(), schedule_of(paper), FIXED_K_ENV, config.switch_k_after, config.switch_time
+    robust_result = study(
+        units,
+        "study-robust",
+        RobustResult,
+        lambda: robust_study(config, paper),
+        progress,
+        "beyond the paper 1/3: robust tuning over stiffnesses",
     )
-    progress.stage("beyond the paper 3/3: model mismatch and sensor noise (compiling ...)")
-    mismatch_result = mismatch_study(config, paper.row(FIXED_K_ENV).fixed.params)
+    switch_result, traj = study(
+        units,
+        "study-switch",
+        (SwitchResult, Trajectory),
+        lambda: switch_study(
+            config.task(), schedule_of(paper), FIXED_K_ENV, config.switch_k_after, config.switch_time
+        ),
+        progress,
+        "beyond the paper 2/3: stiffness switch with the online adapter",
+    )
+    mismatch_result = study(
+        units,
+        "study-mismatch",
+        MismatchResult,
+        lambda: mismatch_study(config, paper.row(FIXED_K_ENV).fixed.params),
+        progress,
+        "beyond the paper 3/3: model mismatch and sensor noise",
+    )
     results = ExtendedResults(
         config.command(extended=True),
         config,

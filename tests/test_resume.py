@@ -1,0 +1,244 @@
+"""Long runs survive interruption: ``jaxforce reproduce`` killed part-way (SIGINT, SIGKILL) and run
+again gives the files of an uninterrupted run, bit for bit; every file it leaves is complete; a
+second writer is refused; a changed configuration is never mixed in (``experiments.store``).
+
+The uninterrupted references are the ``quick_outputs`` and ``quick_extended_outputs`` session
+fixtures (written in this process);
+the interrupted runs are ``python -m jaxforce`` subprocesses on one CPU device, like this process,
+so that their units' fingerprint equals the reference's and the extended test can start from the
+reference's finished paper units.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import matplotlib.image
+import numpy as np
+import pytest
+
+from jaxforce import experiments as E
+from jaxforce.cli import main
+from jaxforce.experiments import store
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER_UNITS = ("grid-standard", "grid-paper", "evaluation")
+STUDY_UNITS = ("study-robust", "study-switch", "study-mismatch")
+VOLATILE = ("timings", "environment", "total_s")  # wall times and load averages: never equal
+
+
+def _start(out: Path, *extra: str) -> subprocess.Popen:
+    command = [sys.executable, "-m", "jaxforce", "reproduce", "--quick", "--quiet", "--cpu-devices", "1"]
+    return subprocess.Popen(
+        [*command, "--out", str(out), *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _stop_after(proc: subprocess.Popen, out: Path, unit: str, sig: int) -> tuple[int, str]:
+    """Sends ``sig`` as soon as ``unit`` is in out's units (polled); returns (status, stderr)."""
+    path = out / store.UNITS / f"{unit}.npz"
+    deadline = time.monotonic() + 300
+    while not path.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, f"the run ended before it could be stopped: {proc.communicate()}"
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=300)
+    return proc.returncode, err
+
+
+def _finish(out: Path, *extra: str) -> str:
+    proc = _start(out, *extra)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    return err
+
+
+def _written(out: Path) -> dict[str, int]:
+    """Returns the write time (ns) of each finished unit in ``out``."""
+    return {n: (out / store.UNITS / f"{n}.npz").stat().st_mtime_ns for n in store.kept(out / store.UNITS)}
+
+
+def _assert_complete(out: Path, temporaries_allowed: bool) -> None:
+    """Every file in ``out`` reads back whole; only a SIGKILL may leave a temporary file."""
+    for p in sorted(out.rglob("*")):
+        if p.is_dir():
+            continue
+        if p.name.startswith(store.TMP_PREFIX):
+            assert temporaries_allowed, p
+        elif p.suffix == ".json":
+            json.loads(p.read_text(encoding="utf-8"))
+        elif p.suffix == ".png":
+            assert matplotlib.image.imread(p).size > 0, p  # a truncated PNG does not decode
+        elif p.suffix == ".npz":
+            assert store.load_unit(p.parent, p.stem) is not None, p
+        elif p.suffix == ".md":
+            assert p.read_text(encoding="utf-8").endswith("\n"), p
+        else:
+            assert p.name == store.LOCK and int(p.read_text()) > 0, p
+
+
+def _plain(path: Path) -> dict:
+    """The file's results: without wall times, and with the command as if without --extended (the
+    reference was made with it)."""
+    data = json.loads(path.read_text(encoding="utf-8"))
+    data["command"] = data["command"].replace(" --extended", "")
+    return {k: v for k, v in data.items() if k not in VOLATILE}
+
+
+def _assert_equal_runs(out: Path, reference: Path, units: tuple, files: tuple) -> None:
+    for name in units:
+        got, want = store.load_unit(out / store.UNITS, name), store.load_unit(reference / store.UNITS, name)
+        assert got is not None and want is not None, name
+        assert got[0].keys() == want[0].keys(), name
+        for key, a in want[0].items():
+            b = got[0][key]
+            assert (a.dtype, a.shape, a.tobytes()) == (b.dtype, b.shape, b.tobytes()), (name, key)
+    for name in files:
+        if name.endswith(".json"):
+            assert _plain(out / name) == _plain(reference / name), name
+        elif name.endswith(".png"):
+            assert (out / name).read_bytes() == (reference / name).read_bytes(), name
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_reproduce_killed_by_sigint_then_sigkill_resumes_to_the_same_bits(quick_outputs, tmp_path):
+    out = tmp_path / "out"
+    status, err = _stop_after(_start(out), out, "grid-standard", signal.SIGINT)
+    line = _one_line(err)
+    assert status == 130, err
+    assert line.startswith("jaxforce reproduce: interrupted; kept") and "grid-standard" in line, line
+    assert line.endswith("run the same command again to resume"), line
+    assert not (out / "results.json").exists() and not (out / store.LOCK).exists()
+    _assert_complete(out, temporaries_allowed=False)
+    first = store.kept(out / store.UNITS)
+    assert first[0] == "grid-standard" and "evaluation" not in first, first
+
+    rest = [u for u in PAPER_UNITS if u not in first]
+    status, _ = _stop_after(_start(out), out, rest[0], signal.SIGKILL)
+    assert status == -signal.SIGKILL
+    _assert_complete(out, temporaries_allowed=True)
+    assert (out / store.LOCK).exists()  # left by the killed run, taken over by the next
+
+    before = _written(out)
+    _finish(out)
+    assert {k: v for k, v in _written(out).items() if k in before} == before  # resumed, not redone
+    _assert_complete(out, temporaries_allowed=False)
+    assert set(store.kept(out / store.UNITS)) == set(PAPER_UNITS)
+    _assert_equal_runs(out, quick_outputs, PAPER_UNITS, E.OUTPUT_FILES)
+
+
+@pytest.mark.skipif(
+    os.environ.get("JAXFORCE_SLOW_TESTS") != "1", reason="compiles the studies' loops (minutes)"
+)
+def test_reproduce_extended_killed_part_way_resumes_to_the_same_bits(quick_extended_outputs, tmp_path):
+    quick_outputs = quick_extended_outputs
+    out = tmp_path / "out"
+    (out / store.UNITS).mkdir(parents=True)
+    for name in (*PAPER_UNITS, store.FINGERPRINT[: -len(".json")]):  # the paper part done earlier
+        suffix = ".json" if name == "fingerprint" else ".npz"
+        shutil.copy(quick_outputs / store.UNITS / f"{name}{suffix}", out / store.UNITS)
+    before = _written(out)
+    status, err = _stop_after(_start(out, "--extended"), out, "study-robust", signal.SIGKILL)
+    assert status == -signal.SIGKILL, err
+    assert {k: v for k, v in _written(out).items() if k in before} == before  # resumed, not redone
+    _assert_complete(out, temporaries_allowed=True)
+    status, err = _stop_after(_start(out, "--extended"), out, "study-switch", signal.SIGINT)
+    assert status == 130 and "study-switch" in _one_line(err), err
+    _assert_complete(out, temporaries_allowed=False)
+    _finish(out, "--extended")
+    _assert_complete(out, temporaries_allowed=False)
+    assert set(store.kept(out / store.UNITS)) == {*PAPER_UNITS, *STUDY_UNITS}
+    files = (*E.OUTPUT_FILES, *E.EXTENDED_OUTPUT_FILES)
+    _assert_equal_runs(out, quick_outputs, (*PAPER_UNITS, *STUDY_UNITS), files)
+
+
+def test_a_second_writer_is_refused_and_a_dead_ones_lock_taken_over(tmp_path, capsys):
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom jaxforce.experiments import store\n"
+            "with store.lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(600)",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        with pytest.raises(SystemExit) as exited:
+            main(["reproduce", "--quick", "--quiet", "--out", str(tmp_path)])
+        err = capsys.readouterr().err
+        assert exited.value.code == 1 and f"is in use by another run (pid {holder.pid}" in _one_line(err), err
+        assert not (tmp_path / store.UNITS).exists()  # refused before anything was computed
+    finally:
+        holder.kill()
+        holder.wait()
+    assert int((tmp_path / store.LOCK).read_text()) == holder.pid  # left by the killed holder
+    with store.lock(tmp_path):
+        assert int((tmp_path / store.LOCK).read_text()) == os.getpid()
+        with store.lock(tmp_path):  # nested in one process
+            pass
+        assert (tmp_path / store.LOCK).exists()
+    assert not (tmp_path / store.LOCK).exists()
+
+
+def test_a_changed_configuration_discards_the_units(tmp_path):
+    seed0 = store.fingerprint({"seed": 0})
+    folder, why = store.open_units(tmp_path, seed0)
+    assert why == [] and store.kept(folder) == ()
+    store.save_unit(folder, "a", {"x": np.arange(3.0)}, {"timing": [1.0]})
+    assert store.open_units(tmp_path, seed0) == (folder, []) and store.kept(folder) == ("a",)
+    folder, why = store.open_units(tmp_path, store.fingerprint({"seed": 1}))
+    assert why == ["config.seed: 0 → 1"] and store.kept(folder) == ()
+    store.save_unit(folder, "a", {"x": np.arange(3.0)})
+    assert store.open_units(tmp_path, store.fingerprint({"seed": 1}), fresh=True)[1] == [
+        "a fresh run was asked for"
+    ]
+    assert store.kept(folder) == ()
+
+
+def test_encode_decode_round_trip_keeps_every_bit():
+    from jaxforce.pso import PSOResult, SwarmState
+    from jaxforce.tune import TuneResult
+
+    key = jax.random.fold_in(jax.random.key(3), 7)
+    f = np.array([np.nan, np.inf, -0.0, 1e-300], dtype=np.float64)
+    state = SwarmState(*(np.arange(k + 1.0) for k in range(10)), key)
+    swarm = PSOResult(f, f[:1], np.int32(2), f, f, f.reshape(2, 2), state)
+    tree = TuneResult(np.float32([1, 2, 3]), f[0], f[1], swarm, None)
+    back = store.decode(TuneResult, store.encode(tree))
+    assert back.refine_history is None
+    assert jax.random.key_impl(back.swarm.state.key) == jax.random.key_impl(key)
+    assert np.array_equal(jax.random.key_data(back.swarm.state.key), jax.random.key_data(key))
+    for a, b in zip(jax.tree.leaves(store.encode(tree)), jax.tree.leaves(store.encode(back))):
+        assert (a.dtype, a.tobytes()) == (b.dtype, b.tobytes())
+    assert store.decode(dict, {"m/ise": f}, "m")["ise"] is f
+
+
+def test_an_interrupted_write_leaves_the_old_file(tmp_path):
+    path = store.write_atomic(tmp_path / "a.json", "{}\n")
+
+    def fail(f):
+        f.write(b'{"half": ')
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        store.write_atomic(path, fail)
+    assert path.read_text() == "{}\n" and [p.name for p in tmp_path.iterdir()] == ["a.json"]
