@@ -362,21 +362,30 @@ def main(argv=None) -> int:
     except ImportError:
         pass
     cache = tempfile.mkdtemp(prefix="jaxforce-cli-cache-")  # fresh: the first CLI run fills it
-    for dtype in dtypes:
-        for case in cases:
-            if case.startswith("cli_") and dtype != "float32":
-                continue
-            rec = run_case(case, dtype, args.emitters, duration, args.batch, args.timeout, cache, args.fusion)
-            record["results"].append(rec)
-            print(
-                f"{case:12s} {dtype:8s} first call {_fmt(rec['first_call_s'])} s "
-                f"(compile {_fmt(rec['compile_s'])} s)"
-                + ("" if rec["ok"] else "  FAILED: " + str(rec["error"])),
-                file=sys.stderr,
-                flush=True,
-            )
-    shutil.rmtree(cache, ignore_errors=True)
-    harness.write_record(record, args.out, markdown(record))
+    # Each jitted case is a unit of work that an interrupted run resumes from (harness.cases); the
+    # cli_* cases are measured again, as the second of them needs the cache the first one fills.
+    with harness.cases(args.out, "compile_times.py", sys.argv[1:] if argv is None else list(argv)) as unit:
+        for dtype in dtypes:
+            for case in cases:
+                if case.startswith("cli_") and dtype != "float32":
+                    continue
+
+                def measure(case: str = case, dtype: str = dtype) -> dict:
+                    return run_case(
+                        case, dtype, args.emitters, duration, args.batch, args.timeout, cache, args.fusion
+                    )
+
+                rec = measure() if case.startswith("cli_") else unit(f"{dtype}-{case}", measure)
+                record["results"].append(rec)
+                print(
+                    f"{case:12s} {dtype:8s} first call {_fmt(rec['first_call_s'])} s "
+                    f"(compile {_fmt(rec['compile_s'])} s)"
+                    + ("" if rec["ok"] else "  FAILED: " + str(rec["error"])),
+                    file=sys.stderr,
+                    flush=True,
+                )
+        shutil.rmtree(cache, ignore_errors=True)
+        harness.write_record(record, args.out, markdown(record))
     return 0 if all(r["ok"] for r in record["results"]) else 1
 
 

@@ -8,7 +8,8 @@ result as one JSON line (``reply``). A record (``new_record``) is a JSON object 
 ``jaxforce.experiments.provenance``) and on what machine (``host``, ``machine``,
 ``loadavg_start``, and ``loadavg_end`` set by ``write_record``) it was made; each script adds
 its own configuration and measurements. ``heading`` is the line a rendered table starts with,
-``current`` whether its absolute times may be quoted.
+``current`` whether its absolute times may be quoted. ``cases`` makes a long script resumable
+case by case.
 
 No JAX and no jaxforce at module level: the NumPy and Pinocchio workers import this module
 (provenance is imported by the driver functions that need it).
@@ -16,12 +17,17 @@ No JAX and no jaxforce at module level: the NumPy and Pinocchio workers import t
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import hashlib
 import json
 import os
 import platform
+import re
+import shutil
 import subprocess
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -166,3 +172,46 @@ def heading(record: dict, what: str) -> str:
     from jaxforce.experiments import provenance
 
     return f"Record {record.get('host', '?')}, {provenance.describe(record)}: {what}"
+
+
+@contextlib.contextmanager
+def cases(out: str | Path, script: str, argv: list[str]) -> Iterator[Callable[[str, Callable[[], Any]], Any]]:
+    """Holds the record's lock (``.jaxforce.lock-RECORD``) and yields ``case(name, measure)``, which returns
+    ``measure()``'s JSON-ready result and keeps it as a unit of work (``jaxforce.experiments.store``)
+    in ``.jaxforce-units-RECORD`` next to the record ``out``. A run of ``benchmarks/SCRIPT ARGV``
+    that was interrupted (Ctrl-C: exit 130 and one line; a killed job) and is started again with
+    the same command, script, jaxforce source, JAX and XLA_FLAGS loads the cases it finished
+    instead of measuring them again. When the block ends normally (the record written) the units
+    are removed: a finished record is measured afresh the next time."""
+    from jaxforce.experiments import store
+
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    source = hashlib.sha256((ROOT / "benchmarks" / script).read_bytes()).hexdigest()[:16]
+    expected = store.fingerprint({"script": script, "argv": argv, "script_sha256": source})
+    with store.lock(path.parent, f"{store.LOCK}-{path.stem}"):
+        units, why = store.open_units(path.parent, expected, name=f"{store.UNITS}-{path.stem}")
+        if why:
+            print(f"discarded the finished cases in {units}/ ({'; '.join(why)})", file=sys.stderr)
+        elif store.kept(units):
+            print(f"resuming: {len(store.kept(units))} finished case(s) in {units}/", file=sys.stderr)
+
+        def case(name: str, measure: Callable[[], Any]) -> Any:
+            unit = re.sub(r"[^A-Za-z0-9._-]", "_", name)
+            found = store.load_unit(units, unit)
+            if found is not None:
+                return found[1]
+            result = json.loads(json.dumps(measure(), default=json_default))
+            store.save_unit(units, unit, {}, result)
+            return result
+
+        try:
+            yield case
+        except KeyboardInterrupt:
+            print(
+                f"interrupted; kept {len(store.kept(units))} finished case(s) in {units}/: run the same "
+                "command again to resume",
+                file=sys.stderr,
+            )
+            raise SystemExit(130) from None
+        shutil.rmtree(units, ignore_errors=True)

@@ -36,6 +36,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxforce as jf  # noqa: E402
+from benchmarks import harness  # noqa: E402
+from jaxforce.experiments.store import write_atomic  # noqa: E402
 
 BEST_JSON = ROOT / "tests" / "data" / "best_ise.json"
 OUT = ROOT / "benchmarks" / "results" / "tuners" / "tune_study.json"
@@ -207,29 +209,33 @@ def main(argv: list[str] | None = None) -> int:
     record["tolerance"] = TOLERANCE
     defaults = default_config()
     record["default"] = next((n for n, c in CONFIGS.items() if {"restarts": 1, **c} == defaults), None)
-    for name in args.configs:
-        entry = record["configs"].setdefault(name, {})
-        entry["config"] = CONFIGS[name]
-        if not args.no_accuracy:
-            t0 = time.perf_counter()
-            acc = accuracy(CONFIGS[name], args.k_envs, args.seeds)
-            entry.setdefault("ise", {}).update(acc["ise"])
-            entry["accuracy_load"] = list(os.getloadavg())
-            print(f"{name}: {time.perf_counter() - t0:.0f} s {acc['ise']}", file=sys.stderr, flush=True)
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(record, indent=1) + "\n")
-    if not args.no_timing:
-        names = list(dict.fromkeys([BASELINE, *args.configs]))
-        load0 = list(os.getloadavg())
-        times = warm_times(names, args.repeats)
-        for name, ts in times.items():
-            e = record["configs"].setdefault(name, {"config": CONFIGS[name]})
-            e["warm_s"] = statistics.median(ts)
-            e["warm_times_s"] = ts
-            e["timing_load"] = [load0, list(os.getloadavg())]
-        print({n: statistics.median(t) for n, t in times.items()}, file=sys.stderr, flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    # each configuration's accuracy is a unit of work that an interrupted run resumes from
+    with harness.cases(args.out, "tune_study.py", sys.argv[1:] if argv is None else list(argv)) as unit:
+        for name in args.configs:
+            entry = record["configs"].setdefault(name, {})
+            entry["config"] = CONFIGS[name]
+            if not args.no_accuracy:
+                t0 = time.perf_counter()
+
+                def measure(name: str = name) -> dict:
+                    return {**accuracy(CONFIGS[name], args.k_envs, args.seeds), "load": list(os.getloadavg())}
+
+                acc = unit(f"accuracy-{name}", measure)
+                entry.setdefault("ise", {}).update(acc["ise"])
+                entry["accuracy_load"] = acc["load"]
+                print(f"{name}: {time.perf_counter() - t0:.0f} s {acc['ise']}", file=sys.stderr, flush=True)
+                write_atomic(args.out, json.dumps(record, indent=1) + "\n")
+        if not args.no_timing:
+            names = list(dict.fromkeys([BASELINE, *args.configs]))
+            load0 = list(os.getloadavg())
+            times = warm_times(names, args.repeats)
+            for name, ts in times.items():
+                e = record["configs"].setdefault(name, {"config": CONFIGS[name]})
+                e["warm_s"] = statistics.median(ts)
+                e["warm_times_s"] = ts
+                e["timing_load"] = [load0, list(os.getloadavg())]
+            print({n: statistics.median(t) for n, t in times.items()}, file=sys.stderr, flush=True)
+        write_atomic(args.out, json.dumps(record, indent=1) + "\n")
     if BEST_JSON.exists():
         print(markdown(record, best_known()))
     return 0

@@ -242,3 +242,27 @@ def test_an_interrupted_write_leaves_the_old_file(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         store.write_atomic(path, fail)
     assert path.read_text() == "{}\n" and [p.name for p in tmp_path.iterdir()] == ["a.json"]
+
+
+def test_a_benchmark_interrupted_between_cases_resumes_from_the_finished_ones(tmp_path, capsys):
+    from benchmarks import harness
+
+    out, measured = tmp_path / "record.json", []
+
+    def measure(name, interrupt=False):
+        if interrupt:
+            raise KeyboardInterrupt
+        measured.append(name)
+        return {"case": name, "ise": float("inf")}
+
+    with pytest.raises(SystemExit) as exited:
+        with harness.cases(out, "tune_study.py", ["--seeds", "2"]) as case:
+            case("a", lambda: measure("a"))
+            case("b", lambda: measure("b", interrupt=True))
+    assert exited.value.code == 130 and "kept 1 finished case(s)" in _one_line(capsys.readouterr().err)
+    with harness.cases(out, "tune_study.py", ["--seeds", "2"]) as case:
+        assert [case("a", lambda: measure("a")), case("b", lambda: measure("b"))] == [
+            {"case": n, "ise": float("inf")} for n in "ab"
+        ]
+    assert measured == ["a", "b"]  # "a" was not measured again
+    assert [p.name for p in tmp_path.iterdir()] == []  # the units go once the record is done

@@ -47,6 +47,7 @@ def reproduce(
 
 
 def _units(path: Path, config: Config, resume: bool, progress: Progress) -> Path:
+    store.remove_temporaries(path)  # left by a killed run
     units, why = store.open_units(path, store.fingerprint(to_plain(config)), fresh=not resume)
     if why:
         progress.stage(f"discarded the units of work in {units}/ ({'; '.join(why)})")

@@ -4,7 +4,8 @@ A run into an output folder ``out`` (``jaxforce reproduce``, the studies, the be
 
 - writes every file atomically (``write_atomic``): a temporary file ``.jaxforce-tmp-*`` in the
   same folder, then ``os.replace``, so a file is the old one, the new one or absent, never half
-  written (a temporary file that a killed process leaves behind is removed by the next run);
+  written (a temporary file that a killed process leaves behind is removed by the next run,
+  ``remove_temporaries``);
 - keeps each finished unit of work (a PSO grid, a study, a benchmark case) as
   ``out/.jaxforce-units/<name>.npz``: its arrays (``encode``) and a JSON text (``save_unit``);
 - records in ``out/.jaxforce-units/fingerprint.json`` what the units depend on (``fingerprint``:
@@ -194,14 +195,14 @@ def kept(folder: os.PathLike | str) -> tuple[str, ...]:
 
 
 def open_units(
-    out: os.PathLike | str, expected: dict[str, Any], fresh: bool = False
+    out: os.PathLike | str, expected: dict[str, Any], fresh: bool = False, name: str = UNITS
 ) -> tuple[Path, list[str]]:
-    """Returns (the units folder of ``out``, why its units were discarded: [] when none were): the
-    units stay when their fingerprint equals ``expected`` (a ``fingerprint``) and not ``fresh``;
-    else they are removed and ``expected`` recorded. Call it holding ``lock(out)``."""
-    folder = Path(out) / UNITS
+    """Returns (the units folder ``out/name``, why its units were discarded: [] when none were):
+    the units stay when their fingerprint equals ``expected`` (a ``fingerprint``) and not
+    ``fresh``; else they are removed and ``expected`` recorded. Call it holding the lock of the
+    folder's writer (``lock``)."""
+    folder = Path(out) / name
     folder.mkdir(parents=True, exist_ok=True)
-    remove_temporaries(out)
     remove_temporaries(folder)
     record = folder / FINGERPRINT
     try:
@@ -222,9 +223,10 @@ def open_units(
 
 
 def save_unit(folder: os.PathLike | str, name: str, arrays: dict[str, np.ndarray], meta: Any = None) -> Path:
-    """Writes a finished unit (named arrays and JSON-ready ``meta``) as ``folder/name.npz``."""
+    """Writes a finished unit (named arrays and JSON-ready ``meta``, non-finite floats allowed) as
+    ``folder/name.npz``."""
 
-    entries: dict[str, Any] = {**arrays, "#meta": np.asarray(json.dumps(meta, allow_nan=False))}
+    entries: dict[str, Any] = {**arrays, "#meta": np.asarray(json.dumps(meta))}  # NaN as NaN
 
     def write(f: BinaryIO) -> None:
         np.savez(f, **entries)
@@ -256,12 +258,12 @@ def _holder(path: Path) -> int | None:
 
 
 @contextlib.contextmanager
-def lock(out: os.PathLike | str) -> Iterator[Path]:
-    """Holds ``out/.jaxforce.lock`` (with this process's pid) while the block runs; raises
-    ``Locked`` at once when another live process holds it. Nested use in one process is allowed.
+def lock(out: os.PathLike | str, name: str = LOCK) -> Iterator[Path]:
+    """Holds ``out/name`` (with this process's pid) while the block runs; raises ``Locked`` at
+    once when another live process holds it. Nested use in one process is allowed.
     Without ``fcntl`` (Windows) the file itself is the lock: one left by a killed run must be
     removed by hand (the message names it)."""
-    path = Path(out) / LOCK
+    path = Path(out) / name
     mine = f"{os.getpid()}\n".encode()
     if fcntl is None:
         try:
