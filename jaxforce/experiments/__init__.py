@@ -7,7 +7,9 @@ markdown reports and figures. ``jaxforce reproduce [--extended]`` is ``reproduce
 - ``results``: the typed results (NamedTuples) and their JSON form;
 - ``paper``: the reproduction (Fig. 3–8, the stiffness sweep); ``studies``: beyond the paper;
 - ``figures`` and ``report``: one figure style, the markdown; ``outputs``: what is written;
-- ``render``: the README's results blocks from the JSON files.
+- ``render``: the README's results blocks from the JSON files;
+- ``store``: the finished units of work of a run, its lock and atomic files (resuming);
+- ``explorer``: the notebooks' live explorer; ``notebooks``: runs the notebooks, keeps outputs.
 """
 
 from jaxforce.experiments.config import (
