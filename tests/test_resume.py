@@ -266,3 +266,39 @@ def test_a_benchmark_interrupted_between_cases_resumes_from_the_finished_ones(tm
         ]
     assert measured == ["a", "b"]  # "a" was not measured again
     assert [p.name for p in tmp_path.iterdir()] == []  # the units go once the record is done
+
+
+def test_the_arms_study_resumes_per_arm(tmp_path, monkeypatch, capsys):
+    from jaxforce.experiments import arms
+
+    computed = []
+
+    def fake_arm(name, key, duration, n_particles, iters):  # the plumbing, not the physics
+        if name == "panda" and not computed.count("panda-allowed"):
+            raise KeyboardInterrupt
+        computed.append(name)
+        series = [0.0, 1.0]
+        metrics = {"overshoot_pct": 0.0}
+        return dict(
+            dof=6,
+            params=[1.0, 2.0, float(jax.random.key_data(key)[-1])],
+            ise=1.5,
+            metrics=metrics,
+            f_analytic=1.0,
+            f_final=1.0,
+            drift_max_mm=0.0,
+            drift_rest_mm=0.0,
+            t=series,
+            f=series,
+            f_ref=series,
+        )
+
+    monkeypatch.setattr(arms, "arm", fake_arm)
+    assert arms.main(["--out", str(tmp_path), "--duration", "0.5"]) == 130
+    assert "kept arm-ur5" in _one_line(capsys.readouterr().err) and not (tmp_path / arms.JSON_NAME).exists()
+    computed.append("panda-allowed")
+    assert arms.main(["--out", str(tmp_path), "--duration", "0.5"]) == 0
+    assert computed == ["ur5", "panda-allowed", "panda"]  # ur5 was loaded, not computed again
+    record = json.loads((tmp_path / arms.JSON_NAME).read_text())
+    assert list(record["arms"]) == ["ur5", "panda"] and record["arms"]["ur5"]["ise"] == 1.5
+    _assert_complete(tmp_path, temporaries_allowed=False)

@@ -4,8 +4,9 @@ Each arm starts at its preset's nominal tool point and presses along a normal ti
 from straight down (about the base y axis) on a table 0.1 m away, k_env = 500 N/m, f_d = 30 N.
 The gains (m, b, k) are tuned by the standard PSO (``tune``, the paper's 10 × 15 swarm, one
 ``fold_in`` stream of the master seed per arm) and the tuned run is checked against the
-analytic steady force ``k_env f_d / (k_env + k)``. Writes ``arms.json`` and ``arms.png``;
-run from the repository root::
+analytic steady force ``k_env f_d / (k_env + k)``. Writes ``arms.json`` and ``arms.png``
+(resumable per arm: an interrupted run keeps each finished arm in ``--out/.jaxforce-units-arms``,
+``store``); run from the repository root::
 
     python -m jaxforce.experiments.arms --out docs/results
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxforce as jf
+from jaxforce.experiments import store
 from jaxforce.experiments.config import TUNE_PINNED
 from jaxforce.experiments.figures import DPI, _finish, figure, params_label
 
@@ -38,8 +41,40 @@ def tilted_task(name: str, duration: float = 2.0) -> jf.Task:
     return jf.Task(robot=getattr(jf, name)(), wall_normal=normal, duration=duration)
 
 
-def run(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15) -> dict:
-    """Returns the study's record: per arm the tuned gains, ISE, metrics and the analytic check."""
+def arm(name: str, key: jax.Array, duration: float, n_particles: int, iters: int) -> dict:
+    """Returns one arm's entry of the record: tuned gains, ISE, metrics and the analytic check."""
+    task = tilted_task(name, duration)
+    result = jf.tune(task, key, n_particles, iters, **TUNE_PINNED)
+    params = [float(v) for v in np.asarray(result.params)]
+    traj = jf.simulate(jnp.asarray(params), task)
+    m = {k: float(v) for k, v in jf.metrics(traj).items()}
+    k_env, f_d = float(task.k_env), float(task.f_desired)
+    n, start = np.asarray(task.wall_normal), np.asarray(task.start)
+    offset = np.asarray(traj.tool) - start
+    drift = np.linalg.norm(offset - (offset @ n)[:, None] * n, axis=1)
+    return {
+        "dof": task.robot.n,
+        "normal": n.tolist(),
+        "x_wall": float(task.x_wall),
+        "params": params,
+        "ise": float(result.fitness),
+        "metrics": m,
+        "f_analytic": k_env * f_d / (k_env + params[2]),
+        "f_final": float(traj.f[-1]),
+        "drift_max_mm": float(drift.max() * 1e3),
+        "drift_rest_mm": float(drift[-200:].max() * 1e3),
+        "t": np.asarray(traj.t)[::10].tolist(),
+        "f": np.asarray(traj.f)[::10].tolist(),
+        "f_ref": np.asarray(traj.f_ref)[::10].tolist(),
+    }
+
+
+def run(
+    seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15, units: Path | None = None
+) -> dict:
+    """Returns the study's record: per arm the tuned gains, ISE, metrics and the analytic check.
+    Each arm is a unit of work (its own key, ``fold_in`` of the study's stream): with a ``units``
+    folder (``store.open_units``) it is kept there and loaded when an earlier run finished it."""
     key = jax.random.fold_in(jax.random.key(seed), STREAM)
     out: dict = {
         "seed": seed,
@@ -51,30 +86,13 @@ def run(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int 
         "arms": {},
     }
     for i, name in enumerate(ARMS):
-        task = tilted_task(name, duration)
-        result = jf.tune(task, jax.random.fold_in(key, i), n_particles, iters, **TUNE_PINNED)
-        params = [float(v) for v in np.asarray(result.params)]
-        traj = jf.simulate(jnp.asarray(params), task)
-        m = {k: float(v) for k, v in jf.metrics(traj).items()}
-        k_env, f_d = float(task.k_env), float(task.f_desired)
-        n, start = np.asarray(task.wall_normal), np.asarray(task.start)
-        offset = np.asarray(traj.tool) - start
-        drift = np.linalg.norm(offset - (offset @ n)[:, None] * n, axis=1)
-        out["arms"][name] = {
-            "dof": task.robot.n,
-            "normal": n.tolist(),
-            "x_wall": float(task.x_wall),
-            "params": params,
-            "ise": float(result.fitness),
-            "metrics": m,
-            "f_analytic": k_env * f_d / (k_env + params[2]),
-            "f_final": float(traj.f[-1]),
-            "drift_max_mm": float(drift.max() * 1e3),
-            "drift_rest_mm": float(drift[-200:].max() * 1e3),
-            "t": np.asarray(traj.t)[::10].tolist(),
-            "f": np.asarray(traj.f)[::10].tolist(),
-            "f_ref": np.asarray(traj.f_ref)[::10].tolist(),
-        }
+        found = store.load_unit(units, f"arm-{name}") if units is not None else None
+        if found is not None:
+            out["arms"][name] = found[1]
+            continue
+        out["arms"][name] = arm(name, jax.random.fold_in(key, i), duration, n_particles, iters)
+        if units is not None:
+            store.save_unit(units, f"arm-{name}", {}, out["arms"][name])
     return out
 
 
@@ -115,9 +133,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    record = run(args.seed, args.duration)
-    (out / JSON_NAME).write_text(json.dumps(record) + "\n", encoding="utf-8")
-    figure_of(record).savefig(out / FIGURE_NAME, dpi=DPI)
+    config = {"study": "arms", "seed": args.seed, "duration": args.duration, "n_particles": 10, "iters": 15}
+    with store.lock(out):  # resumable per arm, like ``jaxforce reproduce`` (``store``)
+        store.remove_temporaries(out)
+        units, why = store.open_units(out, store.fingerprint(config), name=f"{store.UNITS}-arms")
+        if why:
+            print(f"discarded the finished arms in {units}/ ({'; '.join(why)})", file=sys.stderr)
+        try:
+            record = run(args.seed, args.duration, units=units)
+        except KeyboardInterrupt:
+            kept = ", ".join(store.kept(units)) or "nothing"
+            print(
+                f"interrupted; kept {kept} in {units}/: run the same command again to resume", file=sys.stderr
+            )
+            return 130
+        store.write_atomic(out / JSON_NAME, json.dumps(record) + "\n")
+        fig = figure_of(record)
+        store.write_atomic(out / FIGURE_NAME, lambda f: fig.savefig(f, format="png", dpi=DPI))
     print(readme_block(record))
     return 0
 
