@@ -189,7 +189,7 @@ def cases(out: str | Path, script: str, argv: list[str]) -> Iterator[Callable[[s
     path.parent.mkdir(parents=True, exist_ok=True)
     source = hashlib.sha256((ROOT / "benchmarks" / script).read_bytes()).hexdigest()[:16]
     expected = store.fingerprint({"script": script, "argv": argv, "script_sha256": source})
-    with store.lock(path.parent, f"{store.LOCK}-{path.stem}"):
+    with store.interruptible(), store.lock(path.parent, f"{store.LOCK}-{path.stem}"):
         units, why = store.open_units(path.parent, expected, name=f"{store.UNITS}-{path.stem}")
         if why:
             print(f"discarded the finished cases in {units}/ ({'; '.join(why)})", file=sys.stderr)

@@ -515,7 +515,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     config = E.Config(seed=args.seed, variant=args.variant, **sizes)
     progress = _progress(args)
     try:
-        with store.lock(out):
+        with store.interruptible(), store.lock(out):
             results = E.reproduce(out, config, progress, extended=args.extended, resume=not args.fresh)
             print(E.sweep_table(results))
             print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {results.timings.total_s:.0f} s")

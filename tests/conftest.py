@@ -108,6 +108,7 @@ XDIST_GROUPS = {
     "test_benchmarks.py": "short",
     "test_loop_regression.py": "short",
     "test_notebooks.py": "notebooks",
+    "test_explorer.py": "notebooks",  # the notebooks' reduced horizon, compiled once
 }
 
 

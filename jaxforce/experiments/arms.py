@@ -134,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     config = {"study": "arms", "seed": args.seed, "duration": args.duration, "n_particles": 10, "iters": 15}
-    with store.lock(out):  # resumable per arm, like ``jaxforce reproduce`` (``store``)
+    with store.interruptible(), store.lock(out):  # resumable per arm, like ``jaxforce reproduce`` (``store``)
         store.remove_temporaries(out)
         units, why = store.open_units(out, store.fingerprint(config), name=f"{store.UNITS}-arms")
         if why:

@@ -17,19 +17,28 @@ A run into an output folder ``out`` (``jaxforce reproduce``, the studies, the be
   the pid: the OS releases it when its process dies, even by SIGKILL, so a lock left by a dead
   process is simply taken over by the next run.
 
+Under ``interruptible()`` Ctrl-C raises ``KeyboardInterrupt`` as usual, except where Python would
+only print and drop it (a garbage-collection callback, such as JAX's, or a ``__del__``): there it
+is kept for the next ``save_unit``, which raises it once its unit is written.
+
 A unit's result is the same whether computed now or loaded (its arrays are stored bit for bit and
 its random keys are per unit, see ``config``), so resuming gives the results of an uninterrupted
-run. Everything here is a function of its arguments and the files, except ``lock``.
+run. Everything here is a function of its arguments and the files, except ``lock`` and
+``interruptible``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import gc
 import hashlib
 import io
 import json
 import os
+import signal
 import tempfile
+import threading
 import types
 import typing
 from collections.abc import Callable, Iterator
@@ -151,8 +160,10 @@ def decode(tp: Any, arrays: dict[str, np.ndarray], prefix: str = "") -> Any:
 # units and their fingerprint
 
 
+@functools.lru_cache(maxsize=1)
 def source_hash() -> str:
-    """Returns the first 16 hex digits of the SHA-256 of jaxforce's source (its ``*.py`` files)."""
+    """Returns the first 16 hex digits of the SHA-256 of jaxforce's source (its ``*.py`` files), as
+    they were at this process's first call (the code it runs, not later edits)."""
     h = hashlib.sha256()
     for p in sorted(_SOURCE.rglob("*.py")):
         h.update(p.relative_to(_SOURCE).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
@@ -231,7 +242,47 @@ def save_unit(folder: os.PathLike | str, name: str, arrays: dict[str, np.ndarray
     def write(f: BinaryIO) -> None:
         np.savez(f, **entries)
 
-    return write_atomic(Path(folder) / f"{name}.npz", write)
+    path = write_atomic(Path(folder) / f"{name}.npz", write)
+    if _PENDING:  # a Ctrl-C that landed where it could not be raised
+        _PENDING.clear()
+        raise KeyboardInterrupt
+    return path
+
+
+_PENDING: list[int] = []  # a SIGINT that ``interruptible`` could not raise where it landed
+
+
+def _dropped_there(frame: Any) -> bool:
+    """Returns whether an exception raised in ``frame`` would be printed and dropped by Python."""
+    callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    while frame is not None:
+        if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[None]:
+    """Within the block (main thread), Ctrl-C raises ``KeyboardInterrupt`` where it lands or, where
+    Python would drop it (``_dropped_there``), when the next unit of work has been saved."""
+
+    if threading.current_thread() is not threading.main_thread():  # signals go to the main thread
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if _dropped_there(frame):
+            _PENDING.append(signum)
+            return
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        _PENDING.clear()
 
 
 def load_unit(folder: os.PathLike | str, name: str) -> tuple[dict[str, np.ndarray], Any] | None:
