@@ -3,7 +3,7 @@
 ``Explorer(task)`` holds a matplotlib figure of the contact force and its reference;
 ``update(m, b, k, k_env, f_desired)`` simulates the closed loop and redraws the lines. The
 impedance, k_env and f_d are leaves of the compiled loop, so after the first call a move costs
-one run of the loop (milliseconds), never a compilation. ``sliders(explorer)`` binds ipywidgets
+one run of the loop and a redraw, never a compilation. ``sliders(explorer)`` binds ipywidgets
 sliders to it (the optional ``[notebook]`` extra: ``pip install "jaxforce[notebook]"``)::
 
     from jaxforce.experiments.explorer import Explorer, sliders
