@@ -17,12 +17,15 @@ The flat names of the paper's parameters work on construction, on reading and in
 
 Defaults: the paper's case (section III; ``docs/model.md``) for the PUMA 560, and for the other
 presets a reachable start point, a wall in front of it and joint gains listed in
-``ROBOT_DEFAULTS``; any other arm needs ``start``, ``wall_normal``, ``K1`` and ``K2`` given.
+``ROBOT_DEFAULTS``; any other arm gets them from a rule (``default_rule``: the tool point of
+``q_nominal``, a table below it, critically damped joint gains at ``BANDWIDTH``), and the Task's
+repr shows the numbers picked.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar
 
@@ -327,23 +330,38 @@ ROBOT_DEFAULTS = {
 
 
 PRESET_FIELDS = ("start", "wall_normal", "K1", "K2")  # what ROBOT_DEFAULTS gives per robot
+# The rule for any other arm: joint gains critically damped (ζ = 1) at one bandwidth ω on every
+# joint, K1 = ω², K2 = 2ζω (the UR5's and the Panda's 400 and 40 are ω = 20 rad/s).
+BANDWIDTH = 20.0  # rad/s
+TABLE_NORMAL = (0.0, 0.0, -1.0)  # press down on a table
+
+
+def default_rule(robot: Robot) -> dict:
+    """Returns the start, wall normal and joint gains the rule picks for ``robot``.
+
+    Start: the tool point of ``robot.q_nominal`` (``from_urdf``: the middle of the joint limits
+    unless given), computed in float64; wall normal −z (a table below the tool); K1 = ω² and
+    K2 = 2ω on every joint, ω = ``BANDWIDTH`` (critically damped).
+    """
+    from jaxforce.kinematics import link_frames, tool_point  # kinematics imports nothing from here
+
+    q = [float(x) for x in np.asarray(robot.q_nominal, dtype=float)]
+    start = tuple(float(x) for x in tool_point(robot, link_frames(robot, q)))
+    n = robot.n
+    return dict(start=start, wall_normal=TABLE_NORMAL, K1=(BANDWIDTH**2,) * n, K2=(2.0 * BANDWIDTH,) * n)
 
 
 def robot_defaults(robot: Robot, given: Any = ()) -> dict:
     """Returns the default start, wall normal and joint gains of ``Task(robot=robot)``.
 
-    For a robot without presets (any arm but the ones in ``ROBOT_DEFAULTS``) it returns {} when
-    all four are in ``given``, else raises ValueError naming the missing ones.
+    The presets' numbers (``ROBOT_DEFAULTS``, by ``Robot.name``), else those of ``default_rule``
+    that ``given`` does not hold (the rule is not computed when all four are given).
     """
     if robot.name in ROBOT_DEFAULTS:
         return ROBOT_DEFAULTS[robot.name]
-    missing = [name for name in PRESET_FIELDS if name not in given]
-    if missing:
-        raise ValueError(
-            f"Task.robot: robot {robot.name!r} has no preset start point, wall and gains; "
-            f"give {', '.join(missing)} (presets exist for {sorted(ROBOT_DEFAULTS)})"
-        )
-    return {}
+    if all(name in given for name in PRESET_FIELDS):
+        return {}
+    return default_rule(robot)
 
 
 @_pytree
@@ -615,7 +633,25 @@ def _validate(task: Task, traced: bool = False) -> None:
     _check_vector("start", task.start, (3,), False, "3 finite numbers (m)", traced)
     if is_concrete(task.start) and not _reachable(task.robot, np.asarray(task.start)):
         _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
+    _check_start_ik(task)
     _check_geometry(task, traced)
+
+
+def _check_start_ik(task: Task) -> None:
+    """Refuses a start point the start IK does not reach within ``START_TOLERANCE`` (concrete only)."""
+    values = (task.start, task.ik_damping, task.posture_gain)
+    if not all(is_concrete(v) for v in values) or task.robot is None:
+        return
+    miss = start_miss(task.robot, *values)
+    if not miss <= START_TOLERANCE:  # NaN too
+        start = ", ".join(f"{float(c):g}" for c in np.asarray(task.start, dtype=float))
+        _fail(
+            "start",
+            f"a point the arm reaches with its nominal tool orientation (the start IK from "
+            f"q_nominal ends {miss:.3g} m from ({start}), more than {START_TOLERANCE:g} m; "
+            f"{_reach_text(task.robot)})",
+            tuple(float(c) for c in np.asarray(task.start, dtype=float)),
+        )
 
 
 def _check_geometry(task: Task, traced: bool) -> None:
@@ -710,6 +746,75 @@ def _named_numbers(task: Task):
             yield f.name, value
 
 
+# The start IK (``loop.start_pose``) must end this close to the start point: else the point is
+# out of the arm's reach (or of the nominal orientation's). Measured (``start_miss``, float64):
+# at most 2.7e-7 m at the presets' default start points and points 5–14 cm from them (the loop's
+# own start pose in float32: 1.2e-7 m); 0.21 m and more at out-of-reach points (the UR5 at
+# (1, 0, 0.1), the Panda at (0.95, 0, 0.3)). One millimetre separates the two by far.
+START_TOLERANCE = 1e-3  # m
+
+
+def start_miss(robot: Robot, start: Any, ik_damping: Any = 1e-3, posture_gain: Any = 0.1) -> float:
+    """Returns how far (m) the tool ends from ``start`` after the loop's start IK
+    (``loop.start_pose``: ``START_IK_ITERS`` damped least-squares steps from ``robot.q_nominal``
+    towards ``start`` with fk(q_nominal)'s orientation), computed in NumPy float64 (a few
+    milliseconds, cached; ``tests/test_task.py`` checks it against the loop's JAX start pose)."""
+    key = tuple(float(c) for c in np.asarray(start, dtype=float)), float(ik_damping), float(posture_gain)
+    return _start_miss(robot, *key)
+
+
+@functools.lru_cache(maxsize=1024)
+def _start_miss(robot: Robot, start: tuple, damping: float, posture_gain: float) -> float:
+    from jaxforce.loop import START_IK_ITERS
+
+    q_nominal = np.asarray(robot.q_nominal, dtype=float)
+    R_target = _tool_and_jacobian(robot, q_nominal)[0][:3, :3]
+    p_target, q = np.asarray(start), q_nominal.copy()
+    posture = robot.n > 6 and posture_gain != 0
+    with np.errstate(all="ignore"):  # a diverging IK gives inf/NaN: a miss
+        for _ in range(START_IK_ITERS):
+            T, J = _tool_and_jacobian(robot, q)
+            R = T[:3, :3]
+            e = np.concatenate([p_target - T[:3, 3], 0.5 * np.cross(R.T, R_target.T).sum(axis=0)])
+            v = posture_gain * (q_nominal - q) if posture else np.zeros(robot.n)
+            y = np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e - J @ v)
+            q = q + v + J.T @ y
+        miss = float(np.linalg.norm(_tool_and_jacobian(robot, q)[0][:3, 3] - p_target))
+    return miss if math.isfinite(miss) else math.inf
+
+
+def _tool_and_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Returns the (4, 4) tool pose and the (6, n) geometric Jacobian [v; ω] at q, in NumPy
+    (the joint model of ``kinematics.link_frames`` and ``kinematics.joint_axes``: a placement,
+    then a turn about or a slide along the joint's unit axis)."""
+    T = np.asarray(robot.base, dtype=float)
+    placement, axis = np.asarray(robot.placement, dtype=float), np.asarray(robot.axis, dtype=float)
+    x = q + np.asarray(robot.offset, dtype=float)
+    axes = []
+    for i in range(robot.n):
+        T = T @ placement[i]
+        u = axis[i]
+        motion = np.eye(4)
+        if robot.joints[i] == "prismatic":
+            motion[:3, 3] = x[i] * u
+        else:
+            skew = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+            uu = np.outer(u, u)
+            motion[:3, :3] = uu + math.cos(x[i]) * (np.eye(3) - uu) + math.sin(x[i]) * skew
+        T = T @ motion
+        axes.append((robot.joints[i], T[:3, :3] @ u, T[:3, 3]))
+    tool = T @ np.asarray(robot.tool, dtype=float)
+    J = np.array(
+        [
+            np.concatenate([z, np.zeros(3)])
+            if kind == "prismatic"
+            else np.concatenate([np.cross(z, tool[:3, 3] - o), z])
+            for kind, z, o in axes
+        ]
+    ).T
+    return tool, J
+
+
 def _reach_text(robot: Robot) -> str:
     if robot.name == "Puma560":
         return "PUMA 560: about 0.15–0.86 m from the shoulder"
@@ -717,9 +822,15 @@ def _reach_text(robot: Robot) -> str:
 
 
 def _reach_radius(robot: Robot) -> float:
-    """Returns an upper bound of the distance of the tool from the first joint's origin (m)."""
+    """Returns an upper bound of the distance of the tool from the first joint's origin (m): the
+    placements of the joints after it, their prismatic travel and the tool's offset."""
+    placement = np.asarray(robot.placement, dtype=float)
     tool = np.asarray(robot.tool, dtype=float)
-    return float(np.sum(np.abs(robot.a)) + np.sum(np.abs(robot.d[1:])) + np.linalg.norm(tool[:3, 3]))
+    travel = sum(
+        float(np.max(np.abs(robot.qlim[i]))) for i, kind in enumerate(robot.joints) if kind == "prismatic"
+    )
+    links = float(np.sum(np.linalg.norm(placement[1:, :3, 3], axis=1)))
+    return links + travel + float(np.linalg.norm(tool[:3, 3]))
 
 
 def _reachable(robot: Robot, p: np.ndarray) -> bool:
@@ -731,8 +842,11 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
 def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
     base = np.asarray(robot.base, dtype=float)
     local = base[:3, :3].T @ (p - base[:3, 3])
+    placement = np.asarray(robot.placement, dtype=float)
     if robot.name == "Puma560":
-        a2, a3, d3, d4 = (float(robot.a[1]), float(robot.a[2]), float(robot.d[2]), float(robot.d[3]))
+        # standard DH rows in the placements: joint i + 1's holds (a_i, 0, d_i)
+        a2, a3 = float(placement[2, 0, 3]), float(placement[3, 0, 3])
+        d3, d4 = float(placement[3, 2, 3]), float(placement[4, 2, 3])
         x, y, z = local
         r2 = x * x + y * y - d3 * d3
         if r2 < 0:
@@ -740,7 +854,7 @@ def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
         rho = math.sqrt(r2 + z * z)
         forearm = math.hypot(a3, d4)
         return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
-    local = local - np.array([0.0, 0.0, float(robot.d[0])])
+    local = local - placement[0, :3, 3]
     return bool(np.linalg.norm(local) < _reach_radius(robot))
 
 
