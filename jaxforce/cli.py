@@ -202,12 +202,25 @@ ROBOTS = ("puma560", "ur5", "panda")
 
 
 def _arm_arguments(p: argparse.ArgumentParser) -> None:
-    """Adds --robot and --wall-normal to a sub-command."""
+    """Adds --robot, --urdf, --base-link, --tip-link and --wall-normal to a sub-command."""
     p.add_argument(
         "--robot",
         choices=ROBOTS,
-        default="puma560",
+        default=None,
         help="the arm (default: puma560, the paper's); ur5 and panda press down on a table",
+    )
+    p.add_argument(
+        "--urdf",
+        metavar="PATH",
+        default=None,
+        help="the serial chain of a URDF file instead of --robot (jaxforce.from_urdf); it starts "
+        "at the tool point of the middle of its joint limits and presses down on a table",
+    )
+    p.add_argument(
+        "--base-link", metavar="LINK", default=None, help="with --urdf: the chain's base (default: the root)"
+    )
+    p.add_argument(
+        "--tip-link", metavar="LINK", default=None, help="with --urdf: the chain's tip (default: the leaf)"
     )
     p.add_argument(
         "--wall-normal",
@@ -228,7 +241,20 @@ def _task(args: argparse.Namespace):
     import jaxforce as jf
     from jaxforce.task import check_dtype
 
-    options: dict[str, Any] = dict(robot=getattr(jf, args.robot)(), k_env=args.k_env, duration=args.duration)
+    if args.urdf is None:
+        if args.base_link is not None or args.tip_link is not None:
+            raise _Usage("argument --base-link/--tip-link: only with --urdf")
+        args.robot = args.robot or "puma560"
+        robot = getattr(jf, args.robot)()
+    else:
+        if args.robot is not None:
+            raise _Usage("argument --urdf: not allowed with argument --robot")
+        try:
+            robot = jf.from_urdf(args.urdf, args.base_link, args.tip_link)
+        except ValueError as e:
+            raise _Usage(f"argument --urdf: {e}") from None
+        args.robot = f"{robot.name} ({args.urdf})"
+    options: dict[str, Any] = dict(robot=robot, k_env=args.k_env, duration=args.duration)
     if args.wall_normal is not None:
         n = np.asarray(args.wall_normal, dtype=float)
         if not np.linalg.norm(n) > 0:

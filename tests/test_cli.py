@@ -208,12 +208,14 @@ def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, m
     assert "extended.md" in out
 
 
-def test_simulate_ur5_prints_a_settledrun_main(capsys):
+def test_simulate_a_urdf_arm_prints_a_settled_run(capsys):
     status, out, _ = run_main(
         [
             "simulate",
-            "--robot",
-            "ur5",
+            "--urdf",
+            "tests/data/urdf/z1.urdf",
+            "--tip-link",
+            "gripperStator",
             "--m",
             "0.5",
             "--b",
@@ -228,7 +230,11 @@ def test_simulate_ur5_prints_a_settledrun_main(capsys):
         capsys,
     )
     info = json.loads(out)
-    assert status == 0 and info["robot"] == "ur5" and info["failed"] is False
+    assert (
+        status == 0
+        and info["robot"] == "z1_description (tests/data/urdf/z1.urdf)"
+        and info["failed"] is False
+    )
     # the 0.1 m gap is closed at 0.125 s: the tool is in contact and pushing
     assert info["metrics"]["contact_time"] < 0.2 and info["metrics"]["peak_force"] > 10.0
 
@@ -239,6 +245,13 @@ def test_simulate_ur5_prints_a_settledrun_main(capsys):
         (["simulate", "--robot", "kuka", "--m", "1", "--b", "1", "--k", "1"], "--robot"),
         (["simulate", "--wall-normal", "0", "0", "0", "--m", "1", "--b", "1", "--k", "1"], "--wall-normal"),
         (["tune", "--wall-normal", "1", "0"], "--wall-normal"),
+        (
+            ["tune", "--urdf", "tests/data/urdf/missing.urdf"],
+            "argument --urdf: tests/data/urdf/missing.urdf: no",
+        ),
+        (["tune", "--urdf", "tests/data/urdf/panda.urdf"], "give tip_link"),
+        (["tune", "--urdf", "tests/data/urdf/z1.urdf", "--robot", "ur5"], "--urdf"),
+        (["tune", "--tip-link", "tool0"], "--base-link/--tip-link: only with --urdf"),
     ],
 )
 def test_bad_robot_or_wall_exits_2_naming_it(argv, needle, capsys):

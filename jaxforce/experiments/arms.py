@@ -1,19 +1,30 @@
-"""Other arms, another wall: the UR5 and the Panda tuned against a tilted table.
+"""Other arms, another wall: the UR5 and the Panda tuned against a tilted table; every vendored
+URDF arm tuned against a table.
 
-Each arm starts at its preset's nominal tool point and presses along a normal tilted ``TILT_DEG``
-from straight down (about the base y axis) on a table 0.1 m away, k_env = 500 N/m, f_d = 30 N.
+Tilted (``--study tilted``): each arm starts at its preset's nominal tool point and presses along
+a normal tilted ``TILT_DEG`` from straight down (about the base y axis) on a table 0.1 m away,
+k_env = 500 N/m, f_d = 30 N.
 The gains (m, b, k) are tuned by the standard PSO (``tune``, the paper's 10 × 15 swarm, one
 ``fold_in`` stream of the master seed per arm) and the tuned run is checked against the
-analytic steady force ``k_env f_d / (k_env + k)``. Writes ``arms.json`` and ``arms.png``;
-run from the repository root::
+analytic steady force ``k_env f_d / (k_env + k)``. Writes ``arms.json`` and ``arms.png``.
+
+URDF (``--study urdf``): every arm of ``URDF_ARMS`` (the files vendored in tests/data/urdf/)
+loaded with ``from_urdf`` and run on ``Task(robot=arm)`` alone: the default rule's start point
+(the tool point of ``q_nominal``: the middle of the limits, or the pose given here where that
+is singular), a table 0.1 m below it (n = −z) and critically damped joint gains at 20 rad/s;
+tuned and checked the same way. Writes ``urdf_arms.json`` and ``urdf_arms.png``.
+
+Run from the repository root::
 
     python -m jaxforce.experiments.arms --out docs/results
+    python -m jaxforce.experiments.arms --study urdf --out docs/results
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,7 +39,29 @@ from jaxforce.experiments.figures import DPI, _finish, figure, params_label
 ARMS = ("ur5", "panda")
 TILT_DEG = 20.0
 JSON_NAME, FIGURE_NAME = "arms.json", "arms.png"
+URDF_JSON_NAME, URDF_FIGURE_NAME = "urdf_arms.json", "urdf_arms.png"
 STREAM = 101  # fold_in index of the master seed for this study
+URDF_STREAM = 102  # and for the URDF study
+URDF_DIR = Path(__file__).resolve().parents[2] / "tests" / "data" / "urdf"
+_H = math.pi / 2
+# name: (file in URDF_DIR, base link, tip link, q_nominal or None for the middle of the limits).
+# The UR5's middle (all zeros) stretches the arm out (a singular wrist): UR's home pose, tool
+# down; the Kinova's points the arm straight up (singular): a tool-down pose of a seeded search
+# for the largest smallest singular value of the Jacobian (0.21).
+URDF_ARMS: dict[str, tuple[str, str, str, tuple[float, ...] | None]] = {
+    "ur5": ("ur5.urdf", "world", "tool0", (0.0, -_H, _H, -_H, -_H, 0.0)),
+    "panda": ("panda.urdf", "panda_link0", "panda_hand_tcp", None),
+    "kinova": ("kinova.urdf", "base", "j2s6s200_end_effector", (2.08, 2.66, 5.2, 1.53, 1.58, -2.61)),
+    "xarm7": ("xarm7.urdf", "world", "link_eef", None),
+    "z1": ("z1.urdf", "world", "gripperStator", None),
+    "so100": ("so100.urdf", "base", "gripper", None),
+}
+
+
+def urdf_robot(name: str) -> jf.Robot:
+    """Returns the ``Robot`` of a vendored arm of ``URDF_ARMS``."""
+    file, base, tip, q_nominal = URDF_ARMS[name]
+    return jf.from_urdf(URDF_DIR / file, base, tip, q_nominal=q_nominal)
 
 
 def tilted_task(name: str, duration: float = 2.0) -> jf.Task:
@@ -39,7 +72,7 @@ def tilted_task(name: str, duration: float = 2.0) -> jf.Task:
 
 
 def run(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15) -> dict:
-    """Returns the study's record: per arm the tuned gains, ISE, metrics and the analytic check."""
+    """Returns the tilted study's record: per arm the tuned gains, ISE, metrics and the analytic check."""
     key = jax.random.fold_in(jax.random.key(seed), STREAM)
     out: dict = {
         "seed": seed,
@@ -51,31 +84,60 @@ def run(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int 
         "arms": {},
     }
     for i, name in enumerate(ARMS):
-        task = tilted_task(name, duration)
-        result = jf.tune(task, jax.random.fold_in(key, i), n_particles, iters, **TUNE_PINNED)
-        params = [float(v) for v in np.asarray(result.params)]
-        traj = jf.simulate(jnp.asarray(params), task)
-        m = {k: float(v) for k, v in jf.metrics(traj).items()}
-        k_env, f_d = float(task.k_env), float(task.f_desired)
-        n, start = np.asarray(task.wall_normal), np.asarray(task.start)
-        offset = np.asarray(traj.tool) - start
-        drift = np.linalg.norm(offset - (offset @ n)[:, None] * n, axis=1)
-        out["arms"][name] = {
-            "dof": task.robot.n,
-            "normal": n.tolist(),
-            "x_wall": float(task.x_wall),
-            "params": params,
-            "ise": float(result.fitness),
-            "metrics": m,
-            "f_analytic": k_env * f_d / (k_env + params[2]),
-            "f_final": float(traj.f[-1]),
-            "drift_max_mm": float(drift.max() * 1e3),
-            "drift_rest_mm": float(drift[-200:].max() * 1e3),
-            "t": np.asarray(traj.t)[::10].tolist(),
-            "f": np.asarray(traj.f)[::10].tolist(),
-            "f_ref": np.asarray(traj.f_ref)[::10].tolist(),
-        }
+        out["arms"][name] = tune_arm(
+            tilted_task(name, duration), jax.random.fold_in(key, i), n_particles, iters
+        )
     return out
+
+
+def run_urdf(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15) -> dict:
+    """Returns the URDF study's record: per vendored arm what ``tune_arm`` records, and its files."""
+    key = jax.random.fold_in(jax.random.key(seed), URDF_STREAM)
+    out: dict = {
+        "seed": seed,
+        "tilt_deg": 0.0,
+        "duration": duration,
+        "n_particles": n_particles,
+        "iters": iters,
+        "command": f"python -m jaxforce.experiments.arms --study urdf --seed {seed}",
+        "arms": {},
+    }
+    for i, name in enumerate(URDF_ARMS):
+        task = jf.Task(robot=urdf_robot(name), duration=duration)
+        rec = tune_arm(task, jax.random.fold_in(key, i), n_particles, iters)
+        file, base, tip, _ = URDF_ARMS[name]
+        rec.update(file=file, base_link=base, tip_link=tip, start=[float(v) for v in np.asarray(task.start)])
+        rec.update(K1=float(np.asarray(task.K1)[0]), K2=float(np.asarray(task.K2)[0]))
+        out["arms"][name] = rec
+    return out
+
+
+def tune_arm(task: jf.Task, key: jax.Array, n_particles: int, iters: int) -> dict:
+    """Returns one arm's record: tuned gains, ISE, metrics, final force against the analytic
+    series-spring force, tangential drift and the force trace (every 10th step)."""
+    result = jf.tune(task, key, n_particles, iters, **TUNE_PINNED)
+    params = [float(v) for v in np.asarray(result.params)]
+    traj = jf.simulate(jnp.asarray(params), task)
+    m = {k: float(v) for k, v in jf.metrics(traj).items()}
+    k_env, f_d = float(task.k_env), float(task.f_desired)
+    n, start = np.asarray(task.wall_normal), np.asarray(task.start)
+    offset = np.asarray(traj.tool) - start
+    drift = np.linalg.norm(offset - (offset @ n)[:, None] * n, axis=1)
+    return {
+        "dof": task.robot.n,
+        "normal": n.tolist(),
+        "x_wall": float(task.x_wall),
+        "params": params,
+        "ise": float(result.fitness),
+        "metrics": m,
+        "f_analytic": k_env * f_d / (k_env + params[2]),
+        "f_final": float(traj.f[-1]),
+        "drift_max_mm": float(drift.max() * 1e3),
+        "drift_rest_mm": float(drift[-200:].max() * 1e3),
+        "t": np.asarray(traj.t)[::10].tolist(),
+        "f": np.asarray(traj.f)[::10].tolist(),
+        "f_ref": np.asarray(traj.f_ref)[::10].tolist(),
+    }
 
 
 def figure_of(record: dict):
@@ -87,6 +149,39 @@ def figure_of(record: dict):
         ax.set(xlabel="t (s)", ylabel="contact force (N)")
         _finish(ax, f"{name} ({r['dof']} DOF), table tilted {record['tilt_deg']:g}°, ISE {r['ise']:.3g} N² s")
     return fig
+
+
+def urdf_figure_of(record: dict):
+    """Returns the figure: every vendored arm's contact force and reference, one panel each."""
+    names = list(record["arms"])
+    cols = 3
+    fig, axes = figure((len(names) + cols - 1) // cols, cols, sharex=True)
+    for ax, name in zip(axes.ravel(), names):
+        r = record["arms"][name]
+        ax.plot(r["t"], r["f_ref"], "k--", lw=1.0, label="f_r")
+        ax.plot(r["t"], r["f"], lw=1.6, label=f"f, {params_label(r['params'])}")
+        ax.set(xlabel="t (s)", ylabel="contact force (N)")
+        _finish(ax, f"{name} ({r['dof']} DOF), ISE {r['ise']:.3g} N² s")
+    for ax in axes.ravel()[len(names) :]:
+        ax.set_axis_off()
+    return fig
+
+
+def urdf_readme_block(record: dict) -> str:
+    """Returns the README's table of the URDF study."""
+    rows = [
+        "| arm (file, tip link) | DOF | joint gains K1, K2 | tuned (m, b, k) | ISE (N² s) | "
+        "final force / analytic (N) | tangential drift max / at rest (mm) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in record["arms"].items():
+        m, b, k = r["params"]
+        rows.append(
+            f"| {name} (`{r['file']}`, `{r['tip_link']}`) | {r['dof']} | {r['K1']:g}, {r['K2']:g} | "
+            f"({m:.3g}, {b:.3g}, {k:.3g}) | {r['ise']:.3g} | {r['f_final']:.2f} / {r['f_analytic']:.2f} | "
+            f"{r['drift_max_mm']:.2f} / {r['drift_rest_mm']:.4f} |"
+        )
+    return "\n".join(rows) + "\n"
 
 
 def readme_block(record: dict) -> str:
@@ -112,9 +207,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default="results")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=2.0)
+    ap.add_argument("--study", choices=("tilted", "urdf"), default="tilted")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.study == "urdf":
+        record = run_urdf(args.seed, args.duration)
+        (out / URDF_JSON_NAME).write_text(json.dumps(record) + "\n", encoding="utf-8")
+        urdf_figure_of(record).savefig(out / URDF_FIGURE_NAME, dpi=DPI)
+        print(urdf_readme_block(record))
+        return 0
     record = run(args.seed, args.duration)
     (out / JSON_NAME).write_text(json.dumps(record) + "\n", encoding="utf-8")
     figure_of(record).savefig(out / FIGURE_NAME, dpi=DPI)
