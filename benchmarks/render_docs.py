@@ -3,7 +3,8 @@
 - README.md: ``<!-- results:NAME -->`` blocks from docs/results/results.json and extended.json
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
   ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
-  docs/results``); ``<!-- compile:table -->`` (the cases of ``README_COMPILE_CASES``) from
+  docs/results``); ``<!-- compile:table -->`` (the
+  cases of ``README_COMPILE_CASES``) from
   benchmarks/results/compile/compile_times.json (``python benchmarks/compile_times.py``), its
   ``cli_*`` rows from compile_times_cli.json (the command's cases run on their own);
   ``<!-- tuning:NAME -->`` from benchmarks/results/tuners/ (``benchmarks/tune_study.py``,
@@ -21,7 +22,8 @@
   of the tuner study and the tuner benchmark (benchmarks/results/tuners/); ``<!-- xla:table -->``
   from benchmarks/results/xla/xla_options.json (``python benchmarks/xla_options.py``);
   ``<!-- slices:table -->`` from benchmarks/results/slices/slices.json (``python
-  benchmarks/slices.py``).
+  benchmarks/slices.py``); ``<!-- joint:table -->`` from
+  benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``).
 
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
@@ -40,6 +42,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
 
 from benchmarks import (  # noqa: E402
     compile_times,
+    joint_model_ab,
     objective_study,
     particles_per_second,
     slices,
@@ -73,6 +76,7 @@ README_COMPILE_CASES = (
 TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 XLA_OPTIONS_JSON = Path("benchmarks") / "results" / "xla" / "xla_options.json"
 SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
+JOINT_AB_JSON = Path("benchmarks") / "results" / "joint_model" / "joint_model_ab.json"
 
 
 def _json(path: Path) -> dict:
@@ -141,6 +145,7 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, blocks, tag="compile")
     new = replace_blocks(new, {"table": xla_options.markdown(_json(root / XLA_OPTIONS_JSON))}, tag="xla")
     new = replace_blocks(new, {"table": slices.markdown(_json(root / SLICES_JSON))}, tag="slices")
+    new = replace_blocks(new, {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}, tag="joint")
     out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
