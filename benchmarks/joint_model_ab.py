@@ -168,6 +168,24 @@ def markdown(record: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def flops_markdown(record: dict) -> str:
+    """Returns the Markdown table of each side's XLA flops per particle by stage of the step
+    (the first successful swarm run of each side) and the change B − A."""
+    runs = {r["side"]: r for r in reversed(record["runs"]) if r["ok"] and r.get("stage_flops")}
+    lines = [
+        f"Record {record['host']} {record['date'][:16]}: baseline {record['baseline']} (A), "
+        f"{record['candidate']} (B); XLA CPU cost analysis of the straight-line stage programs "
+        "(`benchmarks/stages.py`), flops per particle.",
+        "",
+        "| stage | A | B | B − A |",
+        "|---|---:|---:|---:|",
+    ]
+    for stage in runs["A"]["stage_flops"]:
+        a, b = runs["A"]["stage_flops"][stage], runs["B"]["stage_flops"][stage]
+        lines.append(f"| {stage} | {a:,.0f} | {b:,.0f} | {b - a:+,.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _run(spec: dict, timeout: float) -> dict:
     from benchmarks import harness
     from jaxforce.xla import MULTI_OUTPUT_FUSION

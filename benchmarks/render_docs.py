@@ -23,7 +23,8 @@
   from benchmarks/results/xla/xla_options.json (``python benchmarks/xla_options.py``);
   ``<!-- slices:table -->`` from benchmarks/results/slices/slices.json (``python
   benchmarks/slices.py``); ``<!-- joint:table -->`` from
-  benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``).
+  benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``) and
+  ``<!-- joint:flops -->`` from joint_model_flops.json (its ``--programs swarm`` run).
 
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
@@ -77,6 +78,7 @@ TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 XLA_OPTIONS_JSON = Path("benchmarks") / "results" / "xla" / "xla_options.json"
 SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
 JOINT_AB_JSON = Path("benchmarks") / "results" / "joint_model" / "joint_model_ab.json"
+JOINT_FLOPS_JSON = JOINT_AB_JSON.with_name("joint_model_flops.json")
 
 
 def _json(path: Path) -> dict:
@@ -145,7 +147,9 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, blocks, tag="compile")
     new = replace_blocks(new, {"table": xla_options.markdown(_json(root / XLA_OPTIONS_JSON))}, tag="xla")
     new = replace_blocks(new, {"table": slices.markdown(_json(root / SLICES_JSON))}, tag="slices")
-    new = replace_blocks(new, {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}, tag="joint")
+    joint = {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}
+    joint["flops"] = joint_model_ab.flops_markdown(_json(root / JOINT_FLOPS_JSON))
+    new = replace_blocks(new, joint, tag="joint")
     out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)

@@ -55,3 +55,11 @@ def test_summary_pairs_each_round_and_takes_medians():
     table = joint_model_ab.markdown(record)
     assert "| swarm | 1.000 | 1.000 | 1.000x | 0.800x | 1.250x | 10 / 10 | 100 / 90 | yes |" in table
     assert "| tune | 1.000 | 1.000 | 1.000x | 1.000x | 1.000x | – | – | no |" in table
+
+
+def test_flops_table_lists_each_stage_and_the_change():
+    stage = {"A": {"fk": 373.0, "step": 3874.0}, "B": {"fk": 360.0, "step": 3785.0}}
+    runs = [{"side": s, "ok": True, "stage_flops": stage[s]} for s in "AB"]
+    record = {"runs": runs, "host": "h", "date": "2026-01-01T00:00", "baseline": "a", "candidate": "b"}
+    table = joint_model_ab.flops_markdown(record)
+    assert "| fk | 373 | 360 | -13 |" in table and "| step | 3,874 | 3,785 | -89 |" in table
