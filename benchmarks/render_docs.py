@@ -3,7 +3,8 @@
 - README.md: ``<!-- results:NAME -->`` blocks from docs/results/results.json and extended.json
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
   ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
-  docs/results``); ``<!-- compile:table -->`` (the
+  docs/results``); ``<!-- urdf:table -->`` from docs/results/urdf_arms.json (``python -m
+  jaxforce.experiments.arms --study urdf --out docs/results``); ``<!-- compile:table -->`` (the
   cases of ``README_COMPILE_CASES``) from
   benchmarks/results/compile/compile_times.json (``python benchmarks/compile_times.py``), its
   ``cli_*`` rows from compile_times_cli.json (the command's cases run on their own);
@@ -130,6 +131,8 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = render_readme(text, root / "docs" / "results")
     arms_record = json.loads((root / "docs" / "results" / arms.JSON_NAME).read_text(encoding="utf-8"))
     new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
+    urdf_record = json.loads((root / "docs" / "results" / arms.URDF_JSON_NAME).read_text(encoding="utf-8"))
+    new = replace_blocks(new, {"table": arms.urdf_readme_block(urdf_record)}, tag="urdf")
     compile_record = compile_records(root)
     table = compile_times.markdown(compile_record, README_COMPILE_CASES) + "\n"
     new = replace_blocks(new, {"table": table}, tag="compile")

@@ -57,3 +57,19 @@ def test_gradient_through_the_panda_loop_is_finite(x64):
     task = jf.Task(robot=jf.panda(), duration=0.3)
     g = jax.jacfwd(jf.ise)(jnp.array(PARAMS), task)  # forward mode: 3 parameters
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
+
+
+def test_every_vendored_urdf_arm_settles_at_the_series_spring_force():
+    """The committed URDF study (docs/results/urdf_arms.json, python -m jaxforce.experiments.arms
+    --study urdf): every arm of URDF_ARMS tuned, its final force within 2 % of k_env f_d / (k_env + k)."""
+    import json
+    from pathlib import Path
+
+    from jaxforce.experiments import arms
+
+    record = json.loads((Path(__file__).parents[1] / "docs" / "results" / arms.URDF_JSON_NAME).read_text())
+    assert list(record["arms"]) == list(arms.URDF_ARMS)
+    for name, r in record["arms"].items():
+        m, b, k = r["params"]
+        assert r["f_analytic"] == pytest.approx(500.0 * 30.0 / (500.0 + k)), name
+        assert r["f_final"] == pytest.approx(r["f_analytic"], rel=0.02), name
