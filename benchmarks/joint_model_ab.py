@@ -153,17 +153,16 @@ def markdown(record: dict) -> str:
         f"devices; load average {record['loadavg_start'][0]:.1f} at the start, "
         f"{record['loadavg_end'][0]:.1f} at the end.",
         "",
-        "| program | A median (s) | B median (s) | B/A speed (median) | lowest | highest "
-        "| per CPU-s A / B (median) | step flops per particle A / B | same bits |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| program | B/A speed (median of rounds) | lowest | highest | B/A per CPU-second (median) "
+        "| step flops per particle A / B | same bits |",
+        "|---|---:|---:|---:|---:|---:|---|",
     ]
     for r in summary(record):
         flops = f"{r['A_flops']:,.0f} / {r['B_flops']:,.0f}" if r["A_flops"] is not None else "–"
-        cpu = f"{r['A_per_cpu_s']:,.0f} / {r['B_per_cpu_s']:,.0f}" if r["A_per_cpu_s"] is not None else "–"
+        cpu = f"{r['B_per_cpu_s'] / r['A_per_cpu_s']:.3f}x" if r["A_per_cpu_s"] is not None else "–"
         lines.append(
-            f"| {r['program']} | {r['A_median_s']:.3f} | {r['B_median_s']:.3f} | {r['ratio']:.3f}x | "
-            f"{r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {cpu} | {flops} | "
-            f"{'yes' if r['same_bits'] else 'no'} |"
+            f"| {r['program']} | {r['ratio']:.3f}x | {r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {cpu} | "
+            f"{flops} | {'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"
 

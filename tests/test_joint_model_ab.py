@@ -53,8 +53,8 @@ def test_summary_pairs_each_round_and_takes_medians():
         "loadavg_end": [2.0],
     }
     table = joint_model_ab.markdown(record)
-    assert "| swarm | 1.000 | 1.000 | 1.000x | 0.800x | 1.250x | 10 / 10 | 100 / 90 | yes |" in table
-    assert "| tune | 1.000 | 1.000 | 1.000x | 1.000x | 1.000x | – | – | no |" in table
+    assert "| swarm | 1.000x | 0.800x | 1.250x | 1.000x | 100 / 90 | yes |" in table
+    assert "| tune | 1.000x | 1.000x | 1.000x | – | – | no |" in table
 
 
 def test_flops_table_lists_each_stage_and_the_change():
