@@ -460,3 +460,20 @@ def test_quaternion_error_is_2_sin_half_the_angle_about_the_axis(x64):
         e = np.asarray(jf.pose_error(jnp.eye(4), jnp.asarray(T)))[3:]
         want = 2 * np.sin(np.radians(deg) / 2) * axis / np.linalg.norm(axis)
         np.testing.assert_allclose(e, want, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_ik_reaches_far_targets(x64, name):
+    """Targets from joint moves of up to 0.8 rad per joint: 0.22-0.59 m from the start point and
+    turned; measured residual <= 5.6e-16 after 100 iterations on every arm, with the suite's XLA
+    flags and with XLA's defaults. (At 1 rad one UR5 target of eight stalls at 0.45 with the
+    suite's flags: damped least squares is a local method.)"""
+    robot = ROBOTS[name]()
+    q0 = jnp.asarray(robot.q_nominal)
+    dq = jax.random.uniform(jax.random.key(1), (8, robot.n), minval=-0.8, maxval=0.8)
+    targets = jax.vmap(lambda d: jf.fk(robot, q0 + d))(dq)
+    far = np.linalg.norm(np.asarray(targets)[:, :3, 3] - np.asarray(jf.fk(robot, q0))[:3, 3], axis=1)
+    assert far.min() > 0.2
+    q, residual = jax.jit(jax.vmap(lambda T: jf.ik(robot, T, q0, iters=100)))(targets)
+    assert float(jnp.max(residual)) < 1e-12
+    np.testing.assert_allclose(jax.vmap(lambda q: jf.fk(robot, q))(q), targets, atol=1e-12)
