@@ -49,7 +49,9 @@ class _Given:
     """The names a ``Task``'s user set (``Task.replace`` re-derives the others), carried through
     ``jax.tree`` operations as auxiliary data that equals every other ``_Given``: which fields
     were typed never splits ``jax.jit``'s cache (``Task()`` and ``Task(x_wall=0.6)`` share one
-    compiled program)."""
+    compiled program). The price: inside a jitted function that takes the Task as an argument,
+    ``replace`` re-derives fields as the Task of the first trace said (a cache hit does not trace
+    again); pass what must follow explicitly there (``robust.in_environment`` passes x_goal)."""
 
     __slots__ = ("names",)
 
