@@ -36,7 +36,7 @@ of the worker for the first call (all threads): on a shared machine it moves les
 XLA_FLAGS is removed from the workers' environment (XLA CPU's default fusion emitters), or set to
 the classic emitters with ``--emitters classic`` (``--xla_cpu_use_fusion_emitters=false``), and
 with ``--fusion multi-output`` to XLA CPU's multi-output fusion as well
-(``jaxforce.xla.MULTI_OUTPUT_FUSION``). The ``cli_*`` cases run the command as users get it: it
+(``jaxforce.fusion.MULTI_OUTPUT_FUSION``). The ``cli_*`` cases run the command as users get it: it
 sets the multi-output fusion itself (``--xla-fusion``), whatever ``--fusion`` says.
 
 Examples::
@@ -210,7 +210,7 @@ def _hlo_sizes(compiled) -> dict:
 
 def _flags(emitters: str, fusion: str = "default") -> str | None:
     """Returns the workers' XLA_FLAGS for the ``--emitters`` and ``--fusion`` choices (None: unset)."""
-    from jaxforce.xla import MULTI_OUTPUT_FUSION  # the driver only: workers set no flags
+    from jaxforce.fusion import MULTI_OUTPUT_FUSION  # the driver only: workers set no flags
 
     flags = [CLASSIC] if emitters == "classic" else []
     if fusion == "multi-output":
@@ -366,7 +366,7 @@ def main(argv=None) -> int:
         "--fusion",
         choices=("default", "multi-output"),
         default="default",
-        help="XLA CPU fusion of the jitted cases: 'multi-output' adds jaxforce.xla.MULTI_OUTPUT_FUSION "
+        help="XLA CPU fusion of the jitted cases: 'multi-output' adds jaxforce.fusion.MULTI_OUTPUT_FUSION "
         "to their XLA_FLAGS (default: XLA's own); the cli_* cases run the command as it is, which "
         "sets it itself",
     )
@@ -410,21 +410,30 @@ def main(argv=None) -> int:
     except ImportError:
         pass
     cache = tempfile.mkdtemp(prefix="jaxforce-cli-cache-")  # fresh: the first CLI run fills it
-    for dtype in dtypes:
-        for case in cases:
-            if case.startswith("cli_") and dtype != "float32":
-                continue
-            rec = run_case(case, dtype, args.emitters, duration, args.batch, args.timeout, cache, args.fusion)
-            record["results"].append(rec)
-            print(
-                f"{case:12s} {dtype:8s} first call {_fmt(rec['first_call_s'])} s "
-                f"(compile {_fmt(rec['compile_s'])} s)"
-                + ("" if rec["ok"] else "  FAILED: " + str(rec["error"])),
-                file=sys.stderr,
-                flush=True,
-            )
-    shutil.rmtree(cache, ignore_errors=True)
-    harness.write_record(record, args.out, markdown(record))
+    # Each jitted case is a unit of work that an interrupted run resumes from (harness.cases); the
+    # cli_* cases are measured again, as the second of them needs the cache the first one fills.
+    with harness.cases(args.out, "compile_times.py", sys.argv[1:] if argv is None else list(argv)) as unit:
+        for dtype in dtypes:
+            for case in cases:
+                if case.startswith("cli_") and dtype != "float32":
+                    continue
+
+                def measure(case: str = case, dtype: str = dtype) -> dict:
+                    return run_case(
+                        case, dtype, args.emitters, duration, args.batch, args.timeout, cache, args.fusion
+                    )
+
+                rec = measure() if case.startswith("cli_") else unit(f"{dtype}-{case}", measure)
+                record["results"].append(rec)
+                print(
+                    f"{case:12s} {dtype:8s} first call {_fmt(rec['first_call_s'])} s "
+                    f"(compile {_fmt(rec['compile_s'])} s)"
+                    + ("" if rec["ok"] else "  FAILED: " + str(rec["error"])),
+                    file=sys.stderr,
+                    flush=True,
+                )
+        shutil.rmtree(cache, ignore_errors=True)
+        harness.write_record(record, args.out, markdown(record))
     return 0 if all(r["ok"] for r in record["results"]) else 1
 
 
