@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxforce._checks import is_concrete, overflow_message, require
+from jaxforce._checks import fail, is_concrete, overflow_message, require
 from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
 from jaxforce.integrators import INTEGRATORS
@@ -49,7 +49,9 @@ class _Given:
     """The names a ``Task``'s user set (``Task.replace`` re-derives the others), carried through
     ``jax.tree`` operations as auxiliary data that equals every other ``_Given``: which fields
     were typed never splits ``jax.jit``'s cache (``Task()`` and ``Task(x_wall=0.6)`` share one
-    compiled program)."""
+    compiled program). The price: inside a jitted function that takes the Task as an argument,
+    ``replace`` re-derives fields as the Task of the first trace said (a cache hit does not trace
+    again); pass what must follow explicitly there (``robust.in_environment`` passes x_goal)."""
 
     __slots__ = ("names",)
 
@@ -89,7 +91,7 @@ def _pytree(cls):
 
 
 def _fail(name: str, allowed: str, value: Any) -> None:
-    raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
+    fail(f"Task.{name}", allowed, value)
 
 
 def _xp(v: Any) -> Any:
@@ -254,6 +256,14 @@ class Switch:
         if _shape(st) != () or _not_numbers(st):
             _fail("switch_time", allowed, st)
         require(_values(st) >= 0, f"Task.switch_time must be {allowed}", st, traced)  # NaN >= 0 is False
+        changes = self.k_env_after is not None or self.x_wall_after is not None
+        if changes and is_concrete(st) and not math.isfinite(float(_values(st))):
+            _fail(
+                "switch_time",
+                "a finite time >= 0 (s) when k_env_after or x_wall_after is given (at inf the wall "
+                "never changes)",
+                st,
+            )
         _check_number(
             "k_env_after", self.k_env_after, 0.0, False, "None or a finite number >= 0 (N/m)", traced
         )
@@ -639,10 +649,11 @@ def _validate(task: Task, traced: bool = False) -> None:
 
 def _check_start_ik(task: Task) -> None:
     """Refuses a start point the start IK does not reach within ``START_TOLERANCE`` (concrete only)."""
-    values = (task.start, task.ik_damping, task.posture_gain)
-    if not all(is_concrete(v) for v in values) or task.robot is None:
+    # A property of the point: the loop's start IK at the default damping and posture gain (a
+    # large ik_damping slows the IK down, which is the user's choice, not an unreachable point).
+    if not is_concrete(task.start) or task.robot is None:
         return
-    miss = start_miss(task.robot, *values)
+    miss = start_miss(task.robot, task.start)
     if not miss <= START_TOLERANCE:  # NaN too
         start = ", ".join(f"{float(c):g}" for c in np.asarray(task.start, dtype=float))
         _fail(
@@ -663,6 +674,14 @@ def _check_geometry(task: Task, traced: bool) -> None:
     xp = np if concrete else jnp
     x_start = xp.sum(xp.asarray(normal) * xp.asarray(start))
     x_text = f"{float(x_start):g}" if is_concrete(x_start) else "n·start"
+    require(
+        _values(task.x_wall) >= x_start,
+        f"Task.x_wall must be >= the start point's x along the wall normal = {x_text} (wall_normal "
+        "points into the wall, the way the tool presses: for a wall whose outward normal is m, "
+        "give wall_normal = -m)",
+        task.x_wall,
+        traced,
+    )
     require(
         _values(task.x_goal) >= x_start,
         f"Task.x_goal must be >= the start point's x along the wall normal = {x_text} "

@@ -6,7 +6,9 @@ a normal tilted ``TILT_DEG`` from straight down (about the base y axis) on a tab
 k_env = 500 N/m, f_d = 30 N.
 The gains (m, b, k) are tuned by the standard PSO (``tune``, the paper's 10 × 15 swarm, one
 ``fold_in`` stream of the master seed per arm) and the tuned run is checked against the
-analytic steady force ``k_env f_d / (k_env + k)``. Writes ``arms.json`` and ``arms.png``.
+analytic steady force ``k_env f_d / (k_env + k)``. Writes ``arms.json`` and ``arms.png``
+(resumable per arm: an interrupted run keeps each finished arm in ``--out/.jaxforce-units-arms``,
+``store``).
 
 URDF (``--study urdf``): every arm of ``URDF_ARMS`` (the files vendored in tests/data/urdf/)
 loaded with ``from_urdf`` and run on ``Task(robot=arm)`` alone: the default rule's start point
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxforce as jf
+from jaxforce.experiments import store
 from jaxforce.experiments.config import TUNE_PINNED
 from jaxforce.experiments.figures import DPI, _finish, figure, params_label
 
@@ -71,45 +75,9 @@ def tilted_task(name: str, duration: float = 2.0) -> jf.Task:
     return jf.Task(robot=getattr(jf, name)(), wall_normal=normal, duration=duration)
 
 
-def run(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15) -> dict:
-    """Returns the tilted study's record: per arm the tuned gains, ISE, metrics and the analytic check."""
-    key = jax.random.fold_in(jax.random.key(seed), STREAM)
-    out: dict = {
-        "seed": seed,
-        "tilt_deg": TILT_DEG,
-        "duration": duration,
-        "n_particles": n_particles,
-        "iters": iters,
-        "command": f"python -m jaxforce.experiments.arms --seed {seed}",
-        "arms": {},
-    }
-    for i, name in enumerate(ARMS):
-        out["arms"][name] = tune_arm(
-            tilted_task(name, duration), jax.random.fold_in(key, i), n_particles, iters
-        )
-    return out
-
-
-def run_urdf(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15) -> dict:
-    """Returns the URDF study's record: per vendored arm what ``tune_arm`` records, and its files."""
-    key = jax.random.fold_in(jax.random.key(seed), URDF_STREAM)
-    out: dict = {
-        "seed": seed,
-        "tilt_deg": 0.0,
-        "duration": duration,
-        "n_particles": n_particles,
-        "iters": iters,
-        "command": f"python -m jaxforce.experiments.arms --study urdf --seed {seed}",
-        "arms": {},
-    }
-    for i, name in enumerate(URDF_ARMS):
-        task = jf.Task(robot=urdf_robot(name), duration=duration)
-        rec = tune_arm(task, jax.random.fold_in(key, i), n_particles, iters)
-        file, base, tip, _ = URDF_ARMS[name]
-        rec.update(file=file, base_link=base, tip_link=tip, start=[float(v) for v in np.asarray(task.start)])
-        rec.update(K1=float(np.asarray(task.K1)[0]), K2=float(np.asarray(task.K2)[0]))
-        out["arms"][name] = rec
-    return out
+def arm(name: str, key: jax.Array, duration: float, n_particles: int, iters: int) -> dict:
+    """Returns one arm's entry of the record: tuned gains, ISE, metrics and the analytic check."""
+    return tune_arm(tilted_task(name, duration), key, n_particles, iters)
 
 
 def tune_arm(task: jf.Task, key: jax.Array, n_particles: int, iters: int) -> dict:
@@ -138,6 +106,55 @@ def tune_arm(task: jf.Task, key: jax.Array, n_particles: int, iters: int) -> dic
         "f": np.asarray(traj.f)[::10].tolist(),
         "f_ref": np.asarray(traj.f_ref)[::10].tolist(),
     }
+
+
+def run(
+    seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15, units: Path | None = None
+) -> dict:
+    """Returns the study's record: per arm the tuned gains, ISE, metrics and the analytic check.
+    Each arm is a unit of work (its own key, ``fold_in`` of the study's stream): with a ``units``
+    folder (``store.open_units``) it is kept there and loaded when an earlier run finished it."""
+    key = jax.random.fold_in(jax.random.key(seed), STREAM)
+    out: dict = {
+        "seed": seed,
+        "tilt_deg": TILT_DEG,
+        "duration": duration,
+        "n_particles": n_particles,
+        "iters": iters,
+        "command": f"python -m jaxforce.experiments.arms --seed {seed}",
+        "arms": {},
+    }
+    for i, name in enumerate(ARMS):
+        found = store.load_unit(units, f"arm-{name}") if units is not None else None
+        if found is not None:
+            out["arms"][name] = found[1]
+            continue
+        out["arms"][name] = arm(name, jax.random.fold_in(key, i), duration, n_particles, iters)
+        if units is not None:
+            store.save_unit(units, f"arm-{name}", {}, out["arms"][name])
+    return out
+
+
+def run_urdf(seed: int = 0, duration: float = 2.0, n_particles: int = 10, iters: int = 15) -> dict:
+    """Returns the URDF study's record: per vendored arm what ``tune_arm`` records, and its files."""
+    key = jax.random.fold_in(jax.random.key(seed), URDF_STREAM)
+    out: dict = {
+        "seed": seed,
+        "tilt_deg": 0.0,
+        "duration": duration,
+        "n_particles": n_particles,
+        "iters": iters,
+        "command": f"python -m jaxforce.experiments.arms --study urdf --seed {seed}",
+        "arms": {},
+    }
+    for i, name in enumerate(URDF_ARMS):
+        task = jf.Task(robot=urdf_robot(name), duration=duration)
+        rec = tune_arm(task, jax.random.fold_in(key, i), n_particles, iters)
+        file, base, tip, _ = URDF_ARMS[name]
+        rec.update(file=file, base_link=base, tip_link=tip, start=[float(v) for v in np.asarray(task.start)])
+        rec.update(K1=float(np.asarray(task.K1)[0]), K2=float(np.asarray(task.K2)[0]))
+        out["arms"][name] = rec
+    return out
 
 
 def figure_of(record: dict):
@@ -211,15 +228,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.study == "urdf":
-        record = run_urdf(args.seed, args.duration)
-        (out / URDF_JSON_NAME).write_text(json.dumps(record) + "\n", encoding="utf-8")
-        urdf_figure_of(record).savefig(out / URDF_FIGURE_NAME, dpi=DPI)
-        print(urdf_readme_block(record))
+    if args.study == "urdf":  # six arms, one tune each: not resumable
+        urdf = run_urdf(args.seed, args.duration)
+        store.write_atomic(out / URDF_JSON_NAME, json.dumps(urdf) + "\n")
+        fig = urdf_figure_of(urdf)
+        store.write_atomic(out / URDF_FIGURE_NAME, lambda f: fig.savefig(f, format="png", dpi=DPI))
+        print(urdf_readme_block(urdf))
         return 0
-    record = run(args.seed, args.duration)
-    (out / JSON_NAME).write_text(json.dumps(record) + "\n", encoding="utf-8")
-    figure_of(record).savefig(out / FIGURE_NAME, dpi=DPI)
+    config = {"study": "arms", "seed": args.seed, "duration": args.duration, "n_particles": 10, "iters": 15}
+    with store.interruptible(), store.lock(out):  # resumable per arm, like ``jaxforce reproduce`` (``store``)
+        store.remove_temporaries(out)
+        units, why = store.open_units(out, store.fingerprint(config), name=f"{store.UNITS}-arms")
+        if why:
+            print(f"discarded the finished arms in {units}/ ({'; '.join(why)})", file=sys.stderr)
+        try:
+            record = run(args.seed, args.duration, units=units)
+        except KeyboardInterrupt:
+            kept = ", ".join(store.kept(units)) or "nothing"
+            print(
+                f"interrupted; kept {kept} in {units}/: run the same command again to resume", file=sys.stderr
+            )
+            return 130
+        store.write_atomic(out / JSON_NAME, json.dumps(record) + "\n")
+        fig = figure_of(record)
+        store.write_atomic(out / FIGURE_NAME, lambda f: fig.savefig(f, format="png", dpi=DPI))
     print(readme_block(record))
     return 0
 
