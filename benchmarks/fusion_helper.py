@@ -17,7 +17,10 @@ per call). The configurations (``CONFIGS``):
 Each round runs every size and, per size, every configuration one after another (their order
 rotated each round), so that each ratio compares runs minutes apart on a shared machine. A run
 records its first call, steady times, CPU seconds of the process and of its children (the
-helper), the load average, and the tuned fitness and parameters bit for bit.
+helper), the load average, and the tuned fitness and parameters bit for bit. The CPU seconds
+of the first call (the caller's and the helper's) and the particle-steps per CPU second of the
+steady calls measure the same without the machine's other load, which a shared machine's wall
+clock does not.
 
 ``summary`` turns a record into rows per size and configuration: median first call and rate
 over the rounds, and the ratio to the ``command`` run of the same round (median, lowest,
@@ -80,22 +83,31 @@ def measure(spec: dict) -> dict:
     def tune():
         return jax.block_until_ready(jaxforce.tune(task, key, n, iters))
 
+    def cpu() -> float:  # this process's and its finished children's (the helper's) CPU seconds
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + children.ru_utime + children.ru_stime
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        t0 = time.perf_counter()
+        c0, t0 = cpu(), time.perf_counter()
         r = tune()
-        first = time.perf_counter() - t0
+        first, first_cpu = time.perf_counter() - t0, cpu() - c0
     times = []
+    c0 = cpu()
     for _ in range(spec["repeats"]):
         t0 = time.perf_counter()
         tune()
         times.append(time.perf_counter() - t0)
+    steady_cpu = cpu() - c0
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     median = statistics.median(times)
+    steps = n * (iters + 1) * spec["steps"]
     return {
         "first_call_s": first,
+        "first_call_cpu_s": first_cpu,
         "times_s": times,
-        "median_rate": n * (iters + 1) * spec["steps"] / median,
+        "median_rate": steps / median,
+        "rate_per_cpu_s": steps * len(times) / steady_cpu,
         "cpu_s": time.process_time(),
         "children_cpu_s": children.ru_utime + children.ru_stime,
         "fitness": float(r.fitness),
@@ -145,11 +157,32 @@ def summary(record: dict) -> list[dict]:
                     "rate_ratio": (statistics.median(rate), min(rate), max(rate)),
                     "first_call_ratio": (statistics.median(first), min(first), max(first)),
                     "cpu_s": statistics.median(r["cpu_s"] + r["children_cpu_s"] for r in mine),
+                    "first_call_cpu_s": _median(mine, "first_call_cpu_s"),
+                    "rate_per_cpu_s": _median(mine, "rate_per_cpu_s"),
+                    "rate_per_cpu_ratio": _median(
+                        [{"x": _ratio(r, ref[r["round"]], "rate_per_cpu_s")} for r in mine], "x"
+                    ),
+                    "first_call_cpu_ratio": _median(
+                        [{"x": _ratio(r, ref[r["round"]], "first_call_cpu_s")} for r in mine], "x"
+                    ),
                     "same_bits": all(r["bits"] == ref[r["round"]]["bits"] for r in mine),
                     "warnings": sorted({w for r in mine for w in r["warnings"]}),
                 }
             )
     return rows
+
+
+def _ratio(run: dict, ref: dict, field: str) -> float | None:
+    """Returns ``run[field] / ref[field]``, None when either lacks it (an older record)."""
+    if run.get(field) is None or ref.get(field) is None:
+        return None
+    return run[field] / ref[field]
+
+
+def _median(runs: list[dict], field: str) -> float | None:
+    """Returns the median of ``field`` over ``runs``, None when a run lacks it (an older record)."""
+    values = [r.get(field) for r in runs]
+    return None if None in values else statistics.median(values)
 
 
 def meets_target(record: dict) -> dict[int, bool]:
@@ -169,22 +202,30 @@ def markdown(record: dict) -> str:
     lines = [
         f"Record {record['host']} {record['date'][:16]}, `jaxforce.tune(task, key, n, 1)` on the paper's "
         f"task over {record['steps']} steps, float32, {record['devices']} devices, "
-        f"{record['repeats']} steady calls per run, {record['rounds']} rounds; 1-minute load average "
+        f"{record['repeats']} steady calls per run, {len({r['round'] for r in record['runs']})} rounds; "
+        "1-minute load average "
         f"{min(loads):.1f} to {max(loads):.1f} at the runs' starts. Ratios against the `command` run "
         "of the same round.",
         "",
         "| particles | configuration | first call s (median) | vs command: median | lowest | highest "
-        "| particle-steps/s (median) | vs command: median | lowest | highest | CPU s | same bits |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| particle-steps/s (median) | vs command: median | lowest | highest | first call CPU s "
+        "| vs command | particle-steps per CPU s | vs command | same bits |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in summary(record):
         f, q = r["first_call_ratio"], r["rate_ratio"]
         lines.append(
             f"| {r['n']:,} | {r['config']} | {r['first_call_s']:.1f} | {f[0]:.2f}x | {f[1]:.2f}x | "
             f"{f[2]:.2f}x | {r['median_rate']:,.0f} | {q[0]:.2f}x | {q[1]:.2f}x | {q[2]:.2f}x | "
-            f"{r['cpu_s']:.1f} | {'yes' if r['same_bits'] else 'no'} |"
+            f"{_fmt(r['first_call_cpu_s'], '.1f')} | {_fmt(r['first_call_cpu_ratio'], '.2f', 'x')} | "
+            f"{_fmt(r['rate_per_cpu_s'], ',.0f')} | {_fmt(r['rate_per_cpu_ratio'], '.2f', 'x')} | "
+            f"{'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _fmt(x: float | None, spec: str, unit: str = "") -> str:
+    return "–" if x is None else format(x, spec) + unit
 
 
 def readme_block(record: dict) -> str:
@@ -196,9 +237,15 @@ def readme_block(record: dict) -> str:
         lib, dflt = rows.get((n, "library")), rows.get((n, "default"))
         if lib is None or dflt is None:
             continue
+        cpu = ""
+        if lib["rate_per_cpu_ratio"] is not None and lib["first_call_cpu_ratio"] is not None:
+            cpu = (
+                f", {lib['rate_per_cpu_ratio']:.2f}x and {lib['first_call_cpu_ratio']:.2f}x counted in "
+                "CPU seconds"
+            )
         parts.append(
             f"at {n:,} particles a plain import ran the swarm at {lib['rate_ratio'][0]:.2f}x the "
-            f"command's rate with a first call of {lib['first_call_ratio'][0]:.2f}x the command's "
+            f"command's rate with a first call of {lib['first_call_ratio'][0]:.2f}x the command's{cpu} "
             f"(XLA's default fusion: {dflt['rate_ratio'][0]:.2f}x and {dflt['first_call_ratio'][0]:.2f}x)"
         )
     return (

@@ -21,7 +21,8 @@
   of the tuner study and the tuner benchmark (benchmarks/results/tuners/); ``<!-- xla:table -->``
   from benchmarks/results/xla/xla_options.json (``python benchmarks/xla_options.py``);
   ``<!-- slices:table -->`` from benchmarks/results/slices/slices.json (``python
-  benchmarks/slices.py``).
+  benchmarks/slices.py``); ``<!-- fusion:table -->`` (and the README's ``<!-- fusion:summary -->``)
+  from benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``).
 
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
@@ -40,6 +41,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
 
 from benchmarks import (  # noqa: E402
     compile_times,
+    fusion_helper,
     objective_study,
     particles_per_second,
     slices,
@@ -73,6 +75,7 @@ README_COMPILE_CASES = (
 TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 XLA_OPTIONS_JSON = Path("benchmarks") / "results" / "xla" / "xla_options.json"
 SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
+FUSION_JSON = Path("benchmarks") / "results" / "fusion" / "fusion_helper.json"
 
 
 def _json(path: Path) -> dict:
@@ -131,6 +134,8 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, readme_tuning, tag="tuning")
     objectives_record = _json(root / "docs" / "results" / objective_study.JSON_NAME)
     new = replace_blocks(new, {"table": objective_study.readme_block(objectives_record)}, tag="objectives")
+    fusion_record = _json(root / FUSION_JSON)
+    new = replace_blocks(new, {"summary": fusion_helper.readme_block(fusion_record)}, tag="fusion")
     out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
     new = render_results_md(text, root / "benchmarks" / "results")
@@ -141,6 +146,7 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, blocks, tag="compile")
     new = replace_blocks(new, {"table": xla_options.markdown(_json(root / XLA_OPTIONS_JSON))}, tag="xla")
     new = replace_blocks(new, {"table": slices.markdown(_json(root / SLICES_JSON))}, tag="slices")
+    new = replace_blocks(new, {"table": fusion_helper.markdown(fusion_record)}, tag="fusion")
     out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)

@@ -25,8 +25,9 @@ sines, the torques and accelerations, the Cholesky factors and substitutions of 
 solves, the CRBA's composite inertias) and cuts them only in a ``cuts(one, everywhere=False)``
 block, which leaves ``cut`` off. They are for XLA's default fusion, which copies producers into
 their users; under its multi-output fusion (``jaxforce.cli.MULTI_OUTPUT_FUSION``, set by the
-command line) no value is copied, the shares cost a division each and change little, and the
-recomputation they cannot reach (the Newton–Euler recursions') goes too.
+command line, and by ``jaxforce.fusion``'s helper for the swarm's programs) no value is copied,
+the shares cost a division each and change little, and the recomputation they cannot reach (the
+Newton–Euler recursions') goes too.
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@ parameters (m, b, k) on a closed-loop objective (the ISE of eq. 23 by default; `
 
 ``pso`` knows nothing about robots and ``simulate`` nothing about PSO; this module joins them.
 Each PSO iteration evaluates the whole swarm with one ``jax.vmap`` of the closed-loop scan
-(``swarm_ise``: one jitted call, each device's particles a slice at a time).
+(``swarm_ise``: one jitted call, each device's particles a slice at a time). ``tune`` (one swarm)
+and ``tune_sweep`` have their program compiled by a helper process with XLA CPU's multi-output
+fusion when this process does not have it (``fusion.call``).
 Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with 80 particles
 × 10 iterations — chosen by ``benchmarks/tune_study.py`` for finding the best known ISE at every
 stiffness of the sweep, where the paper's 10 × 15 swarm often ends in a worse basin on stiff

@@ -11,6 +11,7 @@ process's XLA keeps the flags it started with).
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -167,3 +168,30 @@ def test_a_reply_that_is_not_this_programs_executable_is_refused():
         fusion.check_reply(dict(good, xla_flags=""), module)
     with pytest.raises(fusion.HelperError, match="not an executable"):
         fusion.check_reply({"payload": b""}, module)
+
+
+PROBE = textwrap.dedent("""
+    import jax, jax.numpy as jnp, os
+    f = jax.jit(lambda x: (jnp.sin(x) + 1, jnp.sin(x) * 2))
+    text = f.lower(jnp.ones(1024)).compile().as_text()
+    print("RESULT", text.count(" sine("), len(jax.devices()), os.cpu_count())
+""")
+
+
+def _probe(code: str) -> list[int]:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT"))
+    return [int(v) for v in line.split()[1:]]
+
+
+def test_the_readmes_snippet_gives_the_whole_process_the_option():
+    # XLA's default fusion copies the shared sine into both outputs' fusions; the option computes it once
+    tour = (ROOT / "README.md").read_text().split("## API tour", 1)[1]
+    snippet = next(b for b in re.findall(r"```python\n(.*?)```", tour, re.S) if "XLA_FLAGS" in b)
+    assert snippet.startswith("import os\n") and fusion.MULTI_OUTPUT_FUSION.lstrip("-") in snippet
+    sines, devices, cores = _probe(snippet + PROBE)
+    assert sines == 1 and devices == cores
+    assert _probe(PROBE)[0] == 2

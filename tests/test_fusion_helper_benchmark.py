@@ -22,6 +22,8 @@ def _run(config, n, round_, first, rate, bits="b"):
         "median_rate": rate,
         "cpu_s": 1.0,
         "children_cpu_s": 0.5,
+        "first_call_cpu_s": first / 2,
+        "rate_per_cpu_s": rate / 2,
         "bits": bits,
         "warnings": [],
         "loadavg_start": [1.0, 1.0, 1.0],
@@ -50,13 +52,20 @@ def test_ratios_are_against_the_command_run_of_the_same_round():
     assert rows["default"]["rate_ratio"] == (0.5, 0.5, 0.5)
     assert rows["library"]["same_bits"] and not rows["default"]["same_bits"]
     assert rows["library"]["cpu_s"] == 1.5
+    assert rows["library"]["first_call_cpu_s"] == 7.25 and rows["library"]["rate_per_cpu_s"] == 36.25
+    assert rows["library"]["rate_per_cpu_ratio"] == 0.975 and rows["library"]["first_call_cpu_ratio"] == 1.0
     assert fusion_helper.meets_target(record) == {10: True}
     slow = dict(record, runs=[dict(r, first_call_s=30.0) if r["config"] == "library" else r for r in runs])
     assert fusion_helper.meets_target(slow) == {10: False}
     assert "| 10 | library | 14.5 | 1.00x | 0.90x | 1.10x |" in fusion_helper.markdown(
         dict(record, host="h", date="d")
     )
-    assert "0.97x the command's rate with a first call of 1.00x" in fusion_helper.readme_block(record)
+    assert "0.97x the command's rate with a first call of 1.00x the command's, 0.97x and 1.00x counted" in (
+        fusion_helper.readme_block(record)
+    )
+    new_fields = ("first_call_cpu_s", "rate_per_cpu_s")  # an older record has neither
+    older = dict(record, runs=[{k: v for k, v in r.items() if k not in new_fields} for r in runs])
+    assert "| – | – | – | – |" in fusion_helper.markdown(dict(older, host="h", date="d"))
 
 
 def test_a_worker_reports_its_first_call_rate_and_bits():
@@ -75,3 +84,4 @@ def test_a_worker_reports_its_first_call_rate_and_bits():
     assert out["first_call_s"] > 0 and out["median_rate"] > 0 and out["devices"] == 1
     assert len(out["bits"]) == 2 * 4 * 4  # float32 fitness and three params, hex
     assert out["warnings"] == []
+    assert out["first_call_cpu_s"] > 0 and out["rate_per_cpu_s"] > 0
