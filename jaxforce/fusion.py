@@ -26,9 +26,11 @@ It applies when every argument is concrete (not under an outer ``jit``/``vmap``)
 is this process's CPU, ``XLA_FLAGS`` has no ``--xla_backend_extra_options`` of its own (the
 ``jaxforce`` command's process already has the option; a caller's own choice is kept), the
 program has no host callback, and ``JAXFORCE_FUSION_HELPER`` is not ``0`` (the off switch). On
-any failure (no helper, a timeout, a mismatched digest or version) the program is compiled in
-this process as ``jax.jit`` would, with a ``RuntimeWarning`` saying why. Nothing here changes this
-process's configuration.
+any failure (no helper, a timeout, a mismatched digest or version, an executable that fails its
+first run) the program is compiled in this process as ``jax.jit`` would, with a
+``RuntimeWarning`` saying why. The helper compiles without a persistent compilation cache (an
+executable read back from one and serialised again lacks its kernels). Nothing here changes
+this process's configuration.
 """
 
 from __future__ import annotations
@@ -69,6 +71,8 @@ import jax, jaxlib, numpy as np
 jax.config.update("jax_platforms", "cpu")
 jax.config.update("jax_num_cpu_devices", setup["devices"])
 jax.config.update("jax_enable_x64", setup["x64"])
+# an executable read back from a persistent cache and serialised again lacks its kernels
+jax.config.update("jax_enable_compilation_cache", False)
 from jax.experimental import serialize_executable
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 devices = jax.devices()
@@ -220,7 +224,10 @@ def _start_helper() -> subprocess.Popen:
 def compile_in_helper(fn: Callable, args: tuple, static: dict, timeout: float = TIMEOUT_S) -> Program:
     """Returns ``fn(*args, **static)`` compiled by a helper process with ``MULTI_OUTPUT_FUSION``;
     raises ``HelperError`` when it cannot be (the caller then compiles it itself)."""
-    proc = _start_helper()  # it imports JAX while this process traces
+    try:
+        proc = _start_helper()  # it imports JAX while this process traces
+    except (OSError, ValueError) as e:  # no interpreter to start, or it closed its input at once
+        raise HelperError(f"the helper did not start ({type(e).__name__}: {e})") from None
     try:
         exported, out_tree, out_keys = _export(fn, args, static)
         try:
@@ -231,6 +238,8 @@ def compile_in_helper(fn: Callable, args: tuple, static: dict, timeout: float = 
             stdout, stderr = proc.communicate(message, timeout=timeout)
         except subprocess.TimeoutExpired:
             raise HelperError(f"the helper did not compile the program within {timeout:g} s") from None
+        except OSError as e:  # it closed its input before reading the program
+            raise HelperError(f"the helper stopped ({type(e).__name__}: {e})") from None
         if proc.returncode != 0:
             lines = stderr.decode(errors="replace").strip().splitlines()
             raise HelperError(f"the helper failed: {lines[-1] if lines else f'exit {proc.returncode}'}")
@@ -283,20 +292,21 @@ def call(fn: Callable, *args: Any, **static: Any) -> Any:
         return fn(*args, **static)
     key = program_key(fn, args, static)
     program = _PROGRAMS.get(key)
-    if program is None:
-        try:
-            program = compile_in_helper(fn, args, static)
-        except NotExportable:
-            program = fn
-        except HelperError as e:
-            warnings.warn(
-                f"compiled in this process with XLA's default fusion: {e}", RuntimeWarning, stacklevel=2
-            )
-            program = fn
-        if len(_PROGRAMS) >= MAX_PROGRAMS:
-            _PROGRAMS.pop(next(iter(_PROGRAMS)))
-        _PROGRAMS[key] = program
-    return program(*args, **static) if program is fn else program(*args)
+    if program is not None:
+        return program(*args, **static) if program is fn else program(*args)
+    try:
+        program = compile_in_helper(fn, args, static)
+        out = program(*args)  # the first run belongs to the check: a broken executable falls back
+    except NotExportable:
+        program, out = fn, None
+    except (HelperError, jax.errors.JaxRuntimeError) as e:
+        message = f"compiled in this process with XLA's default fusion: {e}"
+        warnings.warn(message, RuntimeWarning, stacklevel=2)
+        program, out = fn, None
+    if len(_PROGRAMS) >= MAX_PROGRAMS:
+        _PROGRAMS.pop(next(iter(_PROGRAMS)))
+    _PROGRAMS[key] = program
+    return fn(*args, **static) if program is fn else out
 
 
 def clear() -> None:

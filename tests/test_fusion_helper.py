@@ -117,6 +117,24 @@ def test_a_failed_helper_falls_back_to_this_process_with_a_warning(without_the_o
     assert list(fusion._PROGRAMS.values()) == [f]
 
 
+def test_an_executable_that_fails_its_first_run_falls_back(without_the_option, monkeypatch):
+    def broken(self, *args):
+        raise jax.errors.JaxRuntimeError("NOT_FOUND: Function fusion_kernel not found")
+
+    monkeypatch.setattr(fusion.Program, "__call__", broken)
+    f = jax.jit(lambda x: x - 1)
+    with pytest.warns(RuntimeWarning, match="fusion_kernel not found"):
+        np.testing.assert_array_equal(fusion.call(f, jnp.ones(2)), jnp.zeros(2))
+    assert list(fusion._PROGRAMS.values()) == [f]
+
+
+def test_no_interpreter_to_start_falls_back_too(without_the_option, monkeypatch):
+    monkeypatch.setattr(fusion.sys, "executable", "/nonexistent/python")
+    f = jax.jit(lambda x: x * 3)
+    with pytest.warns(RuntimeWarning, match="did not start"):
+        np.testing.assert_array_equal(fusion.call(f, jnp.ones(2)), jnp.full(2, 3.0))
+
+
 def test_a_program_with_a_host_callback_is_compiled_here_silently(without_the_option):
     f = jax.jit(lambda x: jax.debug.callback(lambda v: None, x) or x + 1)
     with warnings.catch_warnings():
