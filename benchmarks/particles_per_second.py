@@ -30,9 +30,9 @@ process (roofline fraction = achieved / peak GFLOP/s), and from the whole step's
 a GPU cost model (``stages.H100``) that a first GPU run can be checked against.
 
 JAX workers run with XLA CPU's multi-output fusion, as the ``jaxforce`` command does
-(``--xla-fusion``, recorded in the machine's ``xla_flags``; ``jaxforce.cli.MULTI_OUTPUT_FUSION``),
+(``--xla-fusion``, recorded in the machine's ``xla_flags``; ``jaxforce.fusion.MULTI_OUTPUT_FUSION``),
 and with ``--cpu-devices`` host CPU devices (default one per core, ``jax_num_cpu_devices``); they
-evaluate the swarm as ``tune`` does, through ``pso._evaluate``:
+evaluate the swarm as ``tune`` does, through ``pso.evaluate``:
 padded and split over every device (``jaxforce.mesh``; a swarm of fewer than 16 particles per
 device runs whole on one), recorded as ``devices``; XLA's cost analysis of a sharded program is
 one device's part, so it is multiplied by the devices. The stage table and the elementwise peak
@@ -75,10 +75,8 @@ import functools
 import hashlib
 import json
 import os
-import platform
 import socket
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -86,8 +84,9 @@ from pathlib import Path
 import numpy as np
 
 if __package__:
-    from benchmarks import stages
+    from benchmarks import harness, stages
 else:  # run as a script
+    import harness
     import stages
 
 HERE = Path(__file__).resolve().parent
@@ -144,11 +143,7 @@ def reset_peak_rss() -> bool:
         return False
 
 
-def loadavg():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
+loadavg = harness.loadavg
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
@@ -266,7 +261,7 @@ def worker_info(spec):
 
 def worker_vmap(spec):
     """One swarm size: compile, first call, steady state, memory and XLA cost of one PSO swarm
-    evaluation (``pso._evaluate`` of ``swarm_ise``: split over the devices exactly as in ``tune``;
+    evaluation (``pso.evaluate`` of ``swarm_ise``: split over the devices exactly as in ``tune``;
     ``spec["chunk"]``, if given, its particles per slice instead of ``swarm_ise``'s default)."""
     jax, jnp, devices = _setup_jax(spec)
     from jaxforce import mesh, pso
@@ -283,7 +278,7 @@ def worker_vmap(spec):
     record["chunk"] = chunk
 
     def evaluate(positions, task):
-        return pso._evaluate(functools.partial(swarm_ise, chunk=chunk), positions, (task,))
+        return pso.evaluate(functools.partial(swarm_ise, chunk=chunk), positions, (task,))
 
     rss_before = rss_mib()
     t0 = time.perf_counter()
@@ -680,7 +675,7 @@ def _worker_main(spec_json: str) -> int:
     except DeviceMissing as e:
         print(str(e), file=sys.stderr)
         return 2
-    print("\n" + json.dumps(out))
+    harness.reply(out)
     return 0
 
 
@@ -691,7 +686,7 @@ def _worker_main(spec_json: str) -> int:
 def _xla_flags(args) -> str:
     """Returns the XLA_FLAGS the workers run with: the caller's, with the --xla-fusion and the
     --xla-emitters choices."""
-    from jaxforce.cli import xla_flags_with_fusion  # the driver only: workers set no flags
+    from jaxforce.fusion import xla_flags_with_fusion  # the driver only: workers set no flags
 
     flags = xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), args.xla_fusion)
     if args.xla_emitters == "classic" and "xla_cpu_use_fusion_emitters" not in flags:
@@ -699,27 +694,22 @@ def _xla_flags(args) -> str:
     return flags
 
 
-def _spawn(spec, args, env_extra=None, python=None):
-    """Runs one worker in a fresh process; returns its JSON result (or {"error": ...})."""
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = _xla_flags(args)
-    for k, v in (env_extra or {}).items():
-        env[k] = f"{env[k]} {v}" if env.get(k) else v
-    cmd = [python or sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
+def _spawn(spec, args, python=None):
+    """Runs one worker in a fresh process (``harness.spawn``; XLA_FLAGS from ``_xla_flags``, the
+    caller's environment otherwise); returns its JSON result (or {"error": ...})."""
+    env = dict(os.environ, XLA_FLAGS=_xla_flags(args))
     label = " ".join(
         f"{k}={v}" for k, v in spec.items() if k in ("kind", "mode", "dtype", "size", "steps", "shard")
     )
     print(f"[bench] {label} ...", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.worker_timeout)
-    except subprocess.TimeoutExpired:
-        return {"error": f"worker timed out after {args.worker_timeout} s", "spec": spec}
-    if proc.returncode == 2:
-        return {"device_missing": proc.stderr.strip()}
-    if proc.returncode != 0:
-        return {"error": f"worker exited {proc.returncode}: {proc.stderr.strip()[-2000:]}", "spec": spec}
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+        out = harness.spawn(Path(__file__).resolve(), spec, env, args.worker_timeout, python)
+    except harness.WorkerError as e:
+        if e.returncode == 2:
+            return {"device_missing": str(e)}
+        why = f"exited {e.returncode}" if e.returncode is not None else "timed out"
+        return {"error": f"worker {why}: {e}", "spec": spec}
     print(f"[bench]   done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return out
 
@@ -809,14 +799,14 @@ def _gpu_models(res) -> list[dict]:
     return out
 
 
-def _stage_markdown(result) -> list[str]:
+def _stage_markdown(result, current: bool = True) -> list[str]:
     """Returns the Markdown lines of the stage tables, the peak and the GPU cost model (if any)."""
     res = result["results"]
     recs = res.get("stages") or {}
     loop_rates = {d: _rate(res.get("vmap"), dtype=d, size=r["size"]) for d, r in recs.items() if "size" in r}
     gpu = result["config"].get("device") == "gpu"
     measured = {m["dtype"]: loop_rates.get(m["dtype"]) for m in result.get("gpu_model", [])} if gpu else {}
-    return stages.markdown(recs, loop_rates, result.get("gpu_model", []), measured)
+    return stages.markdown(recs, loop_rates, result.get("gpu_model", []), measured, current)
 
 
 def _fmt_rate(v):
@@ -834,19 +824,69 @@ def _serial_rate(records, **match):
     return max(rows, key=lambda r: r["size"])["particle_steps_per_s"] if rows else None
 
 
-def _markdown(result) -> str:
-    """Returns the record as the Markdown tables of benchmarks/RESULTS.md."""
+def _stale_markdown(result) -> list[str]:
+    """Returns the main table of a record that measured older code: the vmap rows' speed-ups over
+    each baseline (ratios within the record), cores busy and memory, no time or rate."""
+    res = result["results"]
+    rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
+    out = [
+        "Speed-up of the vmapped swarm over each baseline (its particle-steps/s over theirs, one record):",
+        "",
+        "| dtype | particles | devices | cores busy | peak RSS MiB | × vmap, 1 device | × loop of jitted ise "
+        "| × NumPy | × NumPy batched | × NumPy SoA | × Pinocchio |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in res.get("vmap", []):
+        if "particle_steps_per_s" not in r:
+            continue
+        d, n, v = r["dtype"], r["size"], r["particle_steps_per_s"]
+        others = [
+            rate("one_device", dtype=d, size=n),
+            _serial_rate(res.get("loop"), dtype=d),
+            _serial_rate(res.get("numpy")),
+            rate("numpy_batched", size=n),
+            rate("numpy_soa", size=n),
+            _serial_rate(res.get("pinocchio")),
+        ]
+        cells = [d, f"{n:,}", str(r.get("devices", 1)), f"{r['cores_busy']:.2f}", f"{r['peak_rss_mib']:.0f}"]
+        cells += ["-" if o is None else f"{v / o:,.1f}" for o in others]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _markdown(result, current: bool = True) -> str:
+    """Returns the record as the Markdown tables of benchmarks/RESULTS.md. A record that is not
+    ``current`` (it measured older code, ``harness.current``) gives no times or rates: speed-ups
+    and counts within the record, the floors that are ratios."""
     res, m, cfg = result["results"], result["machine"], result["config"]
     steps = cfg["steps"]
     rate = lambda key, **kw: _rate(res.get(key) or [], **kw)  # noqa: E731
     np_steps = cfg.get("numpy_steps", steps)
-    out = [
-        f"Record `{result['host']}` {result['date']}, {steps} steps of {DT * 1e3:g} ms "
+    what = (
+        f"{steps} steps of {DT * 1e3:g} ms "
         f"(NumPy and Pinocchio: {np_steps}), {m['device']} ({m['cpu_count']} CPUs, {m['cpu_model']}), "
         f"{m.get('device_count', 1)} JAX device(s), jax {m['jax']}, "
         f"XLA_FLAGS `{m.get('xla_flags') or ''}`, load average {m['loadavg_start']} at the start "
-        f"and {m['loadavg_end']} at the end.",
-        "",
+        f"and {m['loadavg_end']} at the end."
+    )
+    out = [harness.heading(result, what), ""]
+    if not current:
+        out += [harness.stale_note(result), ""]
+        out += _stale_markdown(result)
+        out += _stage_markdown(result, current=False)
+        out += [
+            "",
+            "| floor (a ratio within the record) | measured | floor | verdict |",
+            "|---|---:|---:|---|",
+        ]
+        for f in result["floors"]:
+            if " / " not in f["name"]:
+                continue
+            v = f["measured"]
+            verdict = "not measured" if v is None else ("met" if f["met"] else "**missed**")
+            out.append(f"| {f['name']} | {_fmt_measured(v)} | >= {f['floor']:,.10g} | {verdict} |")
+        return "\n".join(out) + "\n"
+    out += [
         "Particle-steps per second (wall clock; median of the repeats):",
         "",
         "| dtype | particles | devices | compile s | steady s | vmap | particles/s | cores busy "
@@ -1130,7 +1170,7 @@ def _parse(argv):
         "--xla-fusion",
         default="multi-output",
         choices=["multi-output", "default"],
-        help="XLA CPU fusion: 'multi-output' (default) adds jaxforce.cli.MULTI_OUTPUT_FUSION, as the "
+        help="XLA CPU fusion: 'multi-output' (default) adds jaxforce.fusion.MULTI_OUTPUT_FUSION, as the "
         "jaxforce command does; 'default' removes XLA_FLAGS' --xla_backend_extra_options (XLA's own "
         "fusion, what a Python caller gets who does not set it)",
     )
@@ -1251,55 +1291,51 @@ def main(argv=None) -> int:
 
     info = _first_env(res) or _spawn(dict(common, kind="info", dtype="float32"), args)
     host = socket.gethostname()
-    result = {
-        "schema": SCHEMA,
-        "host": host,
-        "date": started.isoformat(timespec="seconds"),
-        "wall_s": (datetime.datetime.now() - started).total_seconds(),
-        "command": " ".join(["python", "benchmarks/particles_per_second.py"] + list(argv)),
-        "machine": {
-            "cpu_count": os.cpu_count(),
-            "cpu_model": _cpu_model(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "mem_total_mib": _mem_total_mib(),
-            "loadavg_start": load_start,
-            "loadavg_end": loadavg(),
-            "xla_flags": _xla_flags(args),
-            **info,
-        },
-        "config": {
-            "sizes": args.sizes,
-            "steps": args.steps,
-            "dtypes": args.dtypes,
-            "dt": DT,
-            "k_env": args.k_env,
-            "repeats": args.repeats,
-            "large_size": args.large_size,
-            "large_repeats": args.large_repeats,
-            "cap_s": args.cap,
-            "device": args.device,
-            "xla_emitters": args.xla_emitters,
-            "xla_fusion": args.xla_fusion,
-            "tune_variant": args.tune_variant,
-            "tune_steps": args.tune_steps,
-            "numpy_steps": args.numpy_steps,
-            "cpu_devices": args.cpu_devices,
-            "stage_size": args.stage_size,
-            "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
-        },
-        "results": res,
-    }
+    result = harness.new_record("particles_per_second.py", list(argv), SCHEMA)
+    result.update(
+        host=host,
+        date=started.isoformat(timespec="seconds"),
+        wall_s=(datetime.datetime.now() - started).total_seconds(),
+        loadavg_start=load_start,
+    )
+    result.update(
+        {
+            "machine": {
+                **harness.machine(),
+                "numpy": np.__version__,
+                "loadavg_start": load_start,
+                "loadavg_end": loadavg(),
+                "xla_flags": _xla_flags(args),
+                **info,
+            },
+            "config": {
+                "sizes": args.sizes,
+                "steps": args.steps,
+                "dtypes": args.dtypes,
+                "dt": DT,
+                "k_env": args.k_env,
+                "repeats": args.repeats,
+                "large_size": args.large_size,
+                "large_repeats": args.large_repeats,
+                "cap_s": args.cap,
+                "device": args.device,
+                "xla_emitters": args.xla_emitters,
+                "xla_fusion": args.xla_fusion,
+                "tune_variant": args.tune_variant,
+                "tune_steps": args.tune_steps,
+                "numpy_steps": args.numpy_steps,
+                "cpu_devices": args.cpu_devices,
+                "stage_size": args.stage_size,
+                "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
+            },
+            "results": res,
+        }
+    )
     result["floors"] = _floors(res, args.steps)
     result["gpu_model"] = _gpu_models(res)
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     suffix = "-gpu" if args.device == "gpu" else ""
-    path = out_dir / f"{host}-{started.date().isoformat()}{suffix}.json"
-    path.write_text(json.dumps(result, indent=1, default=_json_default) + "\n")
     _print_table(result)
-    print(f"\nwrote {path}")
+    harness.write_record(result, Path(args.out) / f"{host}-{started.date().isoformat()}{suffix}.json", "")
     return 1 if _errors(res) else 0
 
 
@@ -1324,34 +1360,6 @@ def _errors(tree) -> list:
     if isinstance(tree, list):
         return [e for v in tree for e in _errors(v)]
     return []
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
-
-
-def _cpu_model():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or None
-
-
-def _mem_total_mib():
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
 
 
 if __name__ == "__main__":

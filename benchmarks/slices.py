@@ -1,7 +1,7 @@
 """Throughput of the swarm evaluation by slice size (``tune.swarm_ise``'s ``chunk``).
 
 The program is the benchmark's (``particles_per_second.worker_vmap``): one PSO swarm evaluation
-(``pso._evaluate`` of ``swarm_ise``, split over ``--devices`` host devices, XLA CPU's
+(``pso.evaluate`` of ``swarm_ise``, split over ``--devices`` host devices, XLA CPU's
 multi-output fusion as the ``jaxforce`` command runs it), ISE only, each device's particles run
 at most ``chunk`` at a time. ``--chunks`` lists the slice sizes; ``0`` is no slicing (one slice
 as large as a device's part). Every size runs in a fresh process, all sizes one after another
@@ -21,10 +21,8 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import sys
 from pathlib import Path
@@ -34,7 +32,7 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import compile_times  # noqa: E402
+from benchmarks import harness  # noqa: E402
 
 SCHEMA = 1
 OUT = HERE / "results" / "slices" / "slices.json"
@@ -72,8 +70,10 @@ def measure(spec: dict) -> dict:
 
 
 def _run(spec: dict, args) -> dict:
-    env = compile_times._env("default", "multi-output")  # the command's fusion, no cache
-    return compile_times.run_worker(Path(__file__).resolve(), spec, env, args.timeout, spec)
+    from jaxforce.fusion import MULTI_OUTPUT_FUSION
+
+    env = harness.clean_env(MULTI_OUTPUT_FUSION)  # the command's fusion, no cache
+    return harness.run_worker(Path(__file__).resolve(), spec, env, args.timeout, spec)
 
 
 def summary(record: dict) -> list[dict]:
@@ -104,21 +104,28 @@ def summary(record: dict) -> list[dict]:
     return rows
 
 
-def markdown(record: dict) -> str:
-    """Returns the Markdown table of a record (``summary``), with one line saying how it was run."""
-    lines = [
-        f"Record {record['host']} {record['date'][:16]}, {record['particles']:,} particles x "
-        f"{record['steps']} steps on {record['devices']} devices, {record['repeats']} steady calls "
-        f"per run, {record['rounds']} rounds; ratios against the unsliced run of the same round.",
-        "",
-        "| dtype | particles per slice | particle-steps/s (median) | vs unsliced (median) "
-        "| lowest | highest | same ISE bits |",
-        "|---|---:|---:|---:|---:|---:|---|",
+def markdown(record: dict, current: bool = True) -> str:
+    """Returns the Markdown table of a record (``summary``), with one line saying how it was run.
+    A record that is not ``current`` (``harness.current``) gives no rates, only the ratios and
+    ISE bits (ratios within one record)."""
+    what = (
+        f"{record['particles']:,} particles x {record['steps']} steps on {record['devices']} devices, "
+        f"{record['repeats']} steady calls per run, {record['rounds']} rounds; ratios against the "
+        "unsliced run of the same round."
+    )
+    lines = [harness.heading(record, what), ""]
+    if not current:
+        lines += [harness.stale_note(record), ""]
+    rate = "| particle-steps/s (median) " if current else ""
+    lines += [
+        f"| dtype | particles per slice {rate}| vs unsliced (median) | lowest | highest | same ISE bits |",
+        "|---|---:|" + ("---:|" if current else "") + "---:|---:|---:|---|",
     ]
     for r in summary(record):
         label = "unsliced" if r["chunk"] == WHOLE else f"{r['chunk']:,}"
+        cell = f"{r['median_rate']:,.0f} | " if current else ""
         lines.append(
-            f"| {r['dtype']} | {label} | {r['median_rate']:,.0f} | {r['ratio']:.2f}x | "
+            f"| {r['dtype']} | {label} | {cell}{r['ratio']:.2f}x | "
             f"{r['ratio_lo']:.2f}x | {r['ratio_hi']:.2f}x | {'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"
@@ -139,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     if args.worker:
-        print(json.dumps(measure(json.loads(args.worker))))
+        harness.reply(measure(json.loads(args.worker)))
         return 0
     for name in ("particles", "steps", "repeats", "rounds", "devices"):
         if getattr(args, name) < 1:
@@ -149,19 +156,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"slices: --chunks must be >= 0, got {args.chunks}", file=sys.stderr)
         return 2
     chunks = [WHOLE, *(c for c in dict.fromkeys(args.chunks) if c != WHOLE)]
-    record = {
-        "schema": SCHEMA,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "host": platform.node(),
-        "command": "python benchmarks/slices.py" + (" " + " ".join(argv) if argv else ""),
-        "particles": args.particles,
-        "steps": args.steps,
-        "repeats": args.repeats,
-        "rounds": args.rounds,
-        "devices": args.devices,
-        "loadavg_start": list(os.getloadavg()),
-        "runs": [],
-    }
+    record = harness.new_record(
+        "slices.py",
+        argv,
+        SCHEMA,
+        particles=args.particles,
+        steps=args.steps,
+        repeats=args.repeats,
+        rounds=args.rounds,
+        devices=args.devices,
+        runs=[],
+    )
     for round_ in range(args.rounds):
         for dtype in args.dtypes:
             for chunk in chunks:
@@ -178,8 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 record["runs"].append(row)
                 rate = f"{row['median_rate']:,.0f}/s" if row["ok"] else f"failed: {row['error']}"
                 print(f"round {round_} {dtype} chunk {chunk or 'unsliced'}: {rate}", flush=True)
-    record["loadavg_end"] = list(os.getloadavg())
-    compile_times.write_record(record, args.out, markdown(record))
+    harness.write_record(record, args.out, markdown(record))
     return 0
 
 

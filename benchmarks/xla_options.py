@@ -1,7 +1,7 @@
 """Throughput of the swarm evaluation under XLA CPU options, each in a fresh process.
 
 The program is the benchmark's (``particles_per_second``): one PSO swarm evaluation
-(``pso._evaluate`` of ``swarm_ise``, split over ``--devices`` host devices), float32, ISE only.
+(``pso.evaluate`` of ``swarm_ise``, split over ``--devices`` host devices), float32, ISE only.
 Every option runs in its own process with ``XLA_FLAGS`` set to it alone (XLA reads its options
 when the backend starts); the default (``XLA_FLAGS`` unset) runs before the first option and
 after every option, so each option is compared with the default's runs on either side of it (the
@@ -23,10 +23,8 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -35,12 +33,12 @@ ROOT = HERE.parent
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import compile_times  # noqa: E402
+from benchmarks import harness  # noqa: E402
 
 SCHEMA = 1
 OUT = HERE / "results" / "xla" / "xla_options.json"
 # (option, what it changes). The first is XLA CPU's multi-output fusion (what the jaxforce command
-# sets: jaxforce.cli.MULTI_OUTPUT_FUSION), the second its emitter choice (the classic emitters
+# sets: jaxforce.fusion.MULTI_OUTPUT_FUSION), the second its emitter choice (the classic emitters
 # compile the derivative programs faster); the others are the code-generation and runtime options
 # of XLA CPU that bear on an elementwise program.
 OPTIONS = (
@@ -88,11 +86,9 @@ def measure(n: int, steps: int, repeats: int, devices: int) -> dict:
 
 
 def _run(option: str, args) -> dict:
-    env = compile_times._env("default")  # XLA_FLAGS and the compilation cache removed
-    if option:
-        env["XLA_FLAGS"] = option
+    env = harness.clean_env(option or None)  # the option alone; no compilation cache
     spec = {"n": args.particles, "steps": args.steps, "repeats": args.repeats, "devices": args.devices}
-    return compile_times.run_worker(Path(__file__).resolve(), spec, env, args.timeout, {"option": option})
+    return harness.run_worker(Path(__file__).resolve(), spec, env, args.timeout, {"option": option})
 
 
 def sequence(options: list[str]) -> list[str]:
@@ -144,32 +140,41 @@ def summary(record: dict) -> dict:
     return {"spread": (lo, hi), "base_mean": mean, "rows": rows}
 
 
-def markdown(record: dict) -> str:
-    """Returns the Markdown table of a record (``summary``), with one line saying how it was run."""
+def markdown(record: dict, current: bool = True) -> str:
+    """Returns the Markdown table of a record (``summary``), with one line saying how it was run.
+    A record that is not ``current`` (``harness.current``) gives no compile times and rates, only
+    the ratios, verdicts and ISE bits (ratios within one record)."""
+    from benchmarks import harness
+
     s = summary(record)
     why = dict(OPTIONS)
     lo, hi = s["spread"]
     n_default = sum(r["option"] == DEFAULT for r in record["runs"])
-    lines = [
-        f"Record {record['host']} {record['date'][:16]}, {record['particles']:,} particles x "
-        f"{record['steps']} steps, float32, {record['devices']} devices, {record['repeats']} steady "
-        f"calls per run; the default (XLA_FLAGS unset) ran {n_default} "
-        f"times at {s['base_mean']:,.0f} particle-steps/s on average, its runs from {lo:.2f}x to "
-        f"{hi:.2f}x of that (the noise a ratio must exceed to count).",
-        "",
-        "| option | what it changes | compile s | particle-steps/s | vs default beside it | verdict "
-        "| same ISE bits |",
-        "|---|---|---:|---:|---:|---|---|",
+    mean = f" at {s['base_mean']:,.0f} particle-steps/s on average" if current else ""
+    what = (
+        f"{record['particles']:,} particles x {record['steps']} steps, float32, {record['devices']} "
+        f"devices, {record['repeats']} steady calls per run; the default (XLA_FLAGS unset) ran "
+        f"{n_default} times{mean}, its runs from {lo:.2f}x to {hi:.2f}x of their mean (the noise a "
+        "ratio must exceed to count)."
+    )
+    lines = [harness.heading(record, what), ""]
+    if not current:
+        lines += [harness.stale_note(record), ""]
+    absolute = "| compile s | particle-steps/s " if current else ""
+    lines += [
+        f"| option | what it changes {absolute}| vs default beside it | verdict | same ISE bits |",
+        "|---|---|" + ("---:|---:|" if current else "") + "---:|---|---|",
     ]
     for r in s["rows"]:
         if "ratio" not in r:
+            cells = "– | – | " if current else ""
             lines.append(
-                f"| `{r['option']}` | {why.get(r['option'], '')} | – | – | – | failed: {r['error']} | – |"
+                f"| `{r['option']}` | {why.get(r['option'], '')} | {cells}– | failed: {r['error']} | – |"
             )
             continue
+        cells = f"{r['compile_s']:.1f} | {r['median_rate']:,.0f} | " if current else ""
         lines.append(
-            f"| `{r['option']}` | {why.get(r['option'], '')} | {r['compile_s']:.1f} | "
-            f"{r['median_rate']:,.0f} | {r['ratio']:.2f}x | {r['verdict']} | "
+            f"| `{r['option']}` | {why.get(r['option'], '')} | {cells}{r['ratio']:.2f}x | {r['verdict']} | "
             f"{'yes' if r['same_bits'] else 'no'} |"
         )
     return "\n".join(lines) + "\n"
@@ -194,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.worker:
         spec = json.loads(args.worker)
-        print(json.dumps(measure(spec["n"], spec["steps"], spec["repeats"], spec["devices"])))
+        harness.reply(measure(spec["n"], spec["steps"], spec["repeats"], spec["devices"]))
         return 0
     for name in ("particles", "steps", "repeats", "devices"):
         if getattr(args, name) < 1:
@@ -202,25 +207,22 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     given = args.options if args.options is not None else [o for o, _ in OPTIONS]
     options = ["--" + o.lstrip("-") for o in given]
-    record = {
-        "schema": SCHEMA,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "host": platform.node(),
-        "command": "python benchmarks/xla_options.py" + (" " + " ".join(argv) if argv else ""),
-        "particles": args.particles,
-        "steps": args.steps,
-        "repeats": args.repeats,
-        "devices": args.devices,
-        "loadavg_start": list(os.getloadavg()),
-        "runs": [],
-    }
+    record = harness.new_record(
+        "xla_options.py",
+        argv,
+        SCHEMA,
+        particles=args.particles,
+        steps=args.steps,
+        repeats=args.repeats,
+        devices=args.devices,
+        runs=[],
+    )
     for option in sequence(options):
         row = _run(option, args)
         record["runs"].append(row)
         rate = f"{row['median_rate']:,.0f} particle-steps/s" if row["ok"] else f"failed: {row['error']}"
         print(f"{option or '(default)':55s} {rate}", flush=True)
-    record["loadavg_end"] = list(os.getloadavg())
-    compile_times.write_record(record, args.out, markdown(record))
+    harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -1,11 +1,17 @@
 """The ``jaxforce`` command line: ``reproduce``, ``simulate`` and ``tune``.
 
 Argument parsing and printing only; the work is done by ``jaxforce.experiments`` and the
-library. Bad arguments (and ``ValueError`` from the library) exit with status 2 and one line on
-stderr naming the argument; a run that cannot be done (out of memory, no JAX backend, every
-particle failed, an unwritable file, any other error) exits with status 1 and one line; never a
+library. Bad arguments (and ``ValueError`` from the library; an output directory that cannot
+be written, checked before the run) exit with status 2 and one line on stderr naming the
+argument; a run that cannot be done (out of memory, no JAX backend, every particle failed, a
+write that fails during the run, any other error) exits with status 1 and one line; never a
 traceback unless ``--debug``. Progress goes to stderr, results to stdout. ``docs/errors.md``
 lists each case.
+
+``reproduce`` resumes by default: the units of work that an interrupted run of the same
+configuration finished in ``--out`` are loaded instead of computed again (the results are the
+same bits), ``--fresh`` computes everything. Ctrl-C exits with status 130 and one line saying what
+was kept; a second run into the same ``--out`` is refused (status 1); ``experiments.store``.
 """
 
 from __future__ import annotations
@@ -21,6 +27,9 @@ import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from jaxforce.fusion import XLA_FUSIONS, xla_flags_with_fusion
+from jaxforce.pso import MAX_INDEX
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -48,7 +57,6 @@ def _die(prog: str, message: str, status: int = 2) -> None:
 
 # The largest seed jax.random.key takes (an int64) and the largest sizes XLA indexes (int32).
 MAX_SEED = 2**63 - 1
-MAX_INDEX = 2**31 - 1
 
 
 # ------------------------------------------------------------------------------------------
@@ -80,7 +88,7 @@ def _positive(text: str) -> float:
 
 
 def _integer(minimum: int, maximum: int = MAX_INDEX):
-    allowed = f"an integer >= {minimum}" if maximum == MAX_INDEX else f"an integer in [{minimum}, {maximum}]"
+    allowed = f"an integer in [{minimum}, {maximum}]"  # the bound a value breaks, low or high
 
     def parse(text: str) -> int:
         try:
@@ -185,29 +193,6 @@ def _use_cpu_devices(n: int | None, one_per_core: bool) -> None:
                 f"argument --cpu-devices: JAX already runs in this process, on {running} CPU "
                 "device(s); the count is taken before it starts"
             ) from None
-
-
-# XLA CPU option that compiles every value once: its fusion then never copies a producer into
-# each of its users (which made the scalar physics recompute whole recursions, one copy per
-# output), and it merges loops over the same inputs into multi-output ones: the closed loop runs
-# in fewer flops and compiles faster (docs/parallel.md, benchmarks/RESULTS.md). XLA reads it from
-# XLA_FLAGS when its backend starts, for the whole process.
-MULTI_OUTPUT_FUSION = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion"
-XLA_FUSIONS = ("multi-output", "default")
-
-
-def xla_flags_with_fusion(flags: str, fusion: str | None) -> str:
-    """Returns XLA_FLAGS ``flags`` with the ``fusion`` choice: ``"multi-output"`` adds
-    ``MULTI_OUTPUT_FUSION`` (and replaces any other --xla_backend_extra_options), ``"default"``
-    removes every --xla_backend_extra_options, None adds it unless ``flags`` already has one."""
-    if fusion is None:
-        if "xla_backend_extra_options" in flags:
-            return flags
-        fusion = "multi-output"
-    kept = [f for f in flags.split() if not f.startswith("--xla_backend_extra_options")]
-    if fusion == "multi-output":
-        kept.append(MULTI_OUTPUT_FUSION)
-    return " ".join(kept)
 
 
 def _use_fusion(fusion: str | None, is_command: bool) -> None:
@@ -383,6 +368,13 @@ def build_parser() -> argparse.ArgumentParser:
             + " (explicit options still win)"
         ),
     )
+    r.add_argument(
+        "--fresh",
+        action="store_true",
+        help="compute everything again: by default a run resumes from the units of work (PSO grids, "
+        "studies) that an interrupted run of the same configuration finished in --out/.jaxforce-units "
+        "(same results, bit for bit); a changed configuration is detected and never mixed in",
+    )
 
     s = sub.add_parser(
         "simulate",
@@ -509,6 +501,7 @@ def _print_metrics(header: str, m: dict) -> None:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from jaxforce import experiments as E
+    from jaxforce.experiments import store
 
     out = _check_out_dir(args.out)
     sizes: dict[str, Any] = dict(E.QUICK) if args.quick else {}
@@ -522,13 +515,33 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             sizes[name] = value
     config = E.Config(seed=args.seed, variant=args.variant, **sizes)
     progress = _progress(args)
-    results = E.reproduce(out, config, progress, extended=args.extended)
-    print(E.sweep_table(results))
-    print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {results.timings.total_s:.0f} s")
-    if args.extended:
-        extended = E.reproduce_extended(out, config, results, progress)
-        print(f"wrote {', '.join(E.EXTENDED_OUTPUT_FILES)} to {out}/ in {extended.total_s:.0f} s")
+    try:
+        with store.interruptible(), store.lock(out):
+            results = E.reproduce(out, config, progress, extended=args.extended, resume=not args.fresh)
+            print(E.sweep_table(results))
+            print(f"wrote {', '.join(E.OUTPUT_FILES)} to {out}/ in {results.timings.total_s:.0f} s")
+            if args.extended:
+                extended = E.reproduce_extended(out, config, results, progress)
+                print(f"wrote {', '.join(E.EXTENDED_OUTPUT_FILES)} to {out}/ in {extended.total_s:.0f} s")
+    except store.Locked as e:
+        raise _Failed(str(e)) from None
     return 0
+
+
+def _interrupted(args: argparse.Namespace) -> str:
+    """Returns the line that says what an interrupted command kept (reproduce: its units)."""
+    if args.command != "reproduce":
+        return "interrupted"
+    from jaxforce.experiments import store
+
+    units = Path(args.out) / store.UNITS
+    kept = store.kept(units) if units.is_dir() else ()
+    if not kept:
+        return "interrupted before a unit of work finished; nothing was kept"
+    return (
+        f"interrupted; kept {len(kept)} finished unit(s) of work ({', '.join(kept)}) in {units}/: "
+        "run the same command again to resume"
+    )
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -722,7 +735,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _require_backend()
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        sys.stderr.write(f"{prog}: interrupted\n")
+        sys.stderr.write(f"{prog}: {_interrupted(args)}\n")
         return 130
     except Exception as e:
         if isinstance(e, _Usage):

@@ -42,6 +42,7 @@ from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_re
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
 from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
+from jaxforce.robot import Robot
 from jaxforce.task import WORKSPACE_RADIUS, Task
 
 START_IK_ITERS = 50
@@ -126,11 +127,18 @@ class Record(NamedTuple):
 
 def start_pose(task: Task, dtype: jnp.dtype) -> tuple[list, A.Mat3]:
     """Returns (q0 as n scalars, R0): the IK start configuration and the held orientation fk(q_nominal)."""
-    robot = task.robot
+    return start_configuration(task.robot, task.start, task.ik_damping, task.posture_gain, dtype)
+
+
+def start_configuration(
+    robot: Robot, start: Any, damping: Any, posture_gain: Any, dtype: Any
+) -> tuple[list, A.Mat3]:
+    """Returns (q0, R0) of ``start_pose``: ``START_IK_ITERS`` damped least-squares steps from
+    ``robot.q_nominal`` to the point ``start`` with fk(q_nominal)'s orientation R0."""
     qn = jnp.asarray(robot.q_nominal, dtype)
     R0, _ = tool_frame(robot, link_frames(robot, qn))
-    p0 = tuple(task.start[i] for i in range(3))
-    q0 = ik_rp(robot, R0, p0, qn, START_IK_ITERS, task.ik_damping, 1.0, qn, task.posture_gain)
+    p0 = tuple(start[i] for i in range(3))
+    q0 = ik_rp(robot, R0, p0, qn, START_IK_ITERS, damping, 1.0, qn, posture_gain)
     return q0, R0
 
 
@@ -207,8 +215,9 @@ def wall_contact(task: Task, consts: Consts, robot, frames: list[Frame], qd: tup
     return contact_force(x, xd, k_env, task.b_env, x_wall), p, x
 
 
-def _wrench(consts: Consts, f: jax.Array) -> tuple:
-    """Returns the wrench [f n; 0] the tool exerts on the wall, base frame, about the tool point."""
+def wrench(consts: Consts, f: jax.Array) -> tuple:
+    """Returns the wrench [f n; 0] the tool exerts on the wall (contact force ``f`` along the
+    wall normal), base frame, moment about the tool point: the external wrench of ``rnea``."""
     return A.vscale(f, consts.normal) + (0.0, 0.0, 0.0)
 
 
@@ -279,7 +288,7 @@ def inner(
     qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
     qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
     qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
-    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, _wrench(consts, f_meas)))))
+    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, wrench(consts, f_meas)))))
     return q_des, qd_des, tau
 
 
@@ -300,7 +309,7 @@ def plant(
     arm = task.plant if task.plant is not None else task.robot
 
     def qdd(frames, qd, f):
-        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, _wrench(consts, f)))))
+        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, wrench(consts, f)))))
 
     def accel(q, qd, t):
         frames = link_frames(arm, q)

@@ -17,20 +17,23 @@ The flat names of the paper's parameters work on construction, on reading and in
 
 Defaults: the paper's case (section III; ``docs/model.md``) for the PUMA 560, and for the other
 presets a reachable start point, a wall in front of it and joint gains listed in
-``ROBOT_DEFAULTS``; any other arm needs ``start``, ``wall_normal``, ``K1`` and ``K2`` given.
+``ROBOT_DEFAULTS``; any other arm gets them from a rule (``default_rule``: the tool point of
+``q_nominal``, a table below it, critically damped joint gains at ``BANDWIDTH``), and the Task's
+repr shows the numbers picked.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxforce._checks import is_concrete, overflow_message, require
+from jaxforce._checks import fail, is_concrete, overflow_message, require
 from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
 from jaxforce.integrators import INTEGRATORS
@@ -42,21 +45,42 @@ def static(default: Any) -> Any:
     return dataclasses.field(default=default, metadata={"static": True})
 
 
+class _Given:
+    """The names a ``Task``'s user set (``Task.replace`` re-derives the others), carried through
+    ``jax.tree`` operations as auxiliary data that equals every other ``_Given``: which fields
+    were typed never splits ``jax.jit``'s cache (``Task()`` and ``Task(x_wall=0.6)`` share one
+    compiled program)."""
+
+    __slots__ = ("names",)
+
+    def __init__(self, names: Any) -> None:
+        self.names = frozenset(names)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Given)
+
+    def __hash__(self) -> int:
+        return 0
+
+
 def _pytree(cls):
-    """Registers a frozen dataclass as a pytree with its ``static`` fields as auxiliary data.
+    """Registers a frozen dataclass as a pytree with its ``static`` fields as auxiliary data (and
+    a ``Task``'s ``_given``, see ``_Given``).
 
     Unflattening skips ``__init__`` (and so validation): leaves may be tracers or placeholders.
     """
     fields = dataclasses.fields(cls)
     data = tuple(f.name for f in fields if not f.metadata.get("static"))
     meta = tuple(f.name for f in fields if f.metadata.get("static"))
+    hidden = ("_given",) if cls.__name__ == "Task" else ()
 
     def flatten(x):
-        return [getattr(x, n) for n in data], tuple(getattr(x, n) for n in meta)
+        aux = tuple(getattr(x, n) for n in meta) + tuple(getattr(x, n, _Given(())) for n in hidden)
+        return [getattr(x, n) for n in data], aux
 
     def unflatten(aux, children):
         x = object.__new__(cls)
-        for n, v in zip(data + meta, tuple(children) + tuple(aux)):
+        for n, v in zip(data + meta + hidden, tuple(children) + tuple(aux)):
             object.__setattr__(x, n, v)
         return x
 
@@ -65,7 +89,7 @@ def _pytree(cls):
 
 
 def _fail(name: str, allowed: str, value: Any) -> None:
-    raise ValueError(f"Task.{name} must be {allowed}, got {value!r}")
+    fail(f"Task.{name}", allowed, value)
 
 
 def _xp(v: Any) -> Any:
@@ -73,10 +97,24 @@ def _xp(v: Any) -> Any:
     return np if is_concrete(v) else jnp
 
 
+def _not_numbers(v: Any) -> bool:
+    """Returns whether v holds anything but real numbers: a bool, a string, bytes (also as an
+    element of a sequence) or an array of another dtype kind. NumPy would read True as 1 and
+    '30' as 30.0; a Task refuses both."""
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        return True
+    if isinstance(v, (list, tuple)):
+        return any(_not_numbers(x) for x in v)
+    dtype = getattr(v, "dtype", None)
+    return dtype is not None and np.dtype(dtype).kind not in "iuf"
+
+
 def _values(v: Any) -> Any:
     """Returns v as float64 NumPy when concrete (NaN when it is no number, so every check fails)."""
     if not is_concrete(v):
         return v
+    if _not_numbers(v):
+        return np.asarray(np.nan)
     try:
         return np.asarray(v, dtype=float)
     except (TypeError, ValueError, OverflowError):
@@ -98,7 +136,7 @@ def _check_number(
     in checked mode (``traced``)."""
     if v is None:
         return
-    if _shape(v) != ():
+    if _shape(v) != () or _not_numbers(v):
         _fail(name, allowed, v)
     xp, x = _xp(v), _values(v)
     ok = xp.isfinite(x)
@@ -111,7 +149,7 @@ def _check_vector(
     name: str, v: Any, shape: tuple, positive: bool, allowed: str, traced: bool = False
 ) -> None:
     """Checks an array field: its shape, finite entries (> 0 if ``positive``); traced: in checked mode."""
-    if _shape(v) != shape:
+    if _shape(v) != shape or _not_numbers(v):
         _fail(name, allowed, v)
     xp, x = _xp(v), _values(v)
     ok = xp.all(xp.isfinite(x))
@@ -122,12 +160,30 @@ def _check_vector(
 
 def _as_floats(v: Any) -> Any:
     """Returns a concrete v as a float64 array (unchanged when it is no array of numbers)."""
-    if v is None or not is_concrete(v):
+    if v is None or not is_concrete(v) or _not_numbers(v):
         return v
     try:
         return np.asarray(v, dtype=float)
     except (TypeError, ValueError, OverflowError):
         return v
+
+
+def _as_float(v: Any) -> Any:
+    """Returns a concrete real scalar as a Python float, so that an int, a NumPy or a JAX scalar
+    and a float give one compiled program (a Python float is a weakly typed leaf in the run's
+    dtype); anything else (a tracer, None, no number) unchanged, for the checks to judge."""
+    if v is None or not is_concrete(v) or _not_numbers(v) or _shape(v) != ():
+        return v
+    try:
+        return float(v)
+    except (TypeError, ValueError, OverflowError):
+        return v
+
+
+def _normalise(x: Any, names: tuple[str, ...]) -> None:
+    """Sets each scalar field in ``names`` of the frozen dataclass ``x`` to ``_as_float`` of it."""
+    for name in names:
+        object.__setattr__(x, name, _as_float(getattr(x, name)))
 
 
 @_pytree
@@ -142,6 +198,7 @@ class Wall:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "normal", _as_floats(self.normal))
+        _normalise(self, ("offset", "k_env", "b_env"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
@@ -167,6 +224,7 @@ class Sensor:
     delay: int = static(0)  # delay in control steps, [0, 100]
 
     def __post_init__(self) -> None:
+        _normalise(self, ("noise_std",))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
@@ -188,13 +246,22 @@ class Switch:
     x_wall_after: Any = None  # () wall offset after, m (None: unchanged)
 
     def __post_init__(self) -> None:
+        _normalise(self, ("time", "k_env_after", "x_wall_after"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
         st, allowed = self.time, "a number >= 0 (s) or inf (no switch)"
-        if _shape(st) != ():
+        if _shape(st) != () or _not_numbers(st):
             _fail("switch_time", allowed, st)
         require(_values(st) >= 0, f"Task.switch_time must be {allowed}", st, traced)  # NaN >= 0 is False
+        changes = self.k_env_after is not None or self.x_wall_after is not None
+        if changes and is_concrete(st) and not math.isfinite(float(_values(st))):
+            _fail(
+                "switch_time",
+                "a finite time >= 0 (s) when k_env_after or x_wall_after is given (at inf the wall "
+                "never changes)",
+                st,
+            )
         _check_number(
             "k_env_after", self.k_env_after, 0.0, False, "None or a finite number >= 0 (N/m)", traced
         )
@@ -215,11 +282,12 @@ class Adapter:
     def __post_init__(self) -> None:
         if not isinstance(self.schedule, GainSchedule):
             _fail("schedule", "None or an adapt.GainSchedule", type(self.schedule).__name__)
+        _normalise(self, ("forgetting", "retune_ratio"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
         lam = self.forgetting
-        if _shape(lam) != ():
+        if _shape(lam) != () or _not_numbers(lam):
             _fail("rls_forgetting", "a number in (0, 1]", lam)
         require(
             (_values(lam) > 0) & (_values(lam) <= 1),
@@ -270,23 +338,38 @@ ROBOT_DEFAULTS = {
 
 
 PRESET_FIELDS = ("start", "wall_normal", "K1", "K2")  # what ROBOT_DEFAULTS gives per robot
+# The rule for any other arm: joint gains critically damped (ζ = 1) at one bandwidth ω on every
+# joint, K1 = ω², K2 = 2ζω (the UR5's and the Panda's 400 and 40 are ω = 20 rad/s).
+BANDWIDTH = 20.0  # rad/s
+TABLE_NORMAL = (0.0, 0.0, -1.0)  # press down on a table
+
+
+def default_rule(robot: Robot) -> dict:
+    """Returns the start, wall normal and joint gains the rule picks for ``robot``.
+
+    Start: the tool point of ``robot.q_nominal`` (``from_urdf``: the middle of the joint limits
+    unless given), computed in float64; wall normal −z (a table below the tool); K1 = ω² and
+    K2 = 2ω on every joint, ω = ``BANDWIDTH`` (critically damped).
+    """
+    from jaxforce.kinematics import link_frames, tool_point  # kinematics imports nothing from here
+
+    q = [float(x) for x in np.asarray(robot.q_nominal, dtype=float)]
+    start = tuple(float(x) for x in tool_point(robot, link_frames(robot, q)))
+    n = robot.n
+    return dict(start=start, wall_normal=TABLE_NORMAL, K1=(BANDWIDTH**2,) * n, K2=(2.0 * BANDWIDTH,) * n)
 
 
 def robot_defaults(robot: Robot, given: Any = ()) -> dict:
     """Returns the default start, wall normal and joint gains of ``Task(robot=robot)``.
 
-    For a robot without presets (any arm but the ones in ``ROBOT_DEFAULTS``) it returns {} when
-    all four are in ``given``, else raises ValueError naming the missing ones.
+    The presets' numbers (``ROBOT_DEFAULTS``, by ``Robot.name``), else those of ``default_rule``
+    that ``given`` does not hold (the rule is not computed when all four are given).
     """
     if robot.name in ROBOT_DEFAULTS:
         return ROBOT_DEFAULTS[robot.name]
-    missing = [name for name in PRESET_FIELDS if name not in given]
-    if missing:
-        raise ValueError(
-            f"Task.robot: robot {robot.name!r} has no preset start point, wall and gains; "
-            f"give {', '.join(missing)} (presets exist for {sorted(ROBOT_DEFAULTS)})"
-        )
-    return {}
+    if all(name in given for name in PRESET_FIELDS):
+        return {}
+    return default_rule(robot)
 
 
 @_pytree
@@ -333,6 +416,7 @@ class Task:
     sensor: Sensor | None = None
     switch: Switch | None = None
     adapter: Adapter | None = None
+    _given: ClassVar[_Given]  # set per instance: the derived fields its user set (see replace)
 
     def __init__(self, **kwargs: Any) -> None:
         names = {f.name for f in dataclasses.fields(Task)}
@@ -344,35 +428,33 @@ class Task:
         if not isinstance(robot, Robot):
             _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
         given = dict(kwargs)
-        if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal (and the offset)
+        if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal and the offset
             given.setdefault("wall_normal", kwargs["wall"].normal)
+            given.setdefault("x_wall", kwargs["wall"].offset)
         defaults = {**robot_defaults(robot, given), **given}
-        values = {f.name: f.default for f in dataclasses.fields(Task)}
         normal, start = defaults["wall_normal"], defaults["start"]
-        x_wall = kwargs.get("x_wall")
-        if (
-            x_wall is None
-            and all(is_concrete(v) for v in (normal, start))
-            and _shape(normal) == (3,)
-            and _shape(start) == (3,)
-        ):
-            x_wall = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float))) + WALL_GAP
+        x_wall = given.get("x_wall")
+        if x_wall is None and _shape(normal) == (3,) and _shape(start) == (3,):
+            x_wall = _wall_beyond(normal, start)
+        values = {f.name: f.default for f in dataclasses.fields(Task)}
         values.update(
             robot=robot,
-            start=defaults["start"],
+            start=start,
             x_goal=x_wall,
             K1=defaults["K1"],
             K2=defaults["K2"],
-            wall=Wall(normal=defaults["wall_normal"], offset=0.0 if x_wall is None else x_wall),
+            wall=Wall(normal=normal, offset=0.0 if x_wall is None else x_wall),
         )
         _set_all(values, kwargs)
         for name, value in values.items():
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "_given", _Given(set(DERIVED) & _named(kwargs)))
         self._post()
 
     def _post(self) -> None:
         for name in ("start", "K1", "K2"):
             object.__setattr__(self, name, _as_floats(getattr(self, name)))
+        _normalise(self, ("dt", "duration") + _SCALARS)
         _validate(self)
 
     @property
@@ -396,25 +478,75 @@ class Task:
     retune_ratio = property(lambda self: self.adapter.retune_ratio if self.adapter else Adapter.retune_ratio)
 
     def replace(self, **changes: Any) -> Task:
-        """Returns a copy with ``changes`` (fields or flat names) applied; validated, tracers allowed."""
+        """Returns a copy with ``changes`` (fields or flat names) applied: what ``Task(...)``
+        gives for the fields this task was built from and ``changes``. A field that the
+        constructor derives and its user did not set is derived anew from what it depends on
+        when that changes (start, wall_normal, K1, K2 from the robot's presets; x_wall from start
+        and wall_normal; x_goal from x_wall); every other field keeps its value. A sub-config
+        object in ``changes`` (``wall=Wall(...)``) replaces the one the task had, flat names
+        included. Validated; tracers allowed."""
         names = {f.name for f in dataclasses.fields(Task)}
         unknown = set(changes) - names - set(FLAT)
         if unknown:
             raise TypeError(f"Task.replace got unknown fields {sorted(unknown)}")
-        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(Task)}
-        _set_all(values, changes)
-        new = object.__new__(Task)
-        for name, value in values.items():
-            object.__setattr__(new, name, value)
-        new._post()
+        given = self._given.names
+        kwargs = {name: getattr(self, name) for name in names - {"wall"}}
+        if "wall" not in changes:
+            wall = self.wall
+            kwargs.update(k_env=wall.k_env, b_env=wall.b_env, wall_normal=wall.normal, x_wall=wall.offset)
+        changed = set(changes) | ({"wall_normal", "x_wall"} if "wall" in changes else set())
+        for name in DERIVED:  # in the order of their dependencies
+            if name not in given and name not in changed and changed & set(DEPENDS[name]):
+                kwargs.pop(name, None)
+                changed.add(name)
+        new = Task(**{**kwargs, **changes})
+        object.__setattr__(new, "_given", _Given(given | (set(DERIVED) & _named(changes))))
         return new
+
+
+def _named(kwargs: dict) -> set:
+    """Returns the names of the derived fields that ``kwargs`` set (a Wall sets its normal and offset)."""
+    names = {name for name, value in kwargs.items() if value is not None}
+    if isinstance(kwargs.get("wall"), Wall):
+        names |= {"wall_normal", "x_wall"}
+    return names
+
+
+# The fields the constructor derives unless given, in the order of their dependencies, and what
+# each is derived from.
+DERIVED = ("start", "wall_normal", "K1", "K2", "x_wall", "x_goal")
+DEPENDS = {
+    "start": ("robot",),
+    "wall_normal": ("robot",),
+    "K1": ("robot",),
+    "K2": ("robot",),
+    "x_wall": ("start", "wall_normal"),
+    "x_goal": ("x_wall",),
+}
+
+
+# The scalar number fields of a Task (its sub-configs normalise their own).
+_SCALARS = ("ramp_slope", "x_goal", "f_desired", "ref_time_constant", "ik_damping", "ik_gain", "posture_gain")
+
+
+def _wall_beyond(normal: Any, start: Any) -> Any:
+    """Returns the default wall offset: ``WALL_GAP`` beyond the start point along the normal
+    (a Python float when both are concrete numbers, else traced or left to the checks)."""
+    if _not_numbers(normal) or _not_numbers(start):
+        return None
+    if is_concrete(normal) and is_concrete(start):
+        with np.errstate(all="ignore"):
+            x = float(np.dot(np.asarray(normal, dtype=float), np.asarray(start, dtype=float)))
+        return x + WALL_GAP
+    return jnp.dot(jnp.asarray(normal), jnp.asarray(start)) + WALL_GAP
 
 
 def _set_all(values: dict, changes: dict) -> None:
     """Applies field and flat-name changes to ``values`` (a dict of Task fields), building sub-configs.
 
     A flat name creates its sub-config when that is off, unless the values given leave the
-    feature off: a switch with nothing to change, a sensor without noise or delay. The adapter
+    feature off: a switch with nothing to change, a sensor without noise or delay (and turns it
+    off when the values leave it so). The adapter
     needs a schedule; ``schedule=None`` turns it off.
     """
     flat: dict[str, dict] = {}
@@ -430,7 +562,8 @@ def _set_all(values: dict, changes: dict) -> None:
             values[sub] = None
             continue
         if current is not None:
-            values[sub] = dataclasses.replace(current, **fields)
+            changed = dataclasses.replace(current, **fields)
+            values[sub] = None if _is_off(sub, changed) else changed
             continue
         candidate = cls(**fields) if sub != "adapter" or "schedule" in fields else None
         if sub == "adapter" and candidate is None:
@@ -465,7 +598,7 @@ def _validate(task: Task, traced: bool = False) -> None:
     ``traced``, as checkify checks when traced)."""
     for name in ("dt", "duration"):
         v = getattr(task, name)
-        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
             _fail(name, "a finite number > 0 (s)", v)
     if task.n_steps < 1:
         _fail("duration", f">= dt = {task.dt}", task.duration)
@@ -508,7 +641,26 @@ def _validate(task: Task, traced: bool = False) -> None:
     _check_vector("start", task.start, (3,), False, "3 finite numbers (m)", traced)
     if is_concrete(task.start) and not _reachable(task.robot, np.asarray(task.start)):
         _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
+    _check_start_ik(task)
     _check_geometry(task, traced)
+
+
+def _check_start_ik(task: Task) -> None:
+    """Refuses a start point the start IK does not reach within ``START_TOLERANCE`` (concrete only)."""
+    # A property of the point: the loop's start IK at the default damping and posture gain (a
+    # large ik_damping slows the IK down, which is the user's choice, not an unreachable point).
+    if not is_concrete(task.start) or task.robot is None:
+        return
+    miss = start_miss(task.robot, task.start)
+    if not miss <= START_TOLERANCE:  # NaN too
+        start = ", ".join(f"{float(c):g}" for c in np.asarray(task.start, dtype=float))
+        _fail(
+            "start",
+            f"a point the arm reaches with its nominal tool orientation (the start IK from "
+            f"q_nominal ends {miss:.3g} m from ({start}), more than {START_TOLERANCE:g} m; "
+            f"{_reach_text(task.robot)})",
+            tuple(float(c) for c in np.asarray(task.start, dtype=float)),
+        )
 
 
 def _check_geometry(task: Task, traced: bool) -> None:
@@ -520,6 +672,14 @@ def _check_geometry(task: Task, traced: bool) -> None:
     xp = np if concrete else jnp
     x_start = xp.sum(xp.asarray(normal) * xp.asarray(start))
     x_text = f"{float(x_start):g}" if is_concrete(x_start) else "n·start"
+    require(
+        _values(task.x_wall) >= x_start,
+        f"Task.x_wall must be >= the start point's x along the wall normal = {x_text} (wall_normal "
+        "points into the wall, the way the tool presses: for a wall whose outward normal is m, "
+        "give wall_normal = -m)",
+        task.x_wall,
+        traced,
+    )
     require(
         _values(task.x_goal) >= x_start,
         f"Task.x_goal must be >= the start point's x along the wall normal = {x_text} "
@@ -603,6 +763,75 @@ def _named_numbers(task: Task):
             yield f.name, value
 
 
+# The start IK (``loop.start_pose``) must end this close to the start point: else the point is
+# out of the arm's reach (or of the nominal orientation's). Measured (``start_miss``, float64):
+# at most 2.7e-7 m at the presets' default start points and points 5–14 cm from them (the loop's
+# own start pose in float32: 1.2e-7 m); 0.21 m and more at out-of-reach points (the UR5 at
+# (1, 0, 0.1), the Panda at (0.95, 0, 0.3)). One millimetre separates the two by far.
+START_TOLERANCE = 1e-3  # m
+
+
+def start_miss(robot: Robot, start: Any, ik_damping: Any = 1e-3, posture_gain: Any = 0.1) -> float:
+    """Returns how far (m) the tool ends from ``start`` after the loop's start IK
+    (``loop.start_pose``: ``START_IK_ITERS`` damped least-squares steps from ``robot.q_nominal``
+    towards ``start`` with fk(q_nominal)'s orientation), computed in NumPy float64 (a few
+    milliseconds, cached; ``tests/test_task.py`` checks it against the loop's JAX start pose)."""
+    key = tuple(float(c) for c in np.asarray(start, dtype=float)), float(ik_damping), float(posture_gain)
+    return _start_miss(robot, *key)
+
+
+@functools.lru_cache(maxsize=1024)
+def _start_miss(robot: Robot, start: tuple, damping: float, posture_gain: float) -> float:
+    from jaxforce.loop import START_IK_ITERS
+
+    q_nominal = np.asarray(robot.q_nominal, dtype=float)
+    R_target = _tool_and_jacobian(robot, q_nominal)[0][:3, :3]
+    p_target, q = np.asarray(start), q_nominal.copy()
+    posture = robot.n > 6 and posture_gain != 0
+    with np.errstate(all="ignore"):  # a diverging IK gives inf/NaN: a miss
+        for _ in range(START_IK_ITERS):
+            T, J = _tool_and_jacobian(robot, q)
+            R = T[:3, :3]
+            e = np.concatenate([p_target - T[:3, 3], 0.5 * np.cross(R.T, R_target.T).sum(axis=0)])
+            v = posture_gain * (q_nominal - q) if posture else np.zeros(robot.n)
+            y = np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e - J @ v)
+            q = q + v + J.T @ y
+        miss = float(np.linalg.norm(_tool_and_jacobian(robot, q)[0][:3, 3] - p_target))
+    return miss if math.isfinite(miss) else math.inf
+
+
+def _tool_and_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Returns the (4, 4) tool pose and the (6, n) geometric Jacobian [v; ω] at q, in NumPy
+    (the joint model of ``kinematics.link_frames`` and ``kinematics.joint_axes``: a placement,
+    then a turn about or a slide along the joint's unit axis)."""
+    T = np.asarray(robot.base, dtype=float)
+    placement, axis = np.asarray(robot.placement, dtype=float), np.asarray(robot.axis, dtype=float)
+    x = q + np.asarray(robot.offset, dtype=float)
+    axes = []
+    for i in range(robot.n):
+        T = T @ placement[i]
+        u = axis[i]
+        motion = np.eye(4)
+        if robot.joints[i] == "prismatic":
+            motion[:3, 3] = x[i] * u
+        else:
+            skew = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+            uu = np.outer(u, u)
+            motion[:3, :3] = uu + math.cos(x[i]) * (np.eye(3) - uu) + math.sin(x[i]) * skew
+        T = T @ motion
+        axes.append((robot.joints[i], T[:3, :3] @ u, T[:3, 3]))
+    tool = T @ np.asarray(robot.tool, dtype=float)
+    J = np.array(
+        [
+            np.concatenate([z, np.zeros(3)])
+            if kind == "prismatic"
+            else np.concatenate([np.cross(z, tool[:3, 3] - o), z])
+            for kind, z, o in axes
+        ]
+    ).T
+    return tool, J
+
+
 def _reach_text(robot: Robot) -> str:
     if robot.name == "Puma560":
         return "PUMA 560: about 0.15–0.86 m from the shoulder"
@@ -610,9 +839,15 @@ def _reach_text(robot: Robot) -> str:
 
 
 def _reach_radius(robot: Robot) -> float:
-    """Returns an upper bound of the distance of the tool from the first joint's origin (m)."""
+    """Returns an upper bound of the distance of the tool from the first joint's origin (m): the
+    placements of the joints after it, their prismatic travel and the tool's offset."""
+    placement = np.asarray(robot.placement, dtype=float)
     tool = np.asarray(robot.tool, dtype=float)
-    return float(np.sum(np.abs(robot.a)) + np.sum(np.abs(robot.d[1:])) + np.linalg.norm(tool[:3, 3]))
+    travel = sum(
+        float(np.max(np.abs(robot.qlim[i]))) for i, kind in enumerate(robot.joints) if kind == "prismatic"
+    )
+    links = float(np.sum(np.linalg.norm(placement[1:, :3, 3], axis=1)))
+    return links + travel + float(np.linalg.norm(tool[:3, 3]))
 
 
 def _reachable(robot: Robot, p: np.ndarray) -> bool:
@@ -624,8 +859,11 @@ def _reachable(robot: Robot, p: np.ndarray) -> bool:
 def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
     base = np.asarray(robot.base, dtype=float)
     local = base[:3, :3].T @ (p - base[:3, 3])
+    placement = np.asarray(robot.placement, dtype=float)
     if robot.name == "Puma560":
-        a2, a3, d3, d4 = (float(robot.a[1]), float(robot.a[2]), float(robot.d[2]), float(robot.d[3]))
+        # standard DH rows in the placements: joint i + 1's holds (a_i, 0, d_i)
+        a2, a3 = float(placement[2, 0, 3]), float(placement[3, 0, 3])
+        d3, d4 = float(placement[3, 2, 3]), float(placement[4, 2, 3])
         x, y, z = local
         r2 = x * x + y * y - d3 * d3
         if r2 < 0:
@@ -633,7 +871,7 @@ def _reachable_point(robot: Robot, p: np.ndarray) -> bool:
         rho = math.sqrt(r2 + z * z)
         forearm = math.hypot(a3, d4)
         return abs(a2 - forearm) + 1e-9 < rho < a2 + forearm - 1e-9
-    local = local - np.array([0.0, 0.0, float(robot.d[0])])
+    local = local - placement[0, :3, 3]
     return bool(np.linalg.norm(local) < _reach_radius(robot))
 
 

@@ -9,19 +9,22 @@ fusion when this process does not have it (``fusion.call``).
 Defaults: the standard PSO in log10 space over the paper's bounds [0.1, 1000]³ with 80 particles
 × 10 iterations — chosen by ``benchmarks/tune_study.py`` for finding the best known ISE at every
 stiffness of the sweep, where the paper's 10 × 15 swarm often ends in a worse basin on stiff
-walls; on a CPU the wider vmapped swarm costs about twice the wall time of 10 × 15.
+walls. It runs 880 closed loops (80 particles × 11 evaluations) against 160 for 10 × 15.
 ``variant="paper"`` runs eq. 19–22 as printed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import sys
 import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxforce import fusion, mesh, objectives, pso, refine
 from jaxforce._checks import check_samples, is_concrete
@@ -72,9 +75,7 @@ def swarm_ise(positions: jax.Array, task: Task, chunk: int | None = None) -> jax
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be None or an integer >= 1 (particles per slice), got {chunk!r}")
     n = positions.shape[0]
-    swarm = mesh.swarm_mesh(n)
-    blocks = 1 if swarm is None else swarm.size
-    rows = -(-n // blocks)  # per block
+    swarm, blocks, rows = mesh.layout(n)  # pso.evaluate's blocks
     if chunk is None:
         device = jax.devices()[0] if swarm is None else swarm.devices.flat[0]
         chunk = CHUNK if device.platform == "cpu" else rows
@@ -95,9 +96,11 @@ def _pad(x: jax.Array, size: int) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=64)
-def _fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
-    """Returns (swarm fitness, one-particle fitness) of ``objective``: the ISE's own fast path for
-    ``objectives.ise``; cached so that the same objective gives the same static functions."""
+def fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
+    """Returns (swarm fitness, one-particle fitness) of ``objective``, what ``tune`` minimises:
+    ``swarm(positions (n, 3), task) -> (n,)`` and ``one(params (3,), task) -> ()``; for
+    ``objectives.ise`` the ISE's own fast path (``swarm_ise``, ``simulate``'s jitted ISE). Cached,
+    so the same objective gives the same static functions (and compiled programs)."""
     if objective is objectives.ise:
         return swarm_ise, _ise
 
@@ -128,7 +131,7 @@ def _tune(
 ) -> TuneResult:
     lower = jnp.asarray(lower, dtype=jnp.result_type(float))
     upper = jnp.asarray(upper, dtype=jnp.result_type(float))
-    swarm_fitness, one_fitness = _fitness_fns(objective)
+    swarm_fitness, one_fitness = fitness_fns(objective)
 
     def run(key: jax.Array) -> pso.PSOResult:
         return pso.minimize(
@@ -178,6 +181,7 @@ def tune(
     learning_rate: float = 0.05,
     objective: str | objectives.Objective = "ise",
     restarts: int = 1,
+    progress: bool = False,
 ) -> TuneResult:
     """Returns impedance parameters (m, b, k) minimising ``objective`` on ``task`` (default: ISE, eq. 23).
 
@@ -199,8 +203,21 @@ def tune(
 
     When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
     jit/vmap, a RuntimeWarning says so.
+
+    Quiet by default. ``progress=True`` prints to stderr, when called, that the first call of a
+    task structure compiles the closed loop, and then each PSO evaluation's best and mean fitness
+    (through ``callback``'s ``jax.debug.callback``, after any ``callback`` given: a host callback
+    in the program, which JAX's persistent compilation cache does not store).
     """
     objective_fn = objectives.resolve(objective)
+    if progress:
+        print(
+            f"tune: {variant} PSO, {n_particles} particles × {iters} iterations (the first call of a "
+            "task structure compiles the closed loop: ~10 s on a CPU) ...",
+            file=sys.stderr,
+            flush=True,
+        )
+        callback = PrintIterations(iters, callback)
     if log_space is None:
         log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
@@ -226,6 +243,22 @@ def tune(
     )
     warn_if_all_failed(result, task)
     return result
+
+
+@dataclasses.dataclass(frozen=True)
+class PrintIterations:
+    """A PSO ``callback`` that prints each evaluation's best and mean fitness to stderr, after
+    calling ``then`` (another callback or None). Compares by value, so that repeated ``tune``
+    calls with ``progress=True`` share one compiled program."""
+
+    iters: int
+    then: Callable | None = None
+
+    def __call__(self, iteration: Any, best: Any, mean: Any) -> None:
+        if self.then is not None:
+            self.then(iteration, best, mean)
+        it, b, m = int(np.max(iteration)), float(np.min(best)), float(np.min(mean))
+        print(f"tune: evaluation {it}/{self.iters}: best {b:.6g}, mean {m:.6g}", file=sys.stderr, flush=True)
 
 
 def warn_if_all_failed(result: TuneResult, task: Task) -> None:
@@ -266,17 +299,24 @@ def tune_sweep(
         raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
     check_dtype(task, dtype)
     task, k_envs, key = mesh.global_inputs((task, k_envs, key))
-    result = fusion.call(
-        _sweep,
-        task,
-        k_envs,
-        key,
-        n_particles=n_particles,
-        iters=iters,
-        options=tuple(sorted(options.items())),
-    )
+    static = tuple(sorted((name, _static_option(name, v)) for name, v in options.items()))
+    result = fusion.call(_sweep, task, k_envs, key, n_particles=n_particles, iters=iters, options=static)
     warn_if_all_failed(result, task)
     return result
+
+
+def _static_option(name: str, value: Any) -> Any:
+    """Returns an option of ``tune_sweep`` in a form jit can key on: an array (``lower=np.array(...)``)
+    as nested tuples of Python numbers; a traced array raises ValueError naming the option."""
+    if isinstance(value, jax.core.Tracer):
+        raise ValueError(f"tune_sweep's {name} must be concrete (it is compiled in), got a traced array")
+    if isinstance(value, (np.ndarray, jax.Array)):
+        return np.asarray(value).tolist() if np.ndim(value) == 0 else _tuples(np.asarray(value).tolist())
+    return value
+
+
+def _tuples(x: Any) -> Any:
+    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
 
 
 @functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))

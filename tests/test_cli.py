@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from jaxforce.cli import MULTI_OUTPUT_FUSION, main, xla_flags_with_fusion
+from jaxforce.cli import main
+from jaxforce.fusion import MULTI_OUTPUT_FUSION, xla_flags_with_fusion
 
 COMMANDS = ("reproduce", "simulate", "tune")
 
@@ -94,7 +95,7 @@ def test_python_m_jaxforce_reports_bad_argument_without_traceback():
     )
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "jaxforce tune: error: argument --particles: must be an integer >= 1, got '0'"
+        "jaxforce tune: error: argument --particles: must be an integer in [1, 2147483647], got '0'"
     ]
 
 
@@ -188,8 +189,8 @@ def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, m
     calls = {}
     paper = SimpleNamespace(timings=SimpleNamespace(total_s=0.0))
 
-    def reproduce(out, config, progress, extended):
-        calls.update(config=config, extended=extended)
+    def reproduce(out, config, progress, extended, resume):
+        calls.update(config=config, extended=extended, resume=resume)
         return paper
 
     def reproduce_extended(out, config, paper_results, progress):
@@ -203,6 +204,7 @@ def test_reproduce_extended_runs_the_studies_into_the_same_directory(tmp_path, m
         ["reproduce", "--quick", "--extended", "--quiet", "--out", str(tmp_path)], capsys
     )
     assert status == 0 and calls["extended"] is True and str(calls["out"]) == str(tmp_path)
+    assert calls["resume"] is True  # resumes by default (--fresh: False)
     assert calls["config"] == E.Config.quick() and calls["paper"] is paper and calls["same_config"]
     assert "extended.md" in out
 

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 import jaxforce as jf
-from jaxforce import cli, fusion
+from jaxforce import fusion
 
 ROOT = Path(__file__).resolve().parents[1]
 PINNED = json.loads((ROOT / "tests" / "data" / "loop_regression.json").read_text())
@@ -54,21 +54,20 @@ WORKER = textwrap.dedent("""
 @pytest.fixture
 def without_the_option(monkeypatch):
     """XLA_FLAGS of the environment without --xla_backend_extra_options, and no executables kept."""
-    monkeypatch.setenv("XLA_FLAGS", cli.xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), "default"))
+    monkeypatch.setenv("XLA_FLAGS", fusion.xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), "default"))
     monkeypatch.delenv(fusion.OFF_SWITCH, raising=False)
     fusion.clear()
     yield
     fusion.clear()
 
 
-def test_the_option_is_the_commands():
-    assert fusion.MULTI_OUTPUT_FUSION == cli.MULTI_OUTPUT_FUSION
-    assert fusion.helper_flags("--a=1") == f"--a=1 {cli.MULTI_OUTPUT_FUSION}"
+def test_the_helpers_flags_are_the_callers_and_the_option():
+    assert fusion.helper_flags("--a=1") == f"--a=1 {fusion.MULTI_OUTPUT_FUSION}"
 
 
 def test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit(x64):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_ENABLE_X64="1", PYTHONPATH=str(ROOT))
-    env["XLA_FLAGS"] = cli.xla_flags_with_fusion(env.get("XLA_FLAGS", ""), "default")
+    env["XLA_FLAGS"] = fusion.xla_flags_with_fusion(env.get("XLA_FLAGS", ""), "default")
     env.pop(fusion.OFF_SWITCH, None)
     spec = dict(TUNE, params=PINNED["params"])
     proc = subprocess.run(
@@ -151,7 +150,7 @@ def test_where_the_helper_applies(without_the_option, monkeypatch):
     monkeypatch.setenv(fusion.OFF_SWITCH, "0")
     assert not fusion.applies((jnp.ones(2),))
     monkeypatch.setenv(fusion.OFF_SWITCH, "1")
-    monkeypatch.setenv("XLA_FLAGS", cli.MULTI_OUTPUT_FUSION)  # the command's process, or the caller's own
+    monkeypatch.setenv("XLA_FLAGS", fusion.MULTI_OUTPUT_FUSION)  # the command's process, or the caller's own
     assert not fusion.applies((jnp.ones(2),))
 
 

@@ -65,7 +65,7 @@ def test_ratios_are_against_the_command_run_of_the_same_round():
     )
     new_fields = ("first_call_cpu_s", "rate_per_cpu_s")  # an older record has neither
     older = dict(record, runs=[{k: v for k, v in r.items() if k not in new_fields} for r in runs])
-    assert "| – | – | – | – |" in fusion_helper.markdown(dict(older, host="h", date="d"))
+    assert "| 1.5 | – | – | yes |" in fusion_helper.markdown(dict(older, host="h", date="d"))
 
 
 def test_a_worker_reports_its_first_call_rate_and_bits():
