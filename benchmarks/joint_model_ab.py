@@ -153,18 +153,35 @@ def markdown(record: dict) -> str:
         f"devices; load average {record['loadavg_start'][0]:.1f} at the start, "
         f"{record['loadavg_end'][0]:.1f} at the end.",
         "",
-        "| program | A median (s) | B median (s) | B/A speed (median) | lowest | highest "
-        "| per CPU-s A / B (median) | step flops per particle A / B | same bits |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| program | B/A speed (median of rounds) | lowest | highest | B/A per CPU-second (median) "
+        "| step flops per particle A / B | same bits |",
+        "|---|---:|---:|---:|---:|---:|---|",
     ]
     for r in summary(record):
         flops = f"{r['A_flops']:,.0f} / {r['B_flops']:,.0f}" if r["A_flops"] is not None else "–"
-        cpu = f"{r['A_per_cpu_s']:,.0f} / {r['B_per_cpu_s']:,.0f}" if r["A_per_cpu_s"] is not None else "–"
+        cpu = f"{r['B_per_cpu_s'] / r['A_per_cpu_s']:.3f}x" if r["A_per_cpu_s"] is not None else "–"
         lines.append(
-            f"| {r['program']} | {r['A_median_s']:.3f} | {r['B_median_s']:.3f} | {r['ratio']:.3f}x | "
-            f"{r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {cpu} | {flops} | "
-            f"{'yes' if r['same_bits'] else 'no'} |"
+            f"| {r['program']} | {r['ratio']:.3f}x | {r['ratio_lo']:.3f}x | {r['ratio_hi']:.3f}x | {cpu} | "
+            f"{flops} | {'yes' if r['same_bits'] else 'no'} |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def flops_markdown(record: dict) -> str:
+    """Returns the Markdown table of each side's XLA flops per particle by stage of the step
+    (the first successful swarm run of each side) and the change B − A."""
+    runs = {r["side"]: r for r in reversed(record["runs"]) if r["ok"] and r.get("stage_flops")}
+    lines = [
+        f"Record {record['host']} {record['date'][:16]}: baseline {record['baseline']} (A), "
+        f"{record['candidate']} (B); XLA CPU cost analysis of the straight-line stage programs "
+        "(`benchmarks/stages.py`), flops per particle.",
+        "",
+        "| stage | A | B | B − A |",
+        "|---|---:|---:|---:|",
+    ]
+    for stage in runs["A"]["stage_flops"]:
+        a, b = runs["A"]["stage_flops"][stage], runs["B"]["stage_flops"][stage]
+        lines.append(f"| {stage} | {a:,.0f} | {b:,.0f} | {b - a:+,.0f} |")
     return "\n".join(lines) + "\n"
 
 

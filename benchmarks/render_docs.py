@@ -3,7 +3,9 @@
 - README.md: ``<!-- results:NAME -->`` blocks from docs/results/results.json and extended.json
   (``jaxforce.experiments.render``), written by ``jaxforce reproduce --extended --out docs/results``;
   ``<!-- arms:table -->`` from docs/results/arms.json (``python -m jaxforce.experiments.arms --out
-  docs/results``); ``<!-- compile:table -->`` (the cases of ``README_COMPILE_CASES``) from
+  docs/results``); ``<!-- urdf:table -->`` from docs/results/urdf_arms.json (``python -m
+  jaxforce.experiments.arms --study urdf --out docs/results``); ``<!-- compile:table -->`` (the
+  cases of ``README_COMPILE_CASES``) from
   benchmarks/results/compile/compile_times.json (``python benchmarks/compile_times.py``), its
   ``cli_*`` rows from compile_times_cli.json (the command's cases run on their own);
   ``<!-- tuning:NAME -->`` from benchmarks/results/tuners/ (``benchmarks/tune_study.py``,
@@ -21,8 +23,11 @@
   of the tuner study and the tuner benchmark (benchmarks/results/tuners/); ``<!-- xla:table -->``
   from benchmarks/results/xla/xla_options.json (``python benchmarks/xla_options.py``);
   ``<!-- slices:table -->`` from benchmarks/results/slices/slices.json (``python
-  benchmarks/slices.py``); ``<!-- fusion:table -->`` (and the README's ``<!-- fusion:summary -->``)
-  from benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``).
+  benchmarks/slices.py``); ``<!-- joint:table -->`` from
+  benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``) and
+  ``<!-- joint:flops -->`` from joint_model_flops.json (its ``--programs swarm`` run);
+  ``<!-- fusion:table -->`` (and the README's ``<!-- fusion:summary -->``) from
+  benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``).
 
 Run from the repository root: ``python benchmarks/render_docs.py`` rewrites both files;
 ``--check`` exits 1 when either is out of date (tests/test_docs.py does the same in memory).
@@ -43,6 +48,7 @@ from benchmarks import (  # noqa: E402
     compile_times,
     fusion_helper,
     harness,
+    joint_model_ab,
     objective_study,
     particles_per_second,
     slices,
@@ -77,6 +83,8 @@ TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 XLA_OPTIONS_JSON = Path("benchmarks") / "results" / "xla" / "xla_options.json"
 SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
 FUSION_JSON = Path("benchmarks") / "results" / "fusion" / "fusion_helper.json"
+JOINT_AB_JSON = Path("benchmarks") / "results" / "joint_model" / "joint_model_ab.json"
+JOINT_FLOPS_JSON = JOINT_AB_JSON.with_name("joint_model_flops.json")
 
 
 def _json(path: Path) -> dict:
@@ -132,6 +140,8 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = render_readme(text, root / "docs" / "results")
     arms_record = json.loads((root / "docs" / "results" / arms.JSON_NAME).read_text(encoding="utf-8"))
     new = replace_blocks(new, {"table": arms.readme_block(arms_record)}, tag="arms")
+    urdf_record = json.loads((root / "docs" / "results" / arms.URDF_JSON_NAME).read_text(encoding="utf-8"))
+    new = replace_blocks(new, {"table": arms.urdf_readme_block(urdf_record)}, tag="urdf")
     compile_record = compile_records(root)
     compile_current = all(harness.current(r, root) for r in compile_record["records"])
     table = compile_times.markdown(compile_record, README_COMPILE_CASES, compile_current) + "\n"
@@ -158,6 +168,10 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
         {"table": fusion_helper.markdown(fusion_record, harness.current(fusion_record, root))},
         tag="fusion",
     )
+    # the A/B records measure two named commits: their ratios and flops stay true
+    joint = {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}
+    joint["flops"] = joint_model_ab.flops_markdown(_json(root / JOINT_FLOPS_JSON))
+    new = replace_blocks(new, joint, tag="joint")
     out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
