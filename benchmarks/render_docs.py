@@ -25,7 +25,9 @@
   ``<!-- slices:table -->`` from benchmarks/results/slices/slices.json (``python
   benchmarks/slices.py``); ``<!-- joint:table -->`` from
   benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``) and
-  ``<!-- joint:flops -->`` from joint_model_flops.json (its ``--programs swarm`` run).
+  ``<!-- joint:flops -->`` from joint_model_flops.json (its ``--programs swarm`` run);
+  ``<!-- fusion:table -->`` (and the README's ``<!-- fusion:summary -->``) from
+  benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``).
 
 Every rendered table starts with its record's date and commit, and quotes the record's seconds
 and rates only while the record measured today's ``jaxforce/`` (``harness.current``: the git tree
@@ -51,6 +53,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
 
 from benchmarks import (  # noqa: E402
     compile_times,
+    fusion_helper,
     harness,
     joint_model_ab,
     objective_study,
@@ -86,6 +89,7 @@ README_COMPILE_CASES = (
 TUNERS_DIR = Path("benchmarks") / "results" / "tuners"
 XLA_OPTIONS_JSON = Path("benchmarks") / "results" / "xla" / "xla_options.json"
 SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
+FUSION_JSON = Path("benchmarks") / "results" / "fusion" / "fusion_helper.json"
 JOINT_AB_JSON = Path("benchmarks") / "results" / "joint_model" / "joint_model_ab.json"
 JOINT_FLOPS_JSON = JOINT_AB_JSON.with_name("joint_model_flops.json")
 
@@ -153,6 +157,8 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, readme_tuning, tag="tuning")
     objectives_record = _json(root / "docs" / "results" / objective_study.JSON_NAME)
     new = replace_blocks(new, {"table": objective_study.readme_block(objectives_record)}, tag="objectives")
+    fusion_record = _json(root / FUSION_JSON)
+    new = replace_blocks(new, {"summary": fusion_helper.readme_block(fusion_record)}, tag="fusion")
     out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
     new = render_results_md(text, root / "benchmarks" / "results")
@@ -164,6 +170,11 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     for tag, module, path in (("xla", xla_options, XLA_OPTIONS_JSON), ("slices", slices, SLICES_JSON)):
         record = _json(root / path)
         new = replace_blocks(new, {"table": module.markdown(record, harness.current(record, root))}, tag=tag)
+    new = replace_blocks(
+        new,
+        {"table": fusion_helper.markdown(fusion_record, harness.current(fusion_record, root))},
+        tag="fusion",
+    )
     # the A/B records measure two named commits: their ratios and flops stay true
     joint = {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}
     joint["flops"] = joint_model_ab.flops_markdown(_json(root / JOINT_FLOPS_JSON))

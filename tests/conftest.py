@@ -134,6 +134,10 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_compile_times.py": {"test_tiny_mode_writes_record": "the benchmark's workers"},
     "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},
     "test_xla_options.py": {"test_worker_measures_the_swarm_evaluation_in_a_fresh_process": "a worker"},
+    "test_fusion_helper.py": {
+        "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
+    },
+    "test_fusion_helper_benchmark.py": {"test_a_worker_reports_its_first_call_rate_and_bits": "a worker"},
 }
 
 

@@ -11,6 +11,7 @@ process's XLA keeps the flags it started with).
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -23,7 +24,7 @@ import numpy as np
 import pytest
 
 import jaxforce as jf
-from jaxforce import cli, fusion
+from jaxforce import fusion
 
 ROOT = Path(__file__).resolve().parents[1]
 PINNED = json.loads((ROOT / "tests" / "data" / "loop_regression.json").read_text())
@@ -53,21 +54,20 @@ WORKER = textwrap.dedent("""
 @pytest.fixture
 def without_the_option(monkeypatch):
     """XLA_FLAGS of the environment without --xla_backend_extra_options, and no executables kept."""
-    monkeypatch.setenv("XLA_FLAGS", cli.xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), "default"))
+    monkeypatch.setenv("XLA_FLAGS", fusion.xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), "default"))
     monkeypatch.delenv(fusion.OFF_SWITCH, raising=False)
     fusion.clear()
     yield
     fusion.clear()
 
 
-def test_the_option_is_the_commands():
-    assert fusion.MULTI_OUTPUT_FUSION == cli.MULTI_OUTPUT_FUSION
-    assert fusion.helper_flags("--a=1") == f"--a=1 {cli.MULTI_OUTPUT_FUSION}"
+def test_the_helpers_flags_are_the_callers_and_the_option():
+    assert fusion.helper_flags("--a=1") == f"--a=1 {fusion.MULTI_OUTPUT_FUSION}"
 
 
 def test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit(x64):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_ENABLE_X64="1", PYTHONPATH=str(ROOT))
-    env["XLA_FLAGS"] = cli.xla_flags_with_fusion(env.get("XLA_FLAGS", ""), "default")
+    env["XLA_FLAGS"] = fusion.xla_flags_with_fusion(env.get("XLA_FLAGS", ""), "default")
     env.pop(fusion.OFF_SWITCH, None)
     spec = dict(TUNE, params=PINNED["params"])
     proc = subprocess.run(
@@ -116,6 +116,24 @@ def test_a_failed_helper_falls_back_to_this_process_with_a_warning(without_the_o
     assert list(fusion._PROGRAMS.values()) == [f]
 
 
+def test_an_executable_that_fails_its_first_run_falls_back(without_the_option, monkeypatch):
+    def broken(self, *args):
+        raise jax.errors.JaxRuntimeError("NOT_FOUND: Function fusion_kernel not found")
+
+    monkeypatch.setattr(fusion.Program, "__call__", broken)
+    f = jax.jit(lambda x: x - 1)
+    with pytest.warns(RuntimeWarning, match="fusion_kernel not found"):
+        np.testing.assert_array_equal(fusion.call(f, jnp.ones(2)), jnp.zeros(2))
+    assert list(fusion._PROGRAMS.values()) == [f]
+
+
+def test_no_interpreter_to_start_falls_back_too(without_the_option, monkeypatch):
+    monkeypatch.setattr(fusion.sys, "executable", "/nonexistent/python")
+    f = jax.jit(lambda x: x * 3)
+    with pytest.warns(RuntimeWarning, match="did not start"):
+        np.testing.assert_array_equal(fusion.call(f, jnp.ones(2)), jnp.full(2, 3.0))
+
+
 def test_a_program_with_a_host_callback_is_compiled_here_silently(without_the_option):
     f = jax.jit(lambda x: jax.debug.callback(lambda v: None, x) or x + 1)
     with warnings.catch_warnings():
@@ -132,7 +150,7 @@ def test_where_the_helper_applies(without_the_option, monkeypatch):
     monkeypatch.setenv(fusion.OFF_SWITCH, "0")
     assert not fusion.applies((jnp.ones(2),))
     monkeypatch.setenv(fusion.OFF_SWITCH, "1")
-    monkeypatch.setenv("XLA_FLAGS", cli.MULTI_OUTPUT_FUSION)  # the command's process, or the caller's own
+    monkeypatch.setenv("XLA_FLAGS", fusion.MULTI_OUTPUT_FUSION)  # the command's process, or the caller's own
     assert not fusion.applies((jnp.ones(2),))
 
 
@@ -167,3 +185,30 @@ def test_a_reply_that_is_not_this_programs_executable_is_refused():
         fusion.check_reply(dict(good, xla_flags=""), module)
     with pytest.raises(fusion.HelperError, match="not an executable"):
         fusion.check_reply({"payload": b""}, module)
+
+
+PROBE = textwrap.dedent("""
+    import jax, jax.numpy as jnp, os
+    f = jax.jit(lambda x: (jnp.sin(x) + 1, jnp.sin(x) * 2))
+    text = f.lower(jnp.ones(1024)).compile().as_text()
+    print("RESULT", text.count(" sine("), len(jax.devices()), os.cpu_count())
+""")
+
+
+def _probe(code: str) -> list[int]:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT"))
+    return [int(v) for v in line.split()[1:]]
+
+
+def test_the_readmes_snippet_gives_the_whole_process_the_option():
+    # XLA's default fusion copies the shared sine into both outputs' fusions; the option computes it once
+    tour = (ROOT / "README.md").read_text().split("## API tour", 1)[1]
+    snippet = next(b for b in re.findall(r"```python\n(.*?)```", tour, re.S) if "XLA_FLAGS" in b)
+    assert snippet.startswith("import os\n") and fusion.MULTI_OUTPUT_FUSION.lstrip("-") in snippet
+    sines, devices, cores = _probe(snippet + PROBE)
+    assert sines == 1 and devices == cores
+    assert _probe(PROBE)[0] == 2
