@@ -1,8 +1,9 @@
 """Every fenced ```python block of README.md and docs/*.md runs as written, each in a fresh Python
 process (a block may configure JAX before it starts, as the README tells readers to), from an empty
-directory. A block that cannot run here says so on the line above its fence,
-``<!-- not run: why -->``, and is skipped with that reason. The processes inherit the suite's
-XLA flags and persistent compilation cache (``conftest.py``)."""
+directory that links the checkout's ``tests/data`` (the README's paths, such as its vendored URDF
+files, are relative to the checkout, where a reader runs them). A block that cannot run here says
+so on the line above its fence, ``<!-- not run: why -->``, and is skipped with that reason. The
+processes inherit the suite's XLA flags and persistent compilation cache (``conftest.py``)."""
 
 import os
 import re
@@ -43,6 +44,8 @@ def test_the_collector_finds_the_blocks_and_their_markers():
 def test_doc_block_runs_as_written(code, skip, tmp_path):
     if skip:
         pytest.skip(skip)
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "data").symlink_to(ROOT / "tests" / "data", target_is_directory=True)
     proc = subprocess.run(
         [sys.executable, "-c", code],
         cwd=tmp_path,
