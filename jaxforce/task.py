@@ -37,6 +37,7 @@ from jaxforce._checks import fail, is_concrete, overflow_message, require
 from jaxforce.adapt import GainSchedule
 from jaxforce.control import FEEDFORWARDS
 from jaxforce.integrators import INTEGRATORS
+from jaxforce.kinematics import jacobian_from_frames, link_frames, tool_frame, tool_point
 from jaxforce.robot import Robot, puma560
 
 
@@ -353,7 +354,6 @@ def default_rule(robot: Robot) -> dict:
     unless given), computed in float64; wall normal −z (a table below the tool); K1 = ω² and
     K2 = 2ω on every joint, ω = ``BANDWIDTH`` (critically damped).
     """
-    from jaxforce.kinematics import link_frames, tool_point  # kinematics imports nothing from here
 
     q = [float(x) for x in np.asarray(robot.q_nominal, dtype=float)]
     start = tuple(float(x) for x in tool_point(robot, link_frames(robot, q)))
@@ -803,35 +803,13 @@ def _start_miss(robot: Robot, start: tuple, damping: float, posture_gain: float)
 
 
 def _tool_and_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Returns the (4, 4) tool pose and the (6, n) geometric Jacobian [v; ω] at q, in NumPy
-    (the joint model of ``kinematics.link_frames`` and ``kinematics.joint_axes``: a placement,
-    then a turn about or a slide along the joint's unit axis)."""
-    T = np.asarray(robot.base, dtype=float)
-    placement, axis = np.asarray(robot.placement, dtype=float), np.asarray(robot.axis, dtype=float)
-    x = q + np.asarray(robot.offset, dtype=float)
-    axes = []
-    for i in range(robot.n):
-        T = T @ placement[i]
-        u = axis[i]
-        motion = np.eye(4)
-        if robot.joints[i] == "prismatic":
-            motion[:3, 3] = x[i] * u
-        else:
-            skew = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
-            uu = np.outer(u, u)
-            motion[:3, :3] = uu + math.cos(x[i]) * (np.eye(3) - uu) + math.sin(x[i]) * skew
-        T = T @ motion
-        axes.append((robot.joints[i], T[:3, :3] @ u, T[:3, 3]))
-    tool = T @ np.asarray(robot.tool, dtype=float)
-    J = np.array(
-        [
-            np.concatenate([z, np.zeros(3)])
-            if kind == "prismatic"
-            else np.concatenate([np.cross(z, tool[:3, 3] - o), z])
-            for kind, z, o in axes
-        ]
-    ).T
-    return tool, J
+    """Returns the (4, 4) tool pose and the (6, n) geometric Jacobian [v; ω] at q in float64
+    NumPy: the loop's own kinematics on Python floats (no JAX dispatch, no compile)."""
+    frames = link_frames(robot, [float(x) for x in q])
+    R, p = tool_frame(robot, frames)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.array(R, dtype=float), np.array(p, dtype=float)
+    return T, np.array(jacobian_from_frames(robot, frames), dtype=float)
 
 
 def _reach_text(robot: Robot) -> str:

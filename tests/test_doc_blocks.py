@@ -2,8 +2,9 @@
 process (a block may configure JAX before it starts, as the README tells readers to), from an empty
 directory that links the checkout's ``tests/data`` (the README's paths, such as its vendored URDF
 files, are relative to the checkout, where a reader runs them). A block that cannot run here says
-so on the line above its fence, ``<!-- not run: why -->``, and is skipped with that reason. The
-processes inherit the suite's XLA flags and persistent compilation cache (``conftest.py``)."""
+so on the line above its fence, ``<!-- not run: why -->``, and is only parsed, then skipped with
+that reason. The processes inherit the suite's XLA flags and persistent compilation cache
+(``conftest.py``)."""
 
 import os
 import re
@@ -43,6 +44,7 @@ def test_the_collector_finds_the_blocks_and_their_markers():
 @pytest.mark.parametrize("code, skip", BLOCKS)
 def test_doc_block_runs_as_written(code, skip, tmp_path):
     if skip:
+        compile(code, "<doc block>", "exec")  # a block that cannot run here must still parse
         pytest.skip(skip)
     (tmp_path / "tests").mkdir()
     (tmp_path / "tests" / "data").symlink_to(ROOT / "tests" / "data", target_is_directory=True)
