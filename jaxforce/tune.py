@@ -161,7 +161,12 @@ def _tune(
         r = refine.refine(
             one_fitness, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
         )
-        params, fitness, history = r.x, r.loss_after, r.history
+        # The refinement re-evaluates the PSO's best with the one-particle program, whose rounding
+        # differs from the swarm's: its "never worse than the start" holds against its own value
+        # of the start. Keep the PSO's answer unless refinement beats the PSO's own value.
+        better = r.loss_after < swarm.best_fitness
+        params = jnp.where(better, r.x, params)
+        fitness, history = jnp.where(better, r.loss_after, swarm.best_fitness), r.history
     return TuneResult(params, fitness, swarm.best_fitness, swarm, history)
 
 
@@ -188,8 +193,10 @@ def tune(
     PSO (``pso.minimize``) over the box [lower, upper]; ``log_space`` defaults to True for the
     standard variant and False for the paper's (which searched the linear box). With
     ``refine_steps > 0`` the PSO best is polished by Adam in log-parameter space (``refine``),
-    which never returns a worse point. Jit- and vmap-friendly: ``jax.vmap`` over keys gives
-    independent restarts, over ``k_env`` (via ``task.replace``) a stiffness sweep in one call.
+    whose answer is kept only where its objective is below the PSO's own value (``fitness <=
+    pso_fitness`` always; otherwise ``params`` and ``fitness`` are the PSO's, bit for bit).
+    Jit- and vmap-friendly: ``jax.vmap`` over keys gives independent restarts, over ``k_env``
+    (via ``task.replace``) a stiffness sweep in one call.
 
     ``restarts > 1`` runs that many independent swarms (keys ``jax.random.split(key, restarts)``)
     in one vmap and keeps the best; ``swarm`` is the winner's history. On several devices every

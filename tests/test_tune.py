@@ -83,3 +83,16 @@ def test_restarts_return_the_best_of_independent_swarms_with_split_keys():
     np.testing.assert_allclose(float(both.fitness), float(best.fitness), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(both.params), np.asarray(best.params), rtol=1e-6)
     assert float(both.fitness) <= min(float(r.fitness) for r in singles)
+
+
+def test_refinement_that_does_not_beat_the_pso_keeps_the_pso_answer_bit_for_bit():
+    # learning_rate = 0: refinement only re-evaluates the PSO's best with the one-particle
+    # program, whose rounding differs from the swarm's (seed 1: its value is above the PSO's).
+    task = jf.Task(duration=0.5)  # the shapes of test_same_key_same_result_and_refinement_never_hurts
+    for seed in (0, 1):
+        r = jf.tune(task, jax.random.key(seed), 6, 3, refine_steps=5, learning_rate=0.0)
+        history, pso_fitness = np.asarray(r.refine_history), float(r.pso_fitness)
+        assert float(r.fitness) == min(pso_fitness, float(history.min()))
+        if history.min() >= pso_fitness:
+            assert float(r.fitness) == pso_fitness
+            np.testing.assert_array_equal(np.asarray(r.params), np.asarray(r.swarm.best_position))
