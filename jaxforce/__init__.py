@@ -19,14 +19,18 @@ from jaxforce.robot import (
     with_payload,
 )
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
+from jaxforce.space import Entry, Space
 from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
-from jaxforce.tune import TuneResult, tune, tune_sweep
+from jaxforce.tune import SpaceResult, TuneResult, tune, tune_sweep
 from jaxforce.urdf import from_urdf
 
 __all__ = [
     "Adapter",
+    "Entry",
     "Robot",
     "Sensor",
+    "Space",
+    "SpaceResult",
     "Switch",
     "Task",
     "Trajectory",

@@ -4,7 +4,9 @@ Used after PSO (:mod:`jaxforce.pso`) to polish its best point; like the optimise
 about robots: it takes ``loss_fn(x (d,), *args) -> scalar`` and a box ``0 < lower < upper``.
 The variable optimised is ``u = log(x)``; ``x = clip(exp(u), lower, upper)`` and ``u`` is clipped
 to ``[log lower, log upper]`` after each step. The best finite iterate is returned, so the result
-is never worse than the start.
+is never worse than the start. With ``scales`` (one ``"log"`` or ``"linear"`` per dimension) a
+linear dimension is optimised as ``u = (x − lower) / (upper − lower)`` in [0, 1] instead (its bounds
+may then be <= 0), so that a learning rate of 0.05 moves it by 5 % of its range.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ def log_space_loss(
     return loss_fn(from_log(u, lower, upper), *args)
 
 
-def _check(x0: Any, lower: Any, upper: Any, steps: int, optimizer: str) -> None:
+def _check(x0: Any, lower: Any, upper: Any, steps: int, optimizer: str, scales: Any = None) -> None:
     if optimizer not in OPTIMIZERS:
         raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
@@ -58,7 +60,13 @@ def _check(x0: Any, lower: Any, upper: Any, steps: int, optimizer: str) -> None:
         lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         return
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo > 0)):
+    if scales is not None:
+        if len(scales) != shapes[0][0] or any(s not in ("log", "linear") for s in scales):
+            raise ValueError(f"scales must be None or {shapes[0][0]} of 'log' / 'linear', got {scales!r}")
+        log = np.array([s == "log" for s in scales])
+    else:
+        log = np.ones(shapes[0], bool)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo[log] > 0)):
         raise ValueError(f"lower and upper must be finite and > 0 (log space), got lower={lo}, upper={hi}")
     if not np.all(lo < hi):
         raise ValueError(f"lower must be < upper in every dimension, got lower={lo}, upper={hi}")
@@ -71,7 +79,7 @@ def _optimizer(name: str, learning_rate: jax.Array) -> optax.GradientTransformat
     return optax.lbfgs()
 
 
-@functools.partial(jax.jit, static_argnames=("loss_fn", "steps", "optimizer"))
+@functools.partial(jax.jit, static_argnames=("loss_fn", "steps", "optimizer", "scales"))
 def _refine(
     loss_fn: LossFn,
     x0: jax.Array,
@@ -82,15 +90,34 @@ def _refine(
     *,
     steps: int,
     optimizer: str,
+    scales: tuple[str, ...] | None = None,
 ) -> RefineResult:
     dtype = jnp.result_type(x0.dtype, lower.dtype, upper.dtype, float)
-    lo_u = jnp.log(jnp.asarray(lower, dtype))
-    hi_u = jnp.log(jnp.asarray(upper, dtype))
-    lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
-    u0 = jnp.clip(jnp.log(jnp.asarray(x0, dtype)), lo_u, hi_u)
+    if scales is None:
+        lo_u = jnp.log(jnp.asarray(lower, dtype))
+        hi_u = jnp.log(jnp.asarray(upper, dtype))
+        lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
+        u0 = jnp.clip(jnp.log(jnp.asarray(x0, dtype)), lo_u, hi_u)
+        to_x: Callable[[jax.Array], jax.Array] = functools.partial(from_log, lower=lower, upper=upper)
+    else:
+        lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
+        x0 = jnp.asarray(x0, dtype)
+        log = jnp.asarray([s == "log" for s in scales])
+        span = upper - lower
+        # where() picks per dimension; the log of a linear dimension's bound is never used
+        lo_u = jnp.where(log, jnp.log(jnp.where(log, lower, 1.0)), 0.0)
+        hi_u = jnp.where(log, jnp.log(jnp.where(log, upper, 1.0)), 1.0)
+        u0 = jnp.where(log, jnp.log(jnp.where(log, x0, 1.0)), (x0 - lower) / span)
+        u0 = jnp.clip(u0, lo_u, hi_u)
+
+        def to_x(u: jax.Array) -> jax.Array:
+            # a linear dimension's u is in [0, 1] (clipped each step): its exp never overflows
+            return jnp.clip(jnp.where(log, jnp.exp(u), lower + u * span), lower, upper)
 
     def objective(u: jax.Array) -> jax.Array:
-        return log_space_loss(loss_fn, u, lower, upper, args)
+        if scales is None:
+            return log_space_loss(loss_fn, u, lower, upper, args)
+        return loss_fn(to_x(u), *args)
 
     opt = _optimizer(optimizer, learning_rate)
     value_and_grad = optax.value_and_grad_from_state(objective)
@@ -125,9 +152,7 @@ def _refine(
     # keeps loss_fn traced once (inside the scan) instead of once more after it.
     carry0 = (u0, opt.init(u0), u0, jnp.asarray(jnp.inf, dtype))
     (_, _, best_u, best_loss), history = jax.lax.scan(body, carry0, None, length=steps + 1)
-    return RefineResult(
-        x=from_log(best_u, lower, upper), loss_before=history[0], loss_after=best_loss, history=history
-    )
+    return RefineResult(x=to_x(best_u), loss_before=history[0], loss_after=best_loss, history=history)
 
 
 def refine(
@@ -140,6 +165,7 @@ def refine(
     steps: int = 50,
     optimizer: str = "adam",
     learning_rate: float = 0.05,
+    scales: tuple[str, ...] | None = None,
 ) -> RefineResult:
     """Return the best point found by ``steps`` optax steps on ``loss_fn`` in log space.
 
@@ -163,8 +189,10 @@ def refine(
       steps: number of optimiser steps >= 0 (``history`` has ``steps + 1`` entries).
       optimizer: ``"adam"`` or ``"lbfgs"``.
       learning_rate: Adam step size in log space (0.05 ~ 5 % relative change of x per step).
+      scales: None (every dimension in log space) or one ``"log"`` / ``"linear"`` per dimension;
+        a linear one is optimised as (x − lower) / (upper − lower), its bounds any finite numbers.
     """
-    _check(x0, lower, upper, steps, optimizer)
+    _check(x0, lower, upper, steps, optimizer, scales)
     return _refine(
         loss_fn,
         jnp.asarray(x0),
@@ -174,4 +202,5 @@ def refine(
         jnp.asarray(learning_rate),
         steps=int(steps),
         optimizer=optimizer,
+        scales=None if scales is None else tuple(scales),
     )

@@ -9,6 +9,7 @@ A swarm is scored with one nested ``jax.vmap`` (particles × environments) per P
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -18,12 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxforce import pso
+from jaxforce import space as space_module
 from jaxforce._checks import check_samples
 from jaxforce.adapt import GainSchedule
 from jaxforce.robot import Robot
 from jaxforce.simulate import _ise
 from jaxforce.task import WORKSPACE_RADIUS, Task, check_dtype
-from jaxforce.tune import LOWER, UPPER, TuneResult, tune_sweep, warn_if_all_failed
+from jaxforce.tune import LOWER, UPPER, SpaceResult, TuneResult, tune_sweep, warn_if_all_failed
 
 OBJECTIVES = ("mean", "worst", "cvar")
 
@@ -123,6 +125,27 @@ def swarm_robust_ise(positions: jax.Array, task: Task, envs: dict, n_worst: jax.
     return jax.vmap(worst_mean, in_axes=(0, None))(per_env, n_worst)
 
 
+def space_robust_fitness(structure: tuple):
+    """Returns the swarm fitness of ``swarm_robust_ise`` over a space of this ``structure``:
+    ``f(positions (n, d), task, envs, n_worst, base, lower, upper) -> (n,)``, each particle's
+    values set by ``Space.apply`` before the environments replace their fields."""
+    return _space_robust_fitness(structure)
+
+
+@functools.lru_cache(maxsize=64)
+def _space_robust_fitness(structure: tuple):
+    def fitness(positions, task, envs, n_worst, base, lower, upper):
+        values = space_module.to_values(positions, structure, lower, upper)
+
+        def one(x):
+            params, t = space_module.apply(structure, x, task, base)
+            return worst_mean(env_ise(params, t, envs), n_worst)
+
+        return jax.vmap(one)(values)
+
+    return fitness
+
+
 def n_worst_of(objective: str, n_envs: int, alpha: float = 0.2) -> int:
     """Returns how many worst environments the objective averages (mean: E, worst: 1, cvar: ceil(αE))."""
     if objective not in OBJECTIVES:
@@ -153,14 +176,18 @@ def tune_robust(
     boundary: str = "clip",
     lower: Any = LOWER,
     upper: Any = UPPER,
+    space: space_module.Space | None = None,
     **pso_options: Any,
-) -> TuneResult:
+) -> TuneResult | SpaceResult:
     """Returns impedance params (m, b, k) minimising the mean / worst / CVaR_α ISE over environments.
 
     The environments are ``environments(task, k_env_samples, x_wall_offsets, b_env_samples, plants)``;
     CVaR_α is the mean ISE of the worst ceil(α E) of them. A failed environment (+inf) makes the
     particle's fitness +inf under every objective. Same PSO as ``tune`` (same key and options with a
     single environment give the same result); ``pso_options`` go to ``pso.minimize``.
+
+    ``space``: a ``jf.Space`` instead of ``lower``/``upper``/``log_space`` (as in ``tune``; it
+    must not search a field the environments set); the result is then a ``SpaceResult``.
     """
     if log_space is None:
         log_space = variant != "paper"
@@ -169,21 +196,48 @@ def tune_robust(
     n_envs = envs["k_env"].shape[0]
     n_worst = jnp.asarray(n_worst_of(objective, n_envs, alpha), jnp.result_type(float))
     dtype = jnp.result_type(float)
+    fitness_fn: Any = swarm_robust_ise
+    args: tuple = (task, envs, n_worst)
+    if space is not None:
+        if not isinstance(space, space_module.Space):
+            raise ValueError(f"space must be None or a jaxforce.Space, got {type(space).__name__}")
+        if lower is not LOWER or upper is not UPPER:
+            raise ValueError("give the bounds and scales in the space, not also lower or upper")
+        space.check(task, taken=tuple(envs))
+        lower, upper = space.lower, space.upper
+        if space.is_impedance_box:
+            log_space = space.scales[0] == "log"
     lower, upper = jnp.asarray(lower, dtype), jnp.asarray(upper, dtype)
+    box = (lower, upper)
+    if space is not None and not space.is_impedance_box:
+        fitness_fn = space_robust_fitness(space.structure)
+        args = (task, envs, n_worst, space.base_params(dtype), lower, upper)
+        box, log_space = space.search_box(dtype), False
     swarm = pso.minimize(
-        swarm_robust_ise,
+        fitness_fn,
         key,
-        lower,
-        upper,
+        box[0],
+        box[1],
         n_particles,
         iters,
-        args=(task, envs, n_worst),
+        args=args,
         variant=variant,
         log_space=log_space,
         boundary=boundary,
         **pso_options,
     )
-    result = TuneResult(swarm.best_position, swarm.best_fitness, swarm.best_fitness, swarm, None)
+    if space is not None and not space.is_impedance_box:
+        to_values = functools.partial(
+            space_module.to_values, space_structure=space.structure, lower=lower, upper=upper
+        )
+        swarm = swarm._replace(
+            best_position=to_values(swarm.best_position), history_positions=to_values(swarm.history_positions)
+        )
+    result: TuneResult | SpaceResult = TuneResult(
+        swarm.best_position, swarm.best_fitness, swarm.best_fitness, swarm, None
+    )
+    if space is not None:
+        result = SpaceResult(*result[:5], values=space.values(result.params))
     warn_if_all_failed(result, task)
     return result
 

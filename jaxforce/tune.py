@@ -20,13 +20,14 @@ import functools
 import sys
 import warnings
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, overload
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxforce import fusion, mesh, objectives, pso, refine
+from jaxforce import space as space_module
 from jaxforce._checks import check_samples, is_concrete
 from jaxforce.simulate import _ise
 from jaxforce.task import Task, check_dtype, failure_hint
@@ -52,6 +53,23 @@ class TuneResult(NamedTuple):
         return jnp.isposinf(jnp.asarray(self.pso_fitness))
 
 
+class SpaceResult(NamedTuple):
+    """Outcome of ``tune`` with a ``space`` (leading batch axes when vmapped): ``TuneResult``'s
+    fields, with ``params`` the tuned values of the space's entries in its order, and ``values``."""
+
+    params: jax.Array  # (d,) tuned values of the space's entries, in their units
+    fitness: jax.Array  # () objective of ``params``
+    pso_fitness: jax.Array  # () objective after PSO, before refinement
+    swarm: pso.PSOResult  # per-iteration PSO history, positions as values of the entries
+    refine_history: jax.Array | None  # (refine_steps + 1,) objective during refinement, or None
+    values: dict[str, jax.Array]  # {entry name: tuned value}, the entries of ``params``
+
+    @property
+    def all_failed(self) -> jax.Array:
+        """() bool (batched like ``fitness``): no particle ever had a finite objective."""
+        return jnp.isposinf(jnp.asarray(self.pso_fitness))
+
+
 LANES = 8  # float32 lanes of XLA CPU's vector loops (AVX2); a remainder runs one particle at a time
 # Particles per device that one vmapped run of the loop takes at a time (``swarm_ise``).
 CHUNK = 1000
@@ -72,6 +90,16 @@ def swarm_ise(positions: jax.Array, task: Task, chunk: int | None = None) -> jax
     runs at the speed of memory (``benchmarks/RESULTS.md``, float64 the most). Why ``LANES``: on
     a CPU 16 particles cost less per step than 10 (the paper's 10 × 15 tune: ~10 % less time).
     """
+    run = lambda xs: jax.vmap(_ise, in_axes=(0, None))(xs, task)  # noqa: E731
+    return sliced(run, positions, chunk)
+
+
+def sliced(
+    run: Callable[[jax.Array], jax.Array], positions: jax.Array, chunk: int | None = None
+) -> jax.Array:
+    """Returns ``run(positions)`` (n,) computed as ``swarm_ise`` computes its swarm: each device's
+    block of rows cut into slices of at most ``chunk`` rows, ``run`` (a vmapped one-row function
+    of a (w, d) slice) mapped over them. Each row runs alone, so the slicing changes no value."""
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be None or an integer >= 1 (particles per slice), got {chunk!r}")
     n = positions.shape[0]
@@ -84,7 +112,6 @@ def swarm_ise(positions: jax.Array, task: Task, chunk: int | None = None) -> jax
     x = _pad(positions, blocks * rows).reshape(blocks, rows, -1)
     x = jax.vmap(_pad, (0, None))(x, k * width).reshape(blocks, k, width, -1)
     x = x.transpose(1, 0, 2, 3).reshape(k, blocks * width, -1)  # slice i of every block: x[i]
-    run = lambda xs: jax.vmap(_ise, in_axes=(0, None))(xs, task)  # noqa: E731
     f = run(x[0])[None] if k == 1 else jax.lax.map(run, x)  # (k, blocks·width)
     f = f.reshape(k, blocks, width).transpose(1, 0, 2).reshape(blocks, k * width)
     return f[:, :rows].reshape(blocks * rows)[:n]
@@ -113,6 +140,30 @@ def fitness_fns(objective: objectives.Objective) -> tuple[Callable, Callable]:
     return swarm, one
 
 
+@functools.lru_cache(maxsize=64)
+def space_fitness_fns(objective: objectives.Objective, structure: tuple) -> tuple[Callable, Callable]:
+    """Returns (swarm fitness, one-particle fitness) of ``objective`` over a space of this
+    ``structure`` (``Space.structure``): ``one(values (d,), task, base) -> ()`` runs the closed
+    loop on ``Space.apply``'s (params, Task); ``swarm(positions (n, d), task, base, lower,
+    upper) -> (n,)`` maps search-box positions to values (``space.to_values``) and evaluates them
+    as ``swarm_ise`` slices its swarm. Cached: the same objective and structure, the same
+    functions and compiled programs."""
+    _, one_fitness = fitness_fns(objective)
+
+    def one(values: jax.Array, task: Task, base: jax.Array) -> jax.Array:
+        params, t = space_module.apply(structure, values, task, base)
+        return one_fitness(params, t)
+
+    def swarm(
+        positions: jax.Array, task: Task, base: jax.Array, lower: jax.Array, upper: jax.Array
+    ) -> jax.Array:
+        values = space_module.to_values(positions, structure, lower, upper)
+        run = lambda xs: jax.vmap(one, in_axes=(0, None, None))(xs, task, base)  # noqa: E731
+        return sliced(run, values)
+
+    return swarm, one
+
+
 def _tune(
     task: Task,
     key: jax.Array,
@@ -128,20 +179,31 @@ def _tune(
     learning_rate: float,
     objective: objectives.Objective,
     restarts: int,
+    space: space_module.Space | None = None,
 ) -> TuneResult:
-    lower = jnp.asarray(lower, dtype=jnp.result_type(float))
-    upper = jnp.asarray(upper, dtype=jnp.result_type(float))
-    swarm_fitness, one_fitness = fitness_fns(objective)
+    dtype = jnp.result_type(float)
+    lower = jnp.asarray(lower, dtype=dtype)
+    upper = jnp.asarray(upper, dtype=dtype)
+    if space is None:  # the (m, b, k) box: PSO over the values themselves (or their log10)
+        swarm_fitness, one_fitness = fitness_fns(objective)
+        box, scales = (lower, upper), None
+        args: tuple = (task,)
+        refine_args: tuple = (task,)
+    else:  # PSO over the search box (log10 or linear per entry); the fitness maps it to values
+        swarm_fitness, one_fitness = space_fitness_fns(objective, space.structure)
+        base = space.base_params(dtype)
+        box, args, refine_args = space.search_box(dtype), (task, base, lower, upper), (task, base)
+        scales, log_space = space.scales, False
 
     def run(key: jax.Array) -> pso.PSOResult:
         return pso.minimize(
             swarm_fitness,
             key,
-            lower,
-            upper,
+            box[0],
+            box[1],
             n_particles,
             iters,
-            args=(task,),
+            args=args,
             variant=variant,
             log_space=log_space,
             boundary=boundary,
@@ -156,10 +218,24 @@ def _tune(
         swarms = jax.vmap(run)(jax.random.split(key, restarts))
         best = jnp.argmin(swarms.best_fitness)
         swarm = jax.tree.map(lambda a: a[best], swarms)
+    if space is not None:
+        to_values = functools.partial(
+            space_module.to_values, space_structure=space.structure, lower=lower, upper=upper
+        )
+        swarm = swarm._replace(
+            best_position=to_values(swarm.best_position), history_positions=to_values(swarm.history_positions)
+        )
     params, fitness, history = swarm.best_position, swarm.best_fitness, None
     if refine_steps > 0:
         r = refine.refine(
-            one_fitness, params, lower, upper, args=(task,), steps=refine_steps, learning_rate=learning_rate
+            one_fitness,
+            params,
+            lower,
+            upper,
+            args=refine_args,
+            steps=refine_steps,
+            learning_rate=learning_rate,
+            scales=scales,
         )
         # The refinement re-evaluates the PSO's best with the one-particle program, whose rounding
         # differs from the swarm's: its "never worse than the start" holds against its own value
@@ -168,6 +244,50 @@ def _tune(
         params = jnp.where(better, r.x, params)
         fitness, history = jnp.where(better, r.loss_after, swarm.best_fitness), r.history
     return TuneResult(params, fitness, swarm.best_fitness, swarm, history)
+
+
+@overload
+def tune(
+    task: Task,
+    key: jax.Array,
+    n_particles: int = N_PARTICLES,
+    iters: int = ITERS,
+    *,
+    variant: str = "standard",
+    log_space: bool | None = None,
+    boundary: str = "clip",
+    refine_steps: int = 0,
+    lower: Any = LOWER,
+    upper: Any = UPPER,
+    callback: Callable | None = None,
+    learning_rate: float = 0.05,
+    objective: str | objectives.Objective = "ise",
+    restarts: int = 1,
+    progress: bool = False,
+    space: None = None,
+) -> TuneResult: ...
+
+
+@overload
+def tune(
+    task: Task,
+    key: jax.Array,
+    n_particles: int = N_PARTICLES,
+    iters: int = ITERS,
+    *,
+    variant: str = "standard",
+    log_space: bool | None = None,
+    boundary: str = "clip",
+    refine_steps: int = 0,
+    lower: Any = LOWER,
+    upper: Any = UPPER,
+    callback: Callable | None = None,
+    learning_rate: float = 0.05,
+    objective: str | objectives.Objective = "ise",
+    restarts: int = 1,
+    progress: bool = False,
+    space: space_module.Space,
+) -> SpaceResult: ...
 
 
 def tune(
@@ -187,7 +307,8 @@ def tune(
     objective: str | objectives.Objective = "ise",
     restarts: int = 1,
     progress: bool = False,
-) -> TuneResult:
+    space: space_module.Space | None = None,
+) -> TuneResult | SpaceResult:
     """Returns impedance parameters (m, b, k) minimising ``objective`` on ``task`` (default: ISE, eq. 23).
 
     PSO (``pso.minimize``) over the box [lower, upper]; ``log_space`` defaults to True for the
@@ -208,6 +329,13 @@ def tune(
     hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
     NaN/inf value scores +inf. ``fitness`` and ``pso_fitness`` are values of that objective.
 
+    ``space``: a ``jf.Space`` naming what is searched (impedance entries, joint-gain scales, any
+    numeric Task leaf), with bounds and a log or linear scale per entry, instead of ``lower``,
+    ``upper`` and ``log_space``; the result is then a ``SpaceResult`` whose ``params`` are the
+    entries' values in the space's order and ``values`` the same by name. ``Space.default()``
+    (the (m, b, k) box, all log) gives ``tune()``'s own result, bit for bit; any space whose
+    entries are m, b, k in that order on one scale runs the same program as ``lower``/``upper``.
+
     When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
     jit/vmap, a RuntimeWarning says so.
 
@@ -225,13 +353,22 @@ def tune(
             flush=True,
         )
         callback = PrintIterations(iters, callback)
-    if log_space is None:
-        log_space = variant != "paper"
     if not isinstance(refine_steps, int) or refine_steps < 0:
         raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
     if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 1:
         raise ValueError(f"restarts must be an integer >= 1, got {restarts!r}")
     check_dtype(task, jnp.result_type(float))
+    if space is not None:
+        if not isinstance(space, space_module.Space):
+            raise ValueError(f"space must be None or a jaxforce.Space, got {type(space).__name__}")
+        if lower is not LOWER or upper is not UPPER or log_space is not None:
+            raise ValueError("give the bounds and scales in the space, not also lower, upper or log_space")
+        space.check(task)
+        lower, upper = tuple(space.lower.tolist()), tuple(space.upper.tolist())
+        if space.is_impedance_box:
+            log_space = space.scales[0] == "log"
+    if log_space is None:
+        log_space = variant != "paper"
     result = _tune(
         task,
         key,
@@ -247,9 +384,14 @@ def tune(
         learning_rate,
         objective_fn,
         restarts,
+        None if space is None or space.is_impedance_box else space,
     )
-    warn_if_all_failed(result, task)
-    return result
+    if space is None:
+        warn_if_all_failed(result, task)
+        return result
+    named = SpaceResult(*result, values=space.values(result.params))
+    warn_if_all_failed(named, task)
+    return named
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,7 +410,7 @@ class PrintIterations:
         print(f"tune: evaluation {it}/{self.iters}: best {b:.6g}, mean {m:.6g}", file=sys.stderr, flush=True)
 
 
-def warn_if_all_failed(result: TuneResult, task: Task) -> None:
+def warn_if_all_failed(result: TuneResult | SpaceResult, task: Task) -> None:
     """Warns (RuntimeWarning) when a concrete ``result`` has a row in which every particle failed."""
     failed = result.all_failed
     if is_concrete(failed) and bool(jnp.any(failed)):
@@ -286,11 +428,12 @@ def tune_sweep(
     n_particles: int = N_PARTICLES,
     iters: int = ITERS,
     **options: Any,
-) -> TuneResult:
+) -> Any:
     """Returns ``tune`` results for every stiffness in ``k_envs`` (leading axis), in one vmapped call.
 
     The same key is used for every stiffness (common random numbers), so differences between
     rows come from the environment, not the draw. Compiled once per structure and options.
+    With ``space=`` (``tune``'s) the rows are ``SpaceResult``; the space must not search k_env.
     ``k_envs`` must be finite and >= 0 (ValueError when concrete); ``result.all_failed`` flags
     the rows in which every particle failed.
 
@@ -306,6 +449,9 @@ def tune_sweep(
         raise ValueError(f"k_envs must be a 1-D array of stiffnesses, got shape {k_envs.shape}")
     check_dtype(task, dtype)
     task, k_envs, key = mesh.global_inputs((task, k_envs, key))
+    space = options.get("space")
+    if isinstance(space, space_module.Space):
+        space.check(task, taken=("k_env",))  # concretely, before the sweep's trace
     static = tuple(sorted((name, _static_option(name, v)) for name, v in options.items()))
     result = fusion.call(_sweep, task, k_envs, key, n_particles=n_particles, iters=iters, options=static)
     warn_if_all_failed(result, task)
@@ -329,7 +475,7 @@ def _tuples(x: Any) -> Any:
 @functools.partial(jax.jit, static_argnames=("n_particles", "iters", "options"))
 def _sweep(
     task: Task, k_envs: jax.Array, key: jax.Array, n_particles: int, iters: int, options: tuple
-) -> TuneResult:
+) -> Any:
     result = jax.vmap(lambda k: tune(task.replace(k_env=k), key, n_particles, iters, **dict(options)))(k_envs)
     devices = mesh.swarm_mesh(n_particles)
     # Whole on every device: under jax.distributed each process can read every row.

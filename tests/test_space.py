@@ -1,0 +1,145 @@
+"""space: a declarative search space mapped to (impedance params, Task), and tune over it."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxforce as jf
+from jaxforce import refine
+from jaxforce.space import Entry, Space, to_values
+
+TASK = jf.Task(duration=0.5)  # the horizon and swarm (6 × 3) of tests/test_tune.py: shared programs
+
+
+def test_apply_writes_each_entry_into_its_target_and_leaves_the_rest():
+    space = Space(
+        k=(0.1, 1000.0),
+        ramp_slope=(0.2, 2.0, "linear"),
+        k_env=(100.0, 5000.0),
+        bandwidth_scale=(0.5, 2.0),
+        fixed={"m": 2.0, "b": 30.0},
+    )
+    x = jnp.array([7.0, 1.5, 2500.0, 1.5])
+    params, task = space.apply(x, TASK)
+    np.testing.assert_array_equal(np.asarray(params), [2.0, 30.0, 7.0])
+    assert float(task.ramp_slope) == 1.5 and float(task.k_env) == 2500.0
+    # K1 = ω², K2 = 2ζω: the bandwidth times 1.5 is K1 · 2.25 and K2 · 1.5
+    np.testing.assert_allclose(np.asarray(task.K1), np.asarray(TASK.K1) * 2.25, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(task.K2), np.asarray(TASK.K2) * 1.5, rtol=1e-6)
+    assert task.f_desired == TASK.f_desired and task.x_wall == TASK.x_wall and TASK.ramp_slope == 0.8
+    # under vmap the leaves get the batch axis, and the structure (static fields) is the task's
+    batch = jnp.stack([x, x.at[1].set(0.5)])
+    _, tasks = jax.vmap(space.apply, in_axes=(0, None))(batch, TASK)
+    np.testing.assert_array_equal(np.asarray(tasks.ramp_slope), [1.5, 0.5])
+    assert jax.tree.structure(tasks) == jax.tree.structure(task)
+
+
+def test_a_searched_wall_offset_moves_the_wall_alone_and_resolve_builds_a_validated_task():
+    space = Space(x_wall=(0.55, 0.65, "linear"), fixed={"m": 1.0, "b": 10.0, "k": 1.0})
+    _, task = space.apply(jnp.array([0.62]), TASK)
+    assert float(task.x_wall) == pytest.approx(0.62) and task.x_goal == TASK.x_goal  # the plan stays
+    params, resolved = space.resolve({"x_wall": 0.62}, TASK)
+    assert resolved.x_wall == pytest.approx(0.62) and resolved.x_goal == TASK.x_goal
+    np.testing.assert_array_equal(np.asarray(params), [1.0, 10.0, 1.0])
+
+
+def test_to_values_is_ten_to_the_u_for_log_entries_and_u_for_linear_ones_clipped_to_the_bounds():
+    space = Space(m=(0.1, 1000.0), ramp_slope=(-1.0, 2.0, "linear"), fixed={"b": 1.0, "k": 1.0})
+    lo, hi = space.search_box(jnp.float32)
+    np.testing.assert_allclose(np.asarray(lo), [-1.0, -1.0]) and np.testing.assert_allclose(hi, [3.0, 2.0])
+    u = jnp.array([[2.0, 0.5], [3.0001, 2.5]])
+    v = to_values(u, space.structure, jnp.asarray(space.lower), jnp.asarray(space.upper))
+    np.testing.assert_allclose(np.asarray(v), [[100.0, 0.5], [1000.0, 2.0]], rtol=1e-6)
+    assert space.values(v[0]) == {"m": v[0, 0], "ramp_slope": v[0, 1]}
+
+
+@pytest.mark.parametrize(
+    "entries, match",
+    [
+        (dict(dt=(1e-4, 1e-3)), "static"),
+        (dict(K1=(1.0, 2.0)), "K1_scale"),
+        (dict(stiffness=(1.0, 2.0)), "not searchable"),
+        (dict(m=(0.0, 1.0)), "log scale needs lower > 0"),
+        (dict(m=(0.0, 1.0, "linear")), "lower must be > 0"),
+        (dict(m=(2.0, 1.0)), "lower must be < upper"),
+        (dict(m=(0.1, 1.0, "cubic")), "scale must be one of"),
+        (dict(m=(0.1, float("inf"))), "finite"),
+        (dict(bandwidth_scale=(0.0, 2.0, "linear")), "factor"),
+    ],
+)
+def test_bad_entries_raise_naming_the_entry(entries, match):
+    with pytest.raises(ValueError, match=match):
+        Space(**entries, fixed={"m": 1.0, "b": 1.0, "k": 1.0} if "m" not in entries else {"b": 1.0, "k": 1.0})
+
+
+def test_a_space_needs_the_impedance_it_does_not_search_and_checks_bounds_against_the_task():
+    with pytest.raises(ValueError, match=r"fixed must give .*\['b', 'k'\]"):
+        Space(m=(0.1, 10.0))
+    with pytest.raises(ValueError, match="also searched"):
+        Space(m=(0.1, 10.0), fixed={"m": 1.0, "b": 1.0, "k": 1.0})
+    with pytest.raises(ValueError, match="distinct"):
+        Space(Entry("m", 0.1, 1.0), m=(0.1, 1.0), fixed={"b": 1.0, "k": 1.0})
+    fixed = {"m": 1.0, "b": 1.0, "k": 1.0}
+    with pytest.raises(
+        ValueError, match=r"'ramp_slope': bound -1.0 .*Task.ramp_slope must be a finite number > 0"
+    ):
+        Space(ramp_slope=(-1.0, 1.0, "linear"), fixed=fixed).check(TASK)
+    with pytest.raises(ValueError, match=r"Task.switch, which is off"):
+        Space(k_env_after=(100.0, 1000.0), fixed=fixed).check(TASK)
+    with pytest.raises(ValueError, match="set by the sweep"):
+        jf.tune_sweep(
+            TASK, jnp.array([500.0]), jax.random.key(0), 6, 3, space=Space(k_env=(1.0, 2.0), fixed=fixed)
+        )
+    with pytest.raises(ValueError, match="not also lower"):
+        jf.tune(TASK, jax.random.key(0), 6, 3, space=Space.default(), lower=(1.0, 1.0, 1.0))
+
+
+def test_the_default_space_gives_tunes_own_result_bit_for_bit():
+    plain = jf.tune(TASK, jax.random.key(0), 6, 3)
+    named = jf.tune(TASK, jax.random.key(0), 6, 3, space=Space.default())
+    np.testing.assert_array_equal(np.asarray(named.params), np.asarray(plain.params))
+    assert float(named.fitness) == float(plain.fitness) and isinstance(named, jf.SpaceResult)
+    assert list(named.values) == ["m", "b", "k"] and float(named.values["k"]) == float(plain.params[2])
+
+
+@pytest.fixture(scope="module")
+def ramp_space_result():
+    space = Space(m=(0.1, 1000.0), b=(0.1, 1000.0), k=(0.1, 1000.0), ramp_slope=(0.6, 1.2, "linear"))
+    return space, jf.tune(TASK, jax.random.key(0), 6, 3, space=space)
+
+
+def test_a_tune_over_a_mixed_space_returns_values_in_bounds_scored_as_the_classic_loop_scores_them(
+    ramp_space_result,
+):
+    space, result = ramp_space_result
+    assert list(result.values) == ["m", "b", "k", "ramp_slope"] and result.params.shape == (4,)
+    positions = np.asarray(result.swarm.history_positions)
+    assert np.all(positions >= space.lower) and np.all(positions <= space.upper)
+    assert np.all(np.diff(np.asarray(result.swarm.history_gbest)) <= 0)
+    # independent truth: jf.ise on the Task that Task.replace builds from the tuned values
+    params, task = space.resolve(result.values, TASK)
+    assert task.ramp_slope == pytest.approx(float(result.values["ramp_slope"]))
+    np.testing.assert_allclose(float(jf.ise(params, task)), float(result.fitness), rtol=1e-4)
+
+
+def test_refine_with_a_linear_dimension_finds_a_quadratics_minimum_inside_the_box():
+    # f(x) = (log x0 − log 3)² + (x1 + 0.25)², minimum at (3, −0.25); x1's bounds include negatives
+    def loss(x):
+        return (jnp.log(x[0]) - jnp.log(3.0)) ** 2 + (x[1] + 0.25) ** 2
+
+    r = refine.refine(
+        loss,
+        jnp.array([1.0, 0.5]),
+        jnp.array([0.1, -1.0]),
+        jnp.array([10.0, 1.0]),
+        steps=400,
+        learning_rate=0.02,
+        scales=("log", "linear"),
+    )
+    np.testing.assert_allclose(np.asarray(r.x), [3.0, -0.25], atol=2e-3)
+    assert float(r.loss_after) <= float(r.loss_before)
+    with pytest.raises(ValueError, match="scales"):
+        refine.refine(
+            loss, jnp.array([1.0, 0.5]), jnp.array([0.1, -1.0]), jnp.array([10.0, 1.0]), scales=("log",)
+        )
