@@ -445,11 +445,32 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--k-env",
         type=_nonnegative,
-        default=500.0,
+        default=None,
         metavar="N_PER_M",
-        help="wall stiffness in N/m (default: 500)",
+        help="wall stiffness in N/m (default: 500, or the --task file's)",
     )
     _arm_arguments(t)
+    t.add_argument(
+        "--task",
+        metavar="FILE",
+        default=None,
+        help="the task from a JSON or TOML file of Task fields (jaxforce.taskfile); --k-env and "
+        "--duration still apply when given",
+    )
+    t.add_argument(
+        "--space",
+        metavar="FILE",
+        default=None,
+        help="search the entries of a JSON or TOML space file (jaxforce.Space) instead of the (m, b, k) box",
+    )
+    t.add_argument(
+        "--export",
+        nargs=2,
+        metavar=("FORMAT", "FILE"),
+        default=None,
+        help="also write the tuned controller's parameters as YAML: FORMAT one of "
+        "ros2-admittance, franka-impedance (docs/export.md)",
+    )
     t.add_argument(
         "--particles",
         type=_integer(1),
@@ -484,9 +505,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--duration",
         type=_positive,
-        default=2.0,
+        default=None,
         metavar="S",
-        help="simulated horizon in seconds (default: 2.0)",
+        help="simulated horizon in seconds (default: 2.0, or the --task file's)",
     )
     t.add_argument("--plot", metavar="FILE", help="also plot the tuned response (.png, .pdf, .svg)")
     t.add_argument("--json", action="store_true", help="print machine-readable JSON")
@@ -622,7 +643,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from jaxforce import experiments as E
 
     plot = _check_plot_file(args.plot)
-    task = _task(args)
+    task, space = _tune_task_and_space(args)
+    export_format, export_path = _check_export(args.export)
     progress = _progress(args)
     result, timing = E.tune_timed(
         task,
@@ -632,8 +654,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         variant=args.variant,
         refine_steps=args.refine_steps,
         progress=progress,
+        space=space,
     )
-    params = [float(v) for v in np.asarray(result.params)]
+    values = None if space is None else {name: float(result.values[name]) for name in space.names}
+    if space is not None:
+        tuned, task = space.resolve(values, task)  # the controller the values describe
+        params = [float(v) for v in np.asarray(tuned)]
+    else:
+        params = [float(v) for v in np.asarray(result.params)]
     hist = np.asarray(result.swarm.history_gbest)
     info = {
         "robot": args.robot,
@@ -645,6 +673,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "refine_steps": args.refine_steps,
         "duration": args.duration,
         "params": {"m": params[0], "b": params[1], "k": params[2]},
+        **({} if values is None else {"values": values, "space": args.space, "task": args.task}),
         "fitness": float(result.fitness),
         "pso_fitness": float(result.pso_fitness),
         "settle_iteration": E.settle_iteration(hist),
@@ -660,6 +689,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         traj = jf.simulate(jax.numpy.asarray(params), task)
         E.response_figure(traj, args.k_env, params).savefig(plot, dpi=E.DPI)
         progress.stage(f"wrote {plot}")
+    if export_format is not None and export_path is not None and not bool(result.all_failed):
+        from jaxforce.export import export
+
+        export(params, task, export_format, export_path)
+        info["export"] = {"format": export_format, "file": str(export_path)}
+        progress.stage(f"wrote {export_path}")
     if args.json:
         print(json.dumps(_clean(info), indent=1))
         _fail_if_all_failed(result, task)
@@ -671,6 +706,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         + f", on {info['devices']} {jax.devices()[0].platform} device{'s' if info['devices'] > 1 else ''}"
     )
     print(f"  tuned {E.params_label(params)}")
+    if values is not None:
+        print("  values " + ", ".join(f"{name} = {v:.6g}" for name, v in values.items()))
     print(f"  ISE {info['fitness']:.6g} N² s (after PSO {info['pso_fitness']:.6g})")
     print(
         f"  gbest within 1 % of its final value from iteration {info['settle_iteration']} "
@@ -683,6 +720,75 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     )
     _fail_if_all_failed(result, task)
     return 0
+
+
+EXPORT_FORMATS = ("ros2-admittance", "franka-impedance")  # franka-force needs PI gains jaxforce lacks
+
+
+def _check_export(export: list[str] | None) -> tuple[str | None, Path | None]:
+    """Returns (format, path) of --export, checked before the tune runs (_Usage naming it)."""
+    if export is None:
+        return None, None
+    fmt, path = export
+    if fmt not in EXPORT_FORMATS:
+        raise _Usage(f"argument --export: FORMAT must be one of {EXPORT_FORMATS}, got {fmt!r}")
+    if Path(path).suffix not in (".yaml", ".yml"):
+        raise _Usage(f"argument --export: FILE must end in .yaml or .yml, got {path!r}")
+    if not Path(path).parent.is_dir():
+        raise _Usage(f"argument --export: no folder {str(Path(path).parent)!r} to write {path!r} in")
+    try:
+        import yaml  # noqa: F401
+    except ImportError:
+        raise _Usage(
+            "argument --export: writing YAML needs PyYAML (pip install 'jaxforce[export]')"
+        ) from None
+    return fmt, Path(path)
+
+
+def _tune_task_and_space(args: argparse.Namespace):
+    """Returns (Task, Space or None) of a tune command line: --task/--space files or the flags."""
+    import jax
+    import numpy as np
+
+    from jaxforce import taskfile
+    from jaxforce.task import check_dtype
+
+    space = None
+    if args.space is not None:
+        try:
+            space = taskfile.load_space(args.space)
+        except ValueError as e:
+            raise _Usage(f"argument --space: {e}") from None
+    if args.task is None:
+        args.k_env = 500.0 if args.k_env is None else args.k_env
+        args.duration = 2.0 if args.duration is None else args.duration
+        task = _task(args)
+    else:
+        given = [
+            f
+            for f, v in (("--robot", args.robot), ("--urdf", args.urdf), ("--wall-normal", args.wall_normal))
+            if v
+        ]
+        if given:
+            raise _Usage(f"argument {given[0]}: not allowed with argument --task (the file gives the arm)")
+        try:
+            task = taskfile.load_task(args.task)
+            changes = {n: v for n, v in (("k_env", args.k_env), ("duration", args.duration)) if v is not None}
+            task = task.replace(**changes) if changes else task
+        except ValueError as e:
+            raise _Usage(f"argument --task: {e}") from None
+        check_dtype(task, np.result_type(jax.numpy.result_type(float)))
+        args.robot, args.k_env, args.duration = (
+            f"{task.robot.name} ({args.task})",
+            float(task.k_env),
+            task.duration,
+        )
+    if space is not None:
+        try:
+            space.check(task)
+        except ValueError as e:
+            raise _Usage(f"argument --space: {e}") from None
+    return task, space
 
 
 def _fail_if_all_failed(result: Any, task: Any) -> None:

@@ -74,6 +74,12 @@ def export(
     header = _header(format, m, b, k, task)
     if format == "ros2-admittance":
         tree = ros2_admittance(m, b, k, task, axis=axis, controller=controller or "admittance_controller")
+        i = normal_axis(task, axis)
+        sign = float(np.sign(np.asarray(task.wall.normal, dtype=float)[i])) if axis is None else 1.0
+        header += (
+            f"# wrench reference: {sign * float(task.f_desired):.9g} N along the control frame's "
+            f"{AXES[i]} (~/wrench_reference, given in the sensor's frame), through that filter\n"
+        )
     elif format == "franka-impedance":
         tree = franka_impedance(k)
         name = controller or "cartesian_impedance_example_controller"

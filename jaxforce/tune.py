@@ -62,7 +62,8 @@ class SpaceResult(NamedTuple):
     pso_fitness: jax.Array  # () objective after PSO, before refinement
     swarm: pso.PSOResult  # per-iteration PSO history, positions as values of the entries
     refine_history: jax.Array | None  # (refine_steps + 1,) objective during refinement, or None
-    values: dict[str, jax.Array]  # {entry name: tuned value}, the entries of ``params``
+    values: dict[str, jax.Array]  # {entry name: tuned value} in the space's order (``tune``,
+    # ``tune_sweep``); a dict that JAX flattens (jit, tree.map) comes back with its keys sorted
 
     @property
     def all_failed(self) -> jax.Array:
@@ -454,6 +455,8 @@ def tune_sweep(
         space.check(task, taken=("k_env",))  # concretely, before the sweep's trace
     static = tuple(sorted((name, _static_option(name, v)) for name, v in options.items()))
     result = fusion.call(_sweep, task, k_envs, key, n_particles=n_particles, iters=iters, options=static)
+    if isinstance(space, space_module.Space):  # a jitted dict comes back sorted: the space's order again
+        result = result._replace(values=space.values(result.params))
     warn_if_all_failed(result, task)
     return result
 

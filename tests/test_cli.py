@@ -282,3 +282,59 @@ def test_no_cache_turns_the_persistent_compilation_cache_off_and_the_default_tur
     finally:
         for n, v in old.items():
             jax.config.update(n, v)
+
+
+def _files(tmp_path, task=None, space=None):
+    paths = []
+    for name, data in (("task.json", task), ("space.json", space)):
+        if data is not None:
+            (tmp_path / name).write_text(data if isinstance(data, str) else json.dumps(data))
+        paths.append(str(tmp_path / name))
+    return paths
+
+
+@pytest.mark.parametrize(
+    "task, space, extra, needle",
+    [
+        ({"k_env": -3}, None, [], "argument --task: "),
+        ({"stiffness": 1}, None, [], "key 'stiffness' is no Task field"),
+        ('{"k_env": 1, "k_env": 2}', None, [], "key 'k_env' is given more than once"),
+        (None, None, [], "task.json: cannot be read"),
+        (
+            {"duration": 0.5},
+            {"dt": [1e-4, 1e-3], "fixed": {"m": 1, "b": 1, "k": 1}},
+            [],
+            "argument --space: ",
+        ),
+        ({"duration": 0.5}, {"k_env_after": [1, 2], "fixed": {"m": 1, "b": 1, "k": 1}}, [], "Task.switch"),
+        ({"duration": 0.5}, None, ["--robot", "ur5"], "argument --robot: not allowed with argument --task"),
+        ({"duration": 0.5}, None, ["--export", "ros2", "x.yaml"], "argument --export: FORMAT"),
+        ({"duration": 0.5}, None, ["--export", "ros2-admittance", "x.txt"], "argument --export: FILE"),
+    ],
+)
+def test_bad_task_space_or_export_files_exit_2_with_one_line_naming_them(
+    tmp_path, capsys, task, space, extra, needle
+):
+    task_path, space_path = _files(tmp_path, task, space)
+    argv = ["tune", "--task", task_path, *(["--space", space_path] if space is not None else []), *extra]
+    status, out, err = run_main(argv, capsys)
+    assert status == 2 and out == "" and "Traceback" not in err
+    assert err.count("\n") == 1 and needle in err, err
+
+
+def test_tune_a_task_file_over_a_space_file_and_export_the_admittance_yaml(tmp_path, capsys):
+    yaml = pytest.importorskip("yaml")
+    space = {"m": [0.1, 1000], "b": [0.1, 1000], "k": [0.1, 1000], "ramp_slope": [0.6, 1.2, "linear"]}
+    task_path, space_path = _files(tmp_path, {"duration": 0.5, "k_env": 2000}, space)
+    out_path = tmp_path / "admittance.yaml"
+    argv = ["tune", "--task", task_path, "--space", space_path, "--particles", "6", "--iters", "3"]
+    status, out, err = run_main(
+        [*argv, "--export", "ros2-admittance", str(out_path), "--json", "--quiet"], capsys
+    )
+    assert status == 0, err
+    info = json.loads(out)
+    assert list(info["values"]) == ["m", "b", "k", "ramp_slope"] and info["k_env"] == 2000.0
+    a = yaml.safe_load(out_path.read_text())["admittance_controller"]["ros__parameters"]["admittance"]
+    m, b, k = (info["params"][n] for n in "mbk")
+    assert a["mass"][0] == m and a["stiffness"][0] == k and a["selected_axes"][0] is True
+    assert a["damping_ratio"][0] * 2 * (m * k) ** 0.5 == pytest.approx(b, rel=1e-12)

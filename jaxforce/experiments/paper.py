@@ -46,6 +46,7 @@ from jaxforce.experiments.results import (
 )
 from jaxforce.experiments.runtime import CACHE, CompileCache, Progress, environment, load_average
 from jaxforce.simulate import Trajectory, metrics, simulate
+from jaxforce.space import Space
 from jaxforce.task import Task
 from jaxforce.tune import LOWER, UPPER, TuneResult, tune, tune_sweep
 
@@ -123,25 +124,35 @@ def tune_timed(
     refine_steps: int = 0,
     progress: Progress | None = None,
     cache: CompileCache = CACHE,
-) -> tuple[TuneResult, Timing]:
-    """Returns (``tune(task, key, …)`` as NumPy, Timing) with compilation timed separately.
+    space: Space | None = None,
+) -> tuple[Any, Timing]:
+    """Returns (``tune(task, key, …)`` as NumPy, Timing) with compilation timed separately
+    (with a ``space``, ``tune``'s ``SpaceResult``).
 
     One tune takes seconds, so ``progress`` only hears of the compilation and the run, not of
     every iteration: no host callback, so the executable is the same whatever the progress sink.
     """
     progress = progress or Progress()
 
-    def one(task: Task, key: jax.Array) -> TuneResult:
-        return tune(
-            task, key, n_particles, iters, variant=variant, **{**TUNE_PINNED, "refine_steps": refine_steps}
-        )
+    def one(task: Task, key: jax.Array) -> Any:
+        options = {**TUNE_PINNED, "refine_steps": refine_steps}
+        if space is not None:
+            return tune(task, key, n_particles, iters, variant=variant, space=space, **options)
+        return tune(task, key, n_particles, iters, variant=variant, **options)
 
     label = f"{variant} PSO, {n_particles} particles × {iters} iterations"
     if refine_steps:
         label += f" + {refine_steps} refinement steps (the gradient compiles slowly: minutes on a CPU)"
     sims = n_particles * (iters + 1)
     return cache.run(
-        ("tune", n_particles, iters, variant, refine_steps), one, (task, key), progress, label, 0, 1, sims
+        ("tune", n_particles, iters, variant, refine_steps) + (() if space is None else (space,)),
+        one,
+        (task, key),
+        progress,
+        label,
+        0,
+        1,
+        sims,
     )
 
 
