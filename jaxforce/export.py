@@ -6,8 +6,9 @@ Formats (``FORMATS``):
   ``admittance_controller/src/admittance_controller_parameters.yaml``): ``admittance.mass``,
   ``admittance.damping_ratio`` (ζ = D / (2 √(M S)), the controller computes D back from it),
   ``admittance.stiffness`` and ``admittance.selected_axes`` (x, y, z, rx, ry, rz of the control
-  frame), ``ft_sensor.filter_coefficient`` (its exponential smoothing y = α u + (1 − α) y⁻), and
-  ``controller_manager``'s ``update_rate`` (Hz), which fixes what one step of that filter is.
+  frame), ``admittance.joint_damping`` (0: the filter alone), ``ft_sensor.filter_coefficient``
+  (its exponential smoothing y = α u + (1 − α) y⁻), and ``controller_manager``'s
+  ``update_rate`` (Hz), which fixes what one step of either filter is.
 - ``"franka-impedance"``: the ``compliance_param`` dynamic-reconfigure parameters of franka_ros's
   ``cartesian_impedance_example_controller`` (``translational_stiffness``,
   ``rotational_stiffness``, ``nullspace_stiffness``), for ``dynparam load``.
@@ -141,6 +142,14 @@ def damping_ratio(m: float, b: float, k: float) -> float:
     return b / (2.0 * math.sqrt(m * k))
 
 
+def euler_spectral_radius(m: float, b: float, k: float, dt: float) -> float:
+    """Returns the spectral radius of one semi-implicit Euler step of m ẍ + b ẋ + k x = 0
+    (v⁺ = v − dt (k x + b v) / m, x⁺ = x + dt v⁺), as admittance_controller integrates: < 1 is
+    stable. jaxforce's own filter is the exact ZOH discretisation, stable for every (m, b, k) > 0."""
+    a = np.array([[1.0 - dt * dt * k / m, dt * (1.0 - dt * b / m)], [-dt * k / m, 1.0 - dt * b / m]])
+    return float(np.max(np.abs(np.linalg.eigvals(a))))
+
+
 def ros2_admittance(
     m: float,
     b: float,
@@ -166,6 +175,14 @@ def ros2_admittance(
             f"Task.dt = {task.dt:g} s is no whole number of Hz (controller_manager's update_rate "
             "is an integer)"
         )
+    rho = euler_spectral_radius(m, b, k, task.dt)
+    if not rho < 1.0:
+        raise ValueError(
+            f"admittance: ros2's admittance_controller steps the filter by semi-implicit Euler at "
+            f"update_rate = {rate:g} Hz, and with (m, b, k) = ({m:g}, {b:g}, {k:g}) that step diverges "
+            f"(spectral radius {rho:.4g} >= 1; b·dt/m = {b * task.dt / m:.3g}): tune with smaller "
+            "bounds on b/m"
+        )
     alpha = float(getattr(task.sensor, "filter_coefficient", None) or 1.0)  # no low-pass: α = 1
     return {
         controller: {
@@ -175,6 +192,9 @@ def ros2_admittance(
                     "mass": [m] * 6,
                     "damping_ratio": [zeta] * 6,
                     "stiffness": [k] * 6,
+                    # the controller adds −joint_damping · q̇ to its joint accelerations (default
+                    # 5 1/s): a damping the tuned filter never had
+                    "joint_damping": 0.0,
                 },
                 "ft_sensor": {"filter_coefficient": alpha},
             }

@@ -129,8 +129,12 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     },
     "test_notebooks.py": {"test_notebook_runs": "a notebook's kernel"},
     "test_cli.py": {
-        "test_tune_json_fills_the_cache_and_a_second_run_loads_it_with_the_same_result_and_progress": "2 runs",
-        "test_tune_a_task_file_over_a_space_file_and_export_the_admittance_yaml": "the command's tune over a space",
+        "test_tune_json_fills_the_cache_and_a_second_run_loads_it_with_the_same_result_and_progress": (
+            "2 runs"
+        ),
+        "test_tune_a_task_file_over_a_space_file_and_export_the_admittance_yaml": (
+            "the command's tune over a space"
+        ),
     },
     "test_compile_times.py": {"test_tiny_mode_writes_record": "the benchmark's workers"},
     "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},

@@ -23,7 +23,7 @@ def test_ros2_admittance_round_trips_mass_damping_ratio_stiffness_and_the_axis(t
     a = p["admittance"]
     m, b, k = PARAMS
     assert a["selected_axes"] == [False, False, True, False, False, False]  # z: the normal's axis
-    assert a["mass"] == [m] * 6 and a["stiffness"] == [k] * 6
+    assert a["mass"] == [m] * 6 and a["stiffness"] == [k] * 6 and a["joint_damping"] == 0.0
     # the controller's own rule D = ζ · 2 √(M S) gives b back
     zeta = a["damping_ratio"][2]
     assert zeta == pytest.approx(b / (2 * math.sqrt(m * k)), rel=1e-15)
@@ -78,8 +78,19 @@ def test_a_result_exports_its_tuned_values():
         (PARAMS, PANDA, "franka-force", {}, "gains must be"),
         (PARAMS, PANDA, "ros2-admittance", {"axis": "rx"}, "axis must be one of"),
         (PARAMS, jf.Task(dt=3e-3), "ros2-admittance", {}, "update_rate"),
+        ((0.1, 1000.0, 1.0), PANDA, "ros2-admittance", {}, "semi-implicit Euler"),
     ],
 )
 def test_values_the_controller_refuses_raise_naming_the_parameter(params, task, fmt, options, match):
     with pytest.raises(ValueError, match=match):
         export(params, task, fmt, **options)
+
+
+def test_the_euler_step_of_ros2s_filter_has_the_hand_derived_spectral_radius():
+    from jaxforce.export import euler_spectral_radius
+
+    # k = 0: the step matrix is triangular, eigenvalues 1 and 1 − b·dt/m
+    assert euler_spectral_radius(0.1, 1000.0, 0.0, 1e-3) == pytest.approx(9.0, rel=1e-12)
+    assert euler_spectral_radius(1.0, 10.0, 0.0, 1e-3) == pytest.approx(1.0, rel=1e-12)
+    # b = 0: a lossless oscillator, det = 1 and complex eigenvalues for k·dt²/m < 4: radius 1
+    assert euler_spectral_radius(1.0, 0.0, 100.0, 1e-3) == pytest.approx(1.0, rel=1e-9)
