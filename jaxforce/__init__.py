@@ -7,6 +7,7 @@ Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX confi
 from jaxforce import integrators, loop, pso, refine
 from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
+from jaxforce.export import export
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
 from jaxforce.robot import (
     Robot,
@@ -38,6 +39,7 @@ __all__ = [
     "Wall",
     "checked",
     "coriolis_torque",
+    "export",
     "fk",
     "fk_links",
     "forward_dynamics",

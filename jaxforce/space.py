@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxforce import task as task_module
+from jaxforce._checks import is_concrete
 from jaxforce.task import FLAT, Task
 
 SCALES = ("log", "linear")
@@ -301,6 +302,8 @@ class Space:
             if e.name in taken:
                 raise ValueError(f"Space entry {e.name!r} is set by the sweep or the environments: remove it")
             target(e.name).check(e.name, e.lower, e.upper, task)
+        if "ramp_slope" in self.names:
+            _check_ramp_reaches_the_goal(self.entries[self.names.index("ramp_slope")], task)
 
     def search_box(self, dtype: Any) -> tuple[jax.Array, jax.Array]:
         """Returns the (d,) search box: log10 of the bounds of log entries, the bounds of linear ones."""
@@ -349,6 +352,21 @@ class Space:
         if "x_wall" in changes and "x_goal" not in changes:
             changes["x_goal"] = task.x_goal  # as in the fitness: the leaf alone
         return params, task.replace(**changes) if changes else task
+
+
+def _check_ramp_reaches_the_goal(entry: Entry, task: Task) -> None:
+    """Refuses a ramp_slope lower bound whose ramp ends after the horizon: the force reference
+    switches on at contact or at x_goal, so such a run may never see an error (ISE 0)."""
+    values = (task.wall.normal, task.start, task.x_goal)
+    if not all(is_concrete(v) for v in values):
+        return
+    distance = float(task.x_goal) - float(np.asarray(task.wall.normal, float) @ np.asarray(task.start, float))
+    if entry.lower * task.duration <= distance:
+        raise ValueError(
+            f"Space entry 'ramp_slope': lower must be > {distance / task.duration:.4g} m/s, the slope whose "
+            f"ramp reaches x_goal ({distance:.4g} m from the start) at the horizon T = {task.duration:g} s: "
+            "slower runs may never touch the wall, and the force error counts from contact (ISE 0)"
+        )
 
 
 def apply(structure: tuple, x: jax.Array, task: Task, base: jax.Array) -> tuple[jax.Array, Task]:

@@ -85,6 +85,10 @@ def test_a_space_needs_the_impedance_it_does_not_search_and_checks_bounds_agains
         ValueError, match=r"'ramp_slope': bound -1.0 .*Task.ramp_slope must be a finite number > 0"
     ):
         Space(ramp_slope=(-1.0, 1.0, "linear"), fixed=fixed).check(TASK)
+    # T = 0.5 s and the wall 0.1 m away: a ramp slower than 0.2 m/s may never touch it (ISE 0)
+    with pytest.raises(ValueError, match=r"'ramp_slope': lower must be > 0.2 m/s"):
+        Space(ramp_slope=(0.19, 1.0, "linear"), fixed=fixed).check(TASK)
+    Space(ramp_slope=(0.21, 1.0, "linear"), fixed=fixed).check(TASK)
     with pytest.raises(ValueError, match=r"Task.switch, which is off"):
         Space(k_env_after=(100.0, 1000.0), fixed=fixed).check(TASK)
     with pytest.raises(ValueError, match="set by the sweep"):
