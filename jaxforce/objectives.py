@@ -12,11 +12,15 @@ non-finite run into +inf in ``simulate``'s one place for it. Built in (``OBJECTI
 - ``"ise+overshoot"``: ``OvershootPenalty()``, ISE + w · (max f − (1 + θ) f_d)₊² with θ = 1 %
   and w = 10 s: zero below the threshold, and a 1 N excess costs 10 N² s — more than the whole
   ISE of the paper's case — so the tuned force stays within θ of f_d where the gains allow it.
+
+``Constrained(objective, constraints)`` scores an objective under limits on the run's figures
+(overshoot ≤ 2 %, time to force ≤ T, ...), feasibility first.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -38,6 +42,7 @@ class RunMetrics(NamedTuple):
     overshoot_pct: jax.Array  # () max(0, peak_force − f_d) / f_d · 100, %
     steady_force: jax.Array  # () mean f over the last 10 % of the horizon, N
     final_force: jax.Array  # () f at the last step, N
+    time_to_force: jax.Array  # () first t with f >= (1 − FORCE_BAND) f_d, s; the horizon T if never
     f_desired: jax.Array  # () f_d, N
     duration: jax.Array  # () horizon T = n_steps · dt, s
     failed: jax.Array  # () bool: the run blew up or left the workspace
@@ -46,12 +51,16 @@ class RunMetrics(NamedTuple):
 Objective = Callable[[RunMetrics], jax.Array]
 
 
+FORCE_BAND = 0.02  # time_to_force: the force has come within 2 % of f_d (from below)
+
+
 class _Acc(NamedTuple):
     iae: jax.Array
     itae: jax.Array
     peak: jax.Array
     tail_sum: jax.Array
     last_f: jax.Array
+    reached: jax.Array  # first t with f >= (1 − FORCE_BAND) f_d, +inf until then
 
 
 def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
@@ -78,17 +87,19 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
         # the derivative program's cuts: refinement differentiates this scan by JAX's own AD
         new, rec = loop.step(task, consts, state, k, True)
         err = jnp.abs(rec.f_ref - rec.f) * task.dt
+        first = jnp.isinf(acc.reached) & (rec.f >= (1.0 - FORCE_BAND) * task.f_desired)
         acc = _Acc(
             acc.iae + err,
             acc.itae + rec.t * err,
             jnp.maximum(acc.peak, rec.f),
             acc.tail_sum + jnp.where(k >= n - tail, rec.f, 0.0),
             rec.f,
+            jnp.where(first, rec.t, acc.reached),
         )
         return (new, acc), None
 
     zero = jnp.zeros((), dtype)
-    acc0 = _Acc(zero, zero, jnp.asarray(-jnp.inf, dtype), zero, zero)
+    acc0 = _Acc(zero, zero, jnp.asarray(-jnp.inf, dtype), zero, zero, jnp.asarray(jnp.inf, dtype))
     (final, acc), _ = loop.scan_steps(body, (loop.init(params, task, consts), acc0), task, params)
     f_d = jnp.asarray(task.f_desired, dtype)
     return RunMetrics(
@@ -99,6 +110,7 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
         overshoot_pct=jnp.maximum(0.0, acc.peak - f_d) / f_d * 100.0,
         steady_force=acc.tail_sum / tail,
         final_force=acc.last_f,
+        time_to_force=jnp.where(jnp.isinf(acc.reached), jnp.asarray(n * task.dt, dtype), acc.reached),
         f_desired=f_d,
         duration=jnp.asarray(n * task.dt, dtype),
         failed=final.failed,
@@ -136,6 +148,64 @@ class OvershootPenalty:
     def __call__(self, m: RunMetrics) -> jax.Array:
         excess = jnp.maximum(0.0, m.peak_force - (1.0 + self.threshold_pct / 100.0) * m.f_desired)
         return m.ise + self.weight * excess**2
+
+
+CONSTRAINT_OPS = ("<=", ">=")
+INFEASIBLE = 1e4  # Constrained's score floor for a run that breaks a constraint
+
+
+@dataclasses.dataclass(frozen=True)
+class Constrained:
+    """An objective under constraints on the run's figures, feasibility first.
+
+    ``constraints``: ``(field, op, limit)`` triples on ``RunMetrics`` fields, op ``"<="`` or
+    ``">="`` (``("overshoot_pct", "<=", 2.0)``, ``("time_to_force", "<=", 0.5)``). A run that
+    meets them all scores ``objective(m)``; one that breaks any scores ``infeasible + v``, v
+    the sum of each broken constraint's violation relative to its limit (|g − limit| / |limit|,
+    or the violation itself for a limit of 0). So every feasible run beats every infeasible one
+    while the objective stays below ``infeasible`` (ISE and ITAE of the tasks here: tens of N² s
+    against 1e4), and among infeasible runs the smaller violation wins, which leads a swarm that
+    starts with none feasible towards the feasible set. The swarm's comparisons then follow
+    Deb's feasibility rules. Not smooth at the constraint boundary: refinement steps only
+    inside the feasible set help. Frozen, so equal objects share one compiled program.
+    """
+
+    objective: str | Callable[[RunMetrics], jax.Array] = "ise"
+    constraints: tuple[tuple[str, str, float], ...] = ()
+    infeasible: float = INFEASIBLE
+
+    def __post_init__(self) -> None:
+        resolve(self.objective)
+        fields = [f for f in RunMetrics._fields if f not in ("failed",)]
+        if not isinstance(self.constraints, tuple) or not self.constraints:
+            raise ValueError(
+                f"constraints must be a non-empty tuple of (field, op, limit), got {self.constraints!r}"
+            )
+        for c in self.constraints:
+            if not (isinstance(c, tuple) and len(c) == 3):
+                raise ValueError(f"each constraint must be (field, op, limit), got {c!r}")
+            name, op, limit = c
+            if name not in fields:
+                raise ValueError(f"constraint field must be one of {tuple(fields)}, got {name!r}")
+            if op not in CONSTRAINT_OPS:
+                raise ValueError(f"constraint op must be one of {CONSTRAINT_OPS}, got {op!r}")
+            if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not math.isfinite(limit):
+                raise ValueError(f"constraint limit of {name!r} must be a finite number, got {limit!r}")
+        if not (isinstance(self.infeasible, (int, float)) and 0 < self.infeasible < float("inf")):
+            raise ValueError(f"infeasible must be a finite number > 0, got {self.infeasible!r}")
+
+    def violation(self, m: RunMetrics) -> jax.Array:
+        """Returns the summed relative violation of the constraints (0 when all are met)."""
+        total = jnp.zeros_like(jnp.asarray(m.ise))
+        for name, op, limit in self.constraints:
+            g = jnp.asarray(getattr(m, name))
+            excess = g - limit if op == "<=" else limit - g
+            total = total + jnp.maximum(0.0, excess) / (abs(limit) if limit != 0 else 1.0)
+        return total
+
+    def __call__(self, m: RunMetrics) -> jax.Array:
+        v = self.violation(m)
+        return jnp.where(v > 0, self.infeasible + v, resolve(self.objective)(m))
 
 
 OBJECTIVES: dict[str, Objective] = {"ise": ise, "itae": itae, "ise+overshoot": OvershootPenalty()}

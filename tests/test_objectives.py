@@ -96,3 +96,51 @@ def test_tune_takes_the_ise_fast_path_and_traces_user_objectives():
         lambda key: jf.tune(SHORT, key, 6, 3, objective=nan_above_31_newtons), jax.random.key(0)
     )
     assert out.params.shape == (3,) and out.fitness.shape == ()
+
+
+def test_time_to_force_is_the_first_sample_within_two_percent_of_f_d(swarm_metrics):
+    m = swarm_metrics
+    for i in range(2):
+        traj = jax.tree.map(np.asarray, jf.simulate(PARAMS[i], SHORT))
+        reached = np.flatnonzero(traj.f >= 0.98 * float(SHORT.f_desired))
+        expected = traj.t[reached[0]] if reached.size else SHORT.duration  # the horizon if never
+        # two programs round the force differently: a crossing may move by one step
+        assert abs(float(m.time_to_force[i]) - float(expected)) <= SHORT.dt * 1.01, (i, expected)
+    assert float(m.time_to_force[0]) < 0.4  # the stiff gains reach 30 N within the horizon
+
+
+def test_constrained_scores_feasible_runs_by_the_objective_and_the_others_above_them_by_violation(
+    swarm_metrics,
+):
+    c = O.Constrained("ise", (("overshoot_pct", "<=", 2.0), ("time_to_force", "<=", 0.5)))
+    m = jax.tree.map(lambda x: x[0], swarm_metrics)
+    f32 = np.float32
+    ok = m._replace(ise=f32(4.0), overshoot_pct=f32(1.0), time_to_force=f32(0.3))
+    assert float(c(ok)) == 4.0
+    # by hand: 3 % against 2 % is 50 % over; 0.6 s against 0.5 s is 20 % over
+    one = ok._replace(overshoot_pct=f32(3.0))
+    both = one._replace(time_to_force=f32(0.6))
+    assert float(c(one)) == pytest.approx(1e4 + 0.5, abs=2e-3)  # float32 at 1e4: steps of 1e-3
+    assert float(c(both)) == pytest.approx(1e4 + 0.7, abs=2e-3)
+    # feasibility first: a feasible run with a large ISE beats an infeasible run with none
+    assert float(c(ok._replace(ise=f32(900.0)))) < float(c(one._replace(ise=f32(0.0))))
+    at_least = O.Constrained("itae", (("steady_force", ">=", 29.0),))
+    assert float(at_least(ok._replace(steady_force=f32(29.5)))) == float(ok.itae)
+    assert float(at_least(ok._replace(steady_force=f32(14.5)))) == pytest.approx(1e4 + 0.5, abs=2e-3)
+    # on the runs themselves: the stiff gains overshoot by more than 2 %, so they score above 1e4
+    assert float(O.value(m, c)) > 1e4 and float(m.overshoot_pct) > 2.0
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (("ise", ()), "non-empty"),
+        (("ise", (("overshoot", "<=", 2.0),)), "field must be one of"),
+        (("ise", (("overshoot_pct", "<", 2.0),)), "op must be one of"),
+        (("ise", (("overshoot_pct", "<=", float("nan")),)), "finite number"),
+        (("isee", (("overshoot_pct", "<=", 2.0),)), "objective must be one of"),
+    ],
+)
+def test_bad_constraints_raise_naming_the_part(args, match):
+    with pytest.raises(ValueError, match=match):
+        O.Constrained(*args)
