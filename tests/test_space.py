@@ -147,3 +147,19 @@ def test_refine_with_a_linear_dimension_finds_a_quadratics_minimum_inside_the_bo
         refine.refine(
             loss, jnp.array([1.0, 0.5]), jnp.array([0.1, -1.0]), jnp.array([10.0, 1.0]), scales=("log",)
         )
+
+
+def test_sweep_restarts_and_robust_tunes_over_a_space_agree_with_single_tunes(ramp_space_result):
+    space, single = ramp_space_result  # k_env = 500 N/m
+    sweep = jf.tune_sweep(TASK, jnp.array([500.0, 2000.0]), jax.random.key(0), 6, 3, space=space)
+    assert list(sweep.values) == list(space.names) and sweep.params.shape == (2, 4)
+    np.testing.assert_allclose(float(sweep.fitness[0]), float(single.fitness), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(sweep.params[0]), np.asarray(single.params), rtol=1e-4)
+    both = jf.tune(TASK, jax.random.key(7), 6, 3, space=space, restarts=2)
+    singles = [jf.tune(TASK, k, 6, 3, space=space) for k in jax.random.split(jax.random.key(7), 2)]
+    np.testing.assert_allclose(float(both.fitness), min(float(r.fitness) for r in singles), rtol=1e-6)
+    from jaxforce.robust import tune_robust
+
+    robust = tune_robust(TASK, [500.0], jax.random.key(0), "mean", n_particles=6, iters=3, space=space)
+    np.testing.assert_allclose(float(robust.fitness), float(single.fitness), rtol=1e-4)
+    assert list(robust.values) == list(space.names)
