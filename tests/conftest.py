@@ -140,7 +140,10 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_space.py": {
         "test_sweep_restarts_and_robust_tunes_over_a_space_agree_with_single_tunes": (
             "a space's sweep, restarts and robust programs"
-        )
+        ),
+        "test_a_constrained_tune_of_the_approach_speed_finds_the_dense_grids_best_feasible_slope": (
+            "a dense grid and a constrained tune"
+        ),
     },
     "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},
     "test_xla_options.py": {"test_worker_measures_the_swarm_evaluation_in_a_fresh_process": "a worker"},

@@ -163,3 +163,28 @@ def test_sweep_restarts_and_robust_tunes_over_a_space_agree_with_single_tunes(ra
     robust = tune_robust(TASK, [500.0], jax.random.key(0), "mean", n_particles=6, iters=3, space=space)
     np.testing.assert_allclose(float(robust.fitness), float(single.fitness), rtol=1e-4)
     assert list(robust.values) == list(space.names)
+
+
+def test_a_constrained_tune_of_the_approach_speed_finds_the_dense_grids_best_feasible_slope():
+    from jaxforce import objectives
+
+    # gains that reach ~25 N at 500 N/m within T = 0.5 s; the impact peak grows with the approach
+    # speed, and the least ISE (near 0.41 m/s) peaks above 22 N: the constraint binds
+    space = Space(ramp_slope=(0.3, 1.2, "linear"), fixed={"m": 1.2, "b": 11.7, "k": 0.2})
+    constrained = objectives.Constrained("ise", (("peak_force", "<=", 22.0),))
+    slopes = jnp.linspace(0.3, 1.2, 91)  # the dense reference, 0.01 m/s apart
+
+    def metrics(s):
+        params, task = space.apply(jnp.array([s]), TASK)
+        return objectives.run_metrics(params, task)
+
+    grid = jax.jit(jax.vmap(metrics))(slopes)
+    score = np.asarray(jax.vmap(lambda m: objectives.value(m, constrained))(grid))
+    ise, peak = np.asarray(grid.ise), np.asarray(grid.peak_force)
+    assert peak[np.argmin(ise)] > 22.0  # the unconstrained optimum is infeasible
+    best = int(np.argmin(score))
+    assert score[best] < 1e4 and peak[best] <= 22.0
+    result = jf.tune(TASK, jax.random.key(0), 16, 5, space=space, objective=constrained)
+    assert float(result.fitness) < 1e4  # feasible
+    assert float(result.fitness) <= score[best] * (1 + 1e-4)  # at least as good as the grid's best
+    assert abs(float(result.values["ramp_slope"]) - float(slopes[best])) <= 0.02
