@@ -62,8 +62,9 @@ def export(
     """Returns the parameter tree of ``format`` for impedance ``params`` (m, b, k) on ``task``, and
     writes it as YAML to ``path`` when given.
 
-    ``params``: the (3,) (m, b, k) (kg, N s/m, N/m), a ``TuneResult`` or a ``SpaceResult`` (pass
-    the task its space resolves: ``params, task = space.resolve(result.values, task)``).
+    ``params``: the (3,) (m, b, k) (kg, N s/m, N/m), a {"m", "b", "k"} mapping, a ``TuneResult``
+    or a ``SpaceResult`` whose space searches m, b and k (for Task leaves in the space, pass the
+    task it resolves: ``params, task = space.resolve(result.values, task)``).
     ``axis``: the control-frame axis the filter acts on ("x", "y" or "z"); by default the base
     axis the wall normal lies along (ValueError for an oblique normal: give the axis of a control
     frame aligned with it). ``controller``: the node name (default: the controller's own).
@@ -96,8 +97,9 @@ def export(
 
 
 def _impedance(params: Any) -> tuple[float, float, float]:
-    if hasattr(params, "values") and isinstance(params.values, Mapping):
-        names = params.values
+    named = params if isinstance(params, Mapping) else getattr(params, "values", None)
+    if isinstance(named, Mapping):
+        names = named
         missing = [n for n in ("m", "b", "k") if n not in names]
         if missing:
             raise ValueError(

@@ -61,6 +61,9 @@ def test_franka_files_round_trip_their_numbers(tmp_path):
 def test_a_result_exports_its_tuned_values():
     result = jf.TuneResult(np.array(PARAMS), 0.0, 0.0, None, None)
     assert export(result, PANDA, "franka-impedance") == export(PARAMS, PANDA, "franka-impedance")
+    assert export(dict(zip("mbk", PARAMS)), PANDA, "franka-impedance") == export(
+        PARAMS, PANDA, "franka-impedance"
+    )
     named = jf.SpaceResult(np.array([1.0]), 0.0, 0.0, None, None, {"ramp_slope": 1.0})
     with pytest.raises(ValueError, match=r"does not search \['m', 'b', 'k'\]"):
         export(named, PANDA, "ros2-admittance")

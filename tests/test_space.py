@@ -188,3 +188,13 @@ def test_a_constrained_tune_of_the_approach_speed_finds_the_dense_grids_best_fea
     assert float(result.fitness) < 1e4  # feasible
     assert float(result.fitness) <= score[best] * (1 + 1e-4)  # at least as good as the grid's best
     assert abs(float(result.values["ramp_slope"]) - float(slopes[best])) <= 0.02
+
+
+def test_apply_and_to_values_keep_float64_when_x64_is_on(x64):
+    space = Space(k=(0.1, 1000.0), ramp_slope=(0.3, 1.2, "linear"), fixed={"m": 1.0, "b": 10.0})
+    lo, hi = space.search_box(jnp.float64)
+    v = to_values(jnp.array([1.0, 0.7]), space.structure, jnp.asarray(space.lower), jnp.asarray(space.upper))
+    assert lo.dtype == hi.dtype == v.dtype == jnp.float64 and float(v[0]) == 10.0
+    params, task = space.apply(v, TASK)
+    assert params.dtype == jnp.float64 and task.ramp_slope.dtype == jnp.float64
+    assert float(task.ramp_slope) == 0.7  # exactly the float64 value
