@@ -100,6 +100,7 @@ XDIST_GROUPS = {
     "test_studies.py": "reproduction",
     "test_resume.py": "reproduction",
     "test_tune.py": "tune",
+    "test_space.py": "tune",  # the 6 × 3 swarm on T = 0.5 s of test_tune: one worker, one compile
     "test_parallel.py": "tune",
     "test_robust.py": "tune",
     # test_simulate's SHORT horizon (float32 and float64) and the paper's float64 loop: on one
