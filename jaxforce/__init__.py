@@ -4,10 +4,11 @@ Reproduces "PSO based Adaptive Force Controller for 6 DOF Robot Manipulators" (T
 Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX configuration.
 """
 
-from jaxforce import integrators, loop, pso, refine
+from jaxforce import integrators, loop, paths, pso, refine, surfaces
 from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
+from jaxforce.paths import Arc, Line, Waypoints
 from jaxforce.robot import (
     Robot,
     from_dh,
@@ -19,19 +20,28 @@ from jaxforce.robot import (
     with_payload,
 )
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
+from jaxforce.surfaces import Cylinder, Friction, Plane, SignedDistance, Sphere
 from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
 from jaxforce.tune import TuneResult, tune, tune_sweep
 from jaxforce.urdf import from_urdf
 
 __all__ = [
     "Adapter",
+    "Arc",
+    "Cylinder",
+    "Friction",
+    "Line",
+    "Plane",
     "Robot",
     "Sensor",
+    "SignedDistance",
+    "Sphere",
     "Switch",
     "Task",
     "Trajectory",
     "TuneResult",
     "Wall",
+    "Waypoints",
     "checked",
     "coriolis_torque",
     "fk",
@@ -50,12 +60,14 @@ __all__ = [
     "mass_matrix",
     "metrics",
     "panda",
+    "paths",
     "pose_error",
     "pso",
     "puma560",
     "refine",
     "rnea",
     "simulate",
+    "surfaces",
     "tune",
     "tune_sweep",
     "ur5",

@@ -30,7 +30,7 @@ state and shared by sensing, control and plant when the plant is the controller'
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +42,7 @@ from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_re
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
 from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
+from jaxforce.paths import profile, timing
 from jaxforce.robot import Robot
 from jaxforce.task import WORKSPACE_RADIUS, Task
 
@@ -59,6 +60,21 @@ class Consts(NamedTuple):
     beta: jax.Array  # () force-reference gain 1 − e^(−dt/c)
     zoh: tuple  # (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1) impedance filter discretisation of params
     zoh_table: tuple | None  # the schedule's discretisations, 6 × (G,) (adapter only)
+    surface: SurfaceConsts | None = None  # the surface code's constants (``sliding(task)`` only)
+
+
+class SurfaceConsts(NamedTuple):
+    """Per-rollout constants of the surface code: the approach, the path and its timing."""
+
+    c0: A.Vec3  # the surface point nearest the start, m
+    n0: A.Vec3  # the contact normal there (the approach direction)
+    d0: jax.Array  # () sd(start): the approach's distance, m
+    depth_goal: jax.Array  # () where the ramp stops: depth x_goal − x_wall below c0 along n0, m
+    t_goal: jax.Array  # () when the ramp reaches it, s
+    t_slide: jax.Array  # () when the path starts: t_goal + settle, s
+    path: tuple | None  # the path's geometry (``paths.Path._prepare``)
+    length: jax.Array | None  # () the path's length, m
+    t_path: jax.Array | None  # () the path's duration, s
 
 
 class AdapterState(NamedTuple):
@@ -86,14 +102,26 @@ class LoopState(NamedTuple):
     adapter: AdapterState | None
 
 
+class Contact(NamedTuple):
+    """The surface's action on the tool at a plant state (``surface_contact``)."""
+
+    p: A.Vec3  # tool point, m
+    depth: jax.Array  # () −sd(p), m
+    normal: A.Vec3  # contact normal n(p) (into the part)
+    f: jax.Array  # () normal force, N
+    f_t: Any  # () friction force magnitude, N
+    wrench: tuple  # 6 × () the tool's wrench on the part [f n + friction reaction; 0], base frame
+
+
 class Sensed(NamedTuple):
     """Output of ``sense``."""
 
     p: A.Vec3  # tool position, m
-    x: jax.Array  # () n·p, m
+    x: jax.Array  # () n·p, m (with a surface: x_wall + depth)
     f: jax.Array  # () true contact force, N
     f_meas: jax.Array  # () force the controller sees, N
     f_past: tuple | None  # updated delay line
+    contact: Contact | None = None  # the surface code's contact
 
 
 class Outer(NamedTuple):
@@ -123,6 +151,20 @@ class Record(NamedTuple):
     tau: tuple
     f_measured: jax.Array
     k_hat: jax.Array
+    f_t: Any = None  # () friction force magnitude, N (surface code only)
+    ref: Any = None  # 3 × () reference surface point, m (surface code only)
+    normal: Any = None  # 3 × () contact normal at the tool point (surface code only)
+
+
+def sliding(task: Task) -> bool:
+    """Returns whether ``task`` runs the surface code (a surface, friction, a path or the
+    "normal" orientation); otherwise the step is the wall's, exactly as without these options."""
+    return (
+        task.surface is not None
+        or task.friction is not None
+        or task.path is not None
+        or task.orientation != "held"
+    )
 
 
 def start_pose(task: Task, dtype: jnp.dtype) -> tuple[list, A.Mat3]:
@@ -166,7 +208,50 @@ def prepare(params: jax.Array, task: Task) -> Consts:
         reference_gain(task.dt, task.ref_time_constant),
         _zoh_tuple(*impedance_zoh(params, task.dt)),
         zoh_table,
+        surface_consts(task) if sliding(task) else None,
     )
+
+
+def surface_consts(task: Task) -> SurfaceConsts:
+    """Returns the surface code's ``SurfaceConsts`` (no start IK: cheap to recompute)."""
+    start = tuple(task.start[i] for i in range(3))
+    surface = task.geometry
+    c0, n0 = surface._project(start)
+    d0 = surface._contact(start)[0]
+    depth_goal = task.x_goal - task.x_wall
+    t_goal = (depth_goal + d0) / task.ramp_slope
+    t_slide = t_goal + task.settle
+    if task.path is None:
+        return SurfaceConsts(c0, n0, d0, depth_goal, t_goal, t_slide, None, None, None)
+    geo = task.path._prepare(c0)
+    length = task.path._length(geo)
+    t_path = timing(length, task.path.speed, task.path.accel)[2]
+    return SurfaceConsts(c0, n0, d0, depth_goal, t_goal, t_slide, geo, length, t_path)
+
+
+def phase(task: Task, sc: SurfaceConsts | None, t: jax.Array) -> jax.Array:
+    """Returns the phase at time t (int32): 0 approach (the ramp moving), 1 settle (pressing in
+    place; without a path, to the end), 2 sliding along the path, 3 the path finished.
+    ``sc``: ``Consts.surface`` (None for the wall's code)."""
+    if sc is None:
+        x_start = A.dot(tuple(task.wall.normal[i] for i in range(3)), tuple(task.start[i] for i in range(3)))
+        reached = x_start + task.ramp_slope * t >= task.x_goal
+        return jnp.asarray(reached).astype(jnp.int32)
+    out = (t >= sc.t_goal).astype(jnp.int32)
+    if sc.t_path is not None:
+        out = out + (t >= sc.t_slide).astype(jnp.int32) + (t >= sc.t_slide + sc.t_path).astype(jnp.int32)
+    return out
+
+
+def reference(task: Task, consts: Consts, t: jax.Array) -> tuple[A.Vec3, A.Vec3]:
+    """Returns (c_ref, n_ref): the reference surface point at time t and the normal there (c0 and
+    n0 before the path starts, the projected path point along its speed profile after)."""
+    sc = consts.surface
+    assert sc is not None
+    if task.path is None:
+        return sc.c0, sc.n0
+    s = profile(t - sc.t_slide, sc.length, task.path.speed, task.path.accel)
+    return task.geometry._project(task.path._point(sc.path, s))
 
 
 def init(params: jax.Array, task: Task, consts: Consts | None = None) -> LoopState:
@@ -215,6 +300,34 @@ def wall_contact(task: Task, consts: Consts, robot, frames: list[Frame], qd: tup
     return contact_force(x, xd, k_env, task.b_env, x_wall), p, x
 
 
+def surface_contact(task: Task, consts: Consts, robot, frames: list[Frame], qd: tuple, t) -> Contact:
+    """Returns the surface's ``Contact`` at a plant state: eq. (18) along the local normal, and
+    friction (``Task.friction``) against the tangential tool velocity."""
+    _, p = tool_frame(robot, frames)
+    J = jacobian_from_frames(robot, frames)
+    v = tuple(A.dot(J[r], qd) for r in range(3))
+    sd, n = task.geometry._contact(p)
+    depth = -sd
+    rate = A.dot(n, v)
+    k_env, _ = environment(task, t)
+    f = contact_force(depth, rate, k_env, task.b_env, jnp.zeros_like(depth))
+    push, f_t = A.vscale(f, n), jnp.zeros_like(f)
+    fr = task.friction
+    if fr is not None:
+        # the tool drags the part along v_t with g |v_t|, g = µ f tanh(|v_t|/v_s)/|v_t| + viscous
+        # (the limit µ f / v_s + viscous at v_t = 0, where the arm starts at rest)
+        v_t = A.vsub(v, A.vscale(rate, n))
+        s2 = A.dot(v_t, v_t)
+        moving = s2 > 0
+        speed = jnp.sqrt(jnp.where(moving, s2, 1.0))
+        coulomb = fr.mu * f * jnp.tanh(speed / fr.v_s)
+        viscous = jnp.where(depth > 0, fr.viscous, 0.0)
+        g = jnp.where(moving, coulomb / speed, fr.mu * f / fr.v_s) + viscous
+        push = A.vadd(push, A.vscale(g, v_t))
+        f_t = jnp.where(moving, coulomb + viscous * speed, 0.0)
+    return Contact(p, depth, n, f, f_t, push + (0.0, 0.0, 0.0))
+
+
 def wrench(consts: Consts, f: jax.Array) -> tuple:
     """Returns the wrench [f n; 0] the tool exerts on the wall (contact force ``f`` along the
     wall normal), base frame, moment about the tool point: the external wrench of ``rnea``."""
@@ -226,26 +339,37 @@ def sense(
 ) -> Sensed:
     """Returns the true contact force and tool position, and the force the sensor reports."""
     plant = task.plant if task.plant is not None else task.robot
-    f, p, x = wall_contact(task, consts, plant, plant_frames, s.qd, t)
+    contact = None
+    if consts.surface is not None:
+        contact = surface_contact(task, consts, plant, plant_frames, s.qd, t)
+        f, p, x = contact.f, contact.p, task.x_wall + contact.depth
+    else:
+        f, p, x = wall_contact(task, consts, plant, plant_frames, s.qd, t)
     f_meas, f_past = f, s.f_past
     if f_past is not None:
         f_meas, f_past = f_past[0], f_past[1:] + (f,)
     if task.sensor is not None and task.noise_key is not None:
         noise = jax.random.normal(jax.random.fold_in(task.noise_key, k.astype(jnp.int32)), (), f.dtype)
         f_meas = f_meas + task.force_noise_std * noise
-    return Sensed(p, x, f, f_meas, f_past)
+    return Sensed(p, x, f, f_meas, f_past, contact)
 
 
 def outer(task: Task, consts: Consts, s: LoopState, sensed: Sensed, t: jax.Array) -> Outer:
     """Returns the outer loop's update: force reference, ISE, adapter, impedance filter, x_c."""
-    x_ref = ramp(t, consts.x_start, task.ramp_slope, task.x_goal)
-    on = s.on | (sensed.x > task.x_wall) | (x_ref >= task.x_goal)
+    sc, contact = consts.surface, sensed.contact
+    if sc is None:
+        x_ref = ramp(t, consts.x_start, task.ramp_slope, task.x_goal)
+        on = s.on | (sensed.x > task.x_wall) | (x_ref >= task.x_goal)
+    else:  # x_ref, x_cmd: depths below the reference surface point along its normal
+        assert contact is not None
+        x_ref = ramp(t, -sc.d0, task.ramp_slope, sc.depth_goal)
+        on = s.on | (contact.depth > 0) | (x_ref >= sc.depth_goal)
     f_ref = s.f_ref + consts.beta * (task.f_desired * on - s.f_ref)
     ise = s.ise + (f_ref - sensed.f) ** 2 * task.dt  # the true force error (eq. 23)
     err = f_ref - sensed.f_meas
     zoh, adapter = consts.zoh, s.adapter
     if adapter is not None:
-        depth = sensed.x - task.x_wall
+        depth = sensed.x - task.x_wall if contact is None else contact.depth
         k_hat, rls_p = rls_update(
             adapter.k_hat,
             adapter.rls_p,
@@ -270,12 +394,20 @@ def inner(
     task: Task, consts: Consts, s: LoopState, frames: list[Frame], x_cmd: jax.Array, f_meas: jax.Array
 ) -> tuple[tuple, tuple, tuple]:
     """Returns (q_d, q̇_d, τ): IK of the commanded pose and the computed torque (eq. 11–15)."""
-    robot = task.robot
     p_cmd = A.vadd(consts.p_tangent, A.vscale(x_cmd, consts.normal))
+    return inner_pose(task, consts, s, frames, consts.R0, p_cmd, wrench(consts, f_meas))
+
+
+def inner_pose(
+    task: Task, consts: Consts, s: LoopState, frames: list[Frame], R_cmd: A.Mat3, p_cmd: A.Vec3, f_tip: tuple
+) -> tuple[tuple, tuple, tuple]:
+    """Returns ``inner``'s (q_d, q̇_d, τ) for a commanded pose (R_cmd, p_cmd) and the measured
+    tool wrench ``f_tip`` of the computed torque's Jᵀ F term."""
+    robot = task.robot
     q_des = tuple(
         ik_rp(
             robot,
-            consts.R0,
+            R_cmd,
             p_cmd,
             s.q_des,
             task.ik_iters,
@@ -288,7 +420,7 @@ def inner(
     qd_des = tuple((a - b) / task.dt for a, b in zip(q_des, s.q_des))
     qdd_des = tuple((a - b) / task.dt for a, b in zip(qd_des, s.qd_des))
     qdd_ref = joint_acceleration_ref(s.q, s.qd, q_des, qd_des, qdd_des, task.K1, task.K2, task.feedforward)
-    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, wrench(consts, f_meas)))))
+    tau = share(cut(tuple(rnea_frames(robot, frames, s.qd, qdd_ref, True, f_tip))))
     return q_des, qd_des, tau
 
 
@@ -300,22 +432,26 @@ def plant(
     t: jax.Array,
     plant_frames: list[Frame],
     f: jax.Array,
+    f_tip: tuple | None = None,
 ) -> tuple[tuple, tuple]:
     """Returns (q, q̇) of the simulated arm after one step under torque τ and the true wall force.
 
     ``plant_frames`` and ``f`` are the kinematics and the wall force at (q, q̇, t) that ``sense``
-    already computed; later integrator stages evaluate their own.
+    already computed (the surface code: ``f_tip``, the whole true tool wrench); later integrator
+    stages evaluate their own.
     """
     arm = task.plant if task.plant is not None else task.robot
 
-    def qdd(frames, qd, f):
-        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, wrench(consts, f)))))
+    def qdd(frames, qd, w):
+        return share(cut(tuple(forward_dynamics_frames(arm, frames, qd, tau, w))))
 
     def accel(q, qd, t):
         frames = link_frames(arm, q)
-        return qdd(frames, qd, wall_contact(task, consts, arm, frames, qd, t)[0])
+        if consts.surface is not None:
+            return qdd(frames, qd, surface_contact(task, consts, arm, frames, qd, t).wrench)
+        return qdd(frames, qd, wrench(consts, wall_contact(task, consts, arm, frames, qd, t)[0]))
 
-    qdd0 = qdd(plant_frames, s.qd, f)
+    qdd0 = qdd(plant_frames, s.qd, wrench(consts, f) if f_tip is None else f_tip)
     return INTEGRATORS[task.integrator](accel, s.q, s.qd, t, task.dt, qdd0)
 
 
@@ -377,6 +513,8 @@ def batched_like(tree: Any, like: jax.Array) -> Any:
 
 
 def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
+    if consts.surface is not None:
+        return _surface_step(task, consts, s, k)
     t = k * task.dt
     frames = link_frames(task.robot, s.q)
     plant_frames = frames if task.plant is None else link_frames(task.plant, s.q)
@@ -408,3 +546,73 @@ def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopS
     return new, Record(
         t, s.q, s.qd, sensed.p, sensed.x, out.x_ref, out.x_cmd, sensed.f, out.f_ref, tau, sensed.f_meas, k_hat
     )
+
+
+def _surface_step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
+    # ``_step`` on a surface: the same stages, the geometry local (docs/model.md, "Surfaces")
+    t = k * task.dt
+    frames = link_frames(task.robot, s.q)
+    plant_frames = frames if task.plant is None else link_frames(task.plant, s.q)
+    sensed = sense(task, consts, s, plant_frames, k, t)
+    contact = sensed.contact
+    assert contact is not None
+    out = outer(task, consts, s, sensed, t)
+    c_ref, n_ref = reference(task, consts, t)
+    p_cmd = A.vadd(c_ref, A.vscale(out.x_cmd, n_ref))
+    R_cmd = consts.R0
+    if task.orientation == "normal":
+        R_cmd = A.matmul(_turn(consts.surface.n0, n_ref), consts.R0)  # type: ignore[union-attr]
+    f_tip = A.vscale(sensed.f_meas, contact.normal) + (0.0, 0.0, 0.0)  # a one-axis sensor
+    q_des, qd_des, tau = inner_pose(task, consts, s, frames, R_cmd, p_cmd, f_tip)
+    q, qd = plant(task, consts, s, tau, t, plant_frames, sensed.f, contact.wrench)
+    e = A.vsub(sensed.p, c_ref)
+    e_t = A.vsub(e, A.vscale(A.dot(e, n_ref), n_ref))
+    away = (jnp.abs(contact.depth) > WORKSPACE_RADIUS) | (jnp.sqrt(A.dot(e_t, e_t)) > WORKSPACE_RADIUS)
+    finite = jnp.isfinite(out.ise)
+    for v in q + qd:
+        finite = finite & jnp.isfinite(v)
+    new = LoopState(
+        q,
+        qd,
+        q_des,
+        qd_des,
+        out.dx,
+        out.f_ref,
+        out.on,
+        out.ise,
+        s.failed | away | ~finite,
+        sensed.f_past,
+        out.adapter,
+    )
+    k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
+    x_wall = task.x_wall
+    return new, Record(
+        t,
+        s.q,
+        s.qd,
+        sensed.p,
+        sensed.x,
+        x_wall + out.x_ref,
+        x_wall + out.x_cmd,
+        sensed.f,
+        out.f_ref,
+        tau,
+        sensed.f_meas,
+        k_hat,
+        contact.f_t,
+        c_ref,
+        contact.normal,
+    )
+
+
+def _turn(a: A.Vec3, b: A.Vec3) -> A.Mat3:
+    """Returns the smallest rotation taking unit a to unit b: I + [v]× + [v]×²/(1 + a·b), v = a × b."""
+    v, c = A.cross(a, b), A.dot(a, b)
+    h = 1.0 / (1.0 + c)
+    vx = ((0.0, -v[2], v[1]), (v[2], 0.0, -v[0]), (-v[1], v[0], 0.0))
+    vx2 = A.matmul(vx, vx)
+    rows = [
+        tuple(A.add(1.0 if r == col else 0.0, A.add(vx[r][col], A.mul(h, vx2[r][col]))) for col in range(3))
+        for r in range(3)
+    ]
+    return cast(A.Mat3, tuple(rows))

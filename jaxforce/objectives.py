@@ -11,7 +11,17 @@ non-finite run into +inf in ``simulate``'s one place for it. Built in (``OBJECTI
 - ``"itae"``: ∫ t |f_r − f| dt (N s²), which weighs late errors (ringing, offset) more;
 - ``"ise+overshoot"``: ``OvershootPenalty()``, ISE + w · (max f − (1 + θ) f_d)₊² with θ = 1 %
   and w = 10 s: zero below the threshold, and a 1 N excess costs 10 N² s — more than the whole
-  ISE of the paper's case — so the tuned force stays within θ of f_d where the gains allow it.
+  ISE of the paper's case — so the tuned force stays within θ of f_d where the gains allow it;
+- ``"sliding"``: ISE + ∫_sliding (f − f_d)² dt (N² s): the whole run's ISE (the approach's impact
+  and the settle included) with the sliding phase (phase 2, ``loop.phase``) counted once more,
+  against f_d itself — the force the process needs — so on a path the force error while
+  sliding weighs double. Smooth in the gains like the ISE (refinement works on it); equal to
+  the ISE for a task without a path.
+
+The sliding figures (``slide_*``) are taken over phase 2 only, and are 0 for a task without a
+path: RMS and max |f − f_d|, the time with f above ``Task.force_limit`` (default 1.5 f_d), the
+time out of contact (f = 0), and the RMS tangential distance between the tool point and the
+reference surface point (the component of p − c_ref across the contact normal at the tool).
 """
 
 from __future__ import annotations
@@ -41,6 +51,13 @@ class RunMetrics(NamedTuple):
     f_desired: jax.Array  # () f_d, N
     duration: jax.Array  # () horizon T = n_steps · dt, s
     failed: jax.Array  # () bool: the run blew up or left the workspace
+    slide_ise: jax.Array  # () ∫_sliding (f − f_d)² dt, N² s
+    slide_rms_force_error: jax.Array  # () RMS |f − f_d| while sliding, N
+    slide_max_force_error: jax.Array  # () max |f − f_d| while sliding, N
+    slide_time_over_limit: jax.Array  # () time with f > force_limit while sliding, s
+    slide_time_out_of_contact: jax.Array  # () time with f = 0 while sliding, s
+    slide_rms_path_error: jax.Array  # () RMS tangential distance tool ↔ reference point while sliding, m
+    slide_duration: jax.Array  # () time spent sliding within the horizon, s
 
 
 Objective = Callable[[RunMetrics], jax.Array]
@@ -52,6 +69,32 @@ class _Acc(NamedTuple):
     peak: jax.Array
     tail_sum: jax.Array
     last_f: jax.Array
+    slide: _Slide | None  # with a path only
+
+
+class _Slide(NamedTuple):
+    ise: jax.Array
+    max_err: jax.Array
+    over: jax.Array
+    out: jax.Array
+    path_sq: jax.Array
+    time: jax.Array
+
+
+def _slide_update(acc: _Slide, task: Task, rec: loop.Record, sliding: jax.Array, limit: jax.Array) -> _Slide:
+    err = rec.f - task.f_desired
+    dt = jnp.where(sliding, task.dt, 0.0)
+    e = tuple(a - b for a, b in zip(rec.tool, rec.ref))
+    along = sum(a * b for a, b in zip(e, rec.normal))
+    e_t = tuple(a - along * b for a, b in zip(e, rec.normal))
+    return _Slide(
+        acc.ise + err * err * dt,
+        jnp.maximum(acc.max_err, jnp.where(sliding, jnp.abs(err), 0.0)),
+        acc.over + jnp.where(rec.f > limit, dt, 0.0),
+        acc.out + jnp.where(rec.f > 0, 0.0, dt),
+        acc.path_sq + sum(c * c for c in e_t) * dt,
+        acc.time + dt,
+    )
 
 
 def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
@@ -78,19 +121,35 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
         # the derivative program's cuts: refinement differentiates this scan by JAX's own AD
         new, rec = loop.step(task, consts, state, k, True)
         err = jnp.abs(rec.f_ref - rec.f) * task.dt
+        slide = acc.slide
+        if slide is not None:
+            sliding = loop.phase(task, consts.surface, rec.t) == 2
+            slide = _slide_update(slide, task, rec, sliding, limit)
         acc = _Acc(
             acc.iae + err,
             acc.itae + rec.t * err,
             jnp.maximum(acc.peak, rec.f),
             acc.tail_sum + jnp.where(k >= n - tail, rec.f, 0.0),
             rec.f,
+            slide,
         )
         return (new, acc), None
 
     zero = jnp.zeros((), dtype)
-    acc0 = _Acc(zero, zero, jnp.asarray(-jnp.inf, dtype), zero, zero)
-    (final, acc), _ = loop.scan_steps(body, (loop.init(params, task, consts), acc0), task, params)
     f_d = jnp.asarray(task.f_desired, dtype)
+    limit = 1.5 * f_d if task.force_limit is None else jnp.asarray(task.force_limit, dtype)
+    slide0 = _Slide(zero, zero, zero, zero, zero, zero) if task.path is not None else None
+    acc0 = _Acc(zero, zero, jnp.asarray(-jnp.inf, dtype), zero, zero, slide0)
+    (final, acc), _ = loop.scan_steps(body, (loop.init(params, task, consts), acc0), task, params)
+    sl = acc.slide if acc.slide is not None else _Slide(zero, zero, zero, zero, zero, zero)
+    moved = sl.time > 0
+    per_s = jnp.where(moved, sl.time, 1.0)
+
+    def rms(total: jax.Array) -> jax.Array:  # sqrt(total / time), 0 (and its derivative) when never sliding
+        x = total / per_s
+        safe = jnp.where(moved & (x > 0), x, 1.0)
+        return jnp.where(moved & (x > 0), jnp.sqrt(safe), 0.0)
+
     return RunMetrics(
         ise=final.ise,
         iae=acc.iae,
@@ -102,6 +161,13 @@ def run_metrics(params: jax.Array, task: Task) -> RunMetrics:
         f_desired=f_d,
         duration=jnp.asarray(n * task.dt, dtype),
         failed=final.failed,
+        slide_ise=sl.ise,
+        slide_rms_force_error=rms(sl.ise),
+        slide_max_force_error=sl.max_err,
+        slide_time_over_limit=sl.over,
+        slide_time_out_of_contact=sl.out,
+        slide_rms_path_error=rms(sl.path_sq),
+        slide_duration=sl.time,
     )
 
 
@@ -138,7 +204,17 @@ class OvershootPenalty:
         return m.ise + self.weight * excess**2
 
 
-OBJECTIVES: dict[str, Objective] = {"ise": ise, "itae": itae, "ise+overshoot": OvershootPenalty()}
+def sliding(m: RunMetrics) -> jax.Array:
+    """Returns ISE + ∫_sliding (f − f_d)² dt, N² s: the sliding phase's force error weighs double."""
+    return m.ise + m.slide_ise
+
+
+OBJECTIVES: dict[str, Objective] = {
+    "ise": ise,
+    "itae": itae,
+    "ise+overshoot": OvershootPenalty(),
+    "sliding": sliding,
+}
 
 
 def resolve(objective: str | Objective) -> Objective:

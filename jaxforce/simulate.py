@@ -39,8 +39,12 @@ class Trajectory(NamedTuple):
     k_hat: jax.Array  # (n,) adapter's stiffness estimate (nominal k_env without an adapter), N/m
     f_desired: jax.Array  # () f_d, N
     x_wall: jax.Array  # () wall offset along its normal, m
-    wall_normal: jax.Array  # (3,) wall unit normal
+    wall_normal: jax.Array  # (3,) wall unit normal (curved surface: its normal below the start)
     failed: jax.Array  # () bool, the run blew up or left the workspace
+    phase: Any = None  # (n,) int32: 0 approach, 1 settle, 2 sliding, 3 path finished (loop.phase)
+    f_t: Any = None  # (n,) friction force magnitude on the tool, N (0 without friction)
+    ref: Any = None  # (n, 3) reference surface point (the held point without a path), m
+    normal: Any = None  # (n, 3) contact normal at the tool point (into the part)
 
 
 def _cast(tree, dtype):
@@ -186,6 +190,18 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
     final, rec = rollout(params, task)
     q, qd, tool, tau = (jnp.stack(v, axis=-1) for v in (rec.q, rec.qd, rec.tool, rec.tau))
     f = rec.f
+    cast = _cast(task, f.dtype)
+    phase = loop.phase(cast, loop.surface_consts(cast) if loop.sliding(task) else None, rec.t)
+    if rec.ref is None:  # the wall's code: the held point on the plane, its normal, no friction
+        n, start = jnp.asarray(cast.wall.normal), jnp.asarray(cast.start)
+        held = start + (cast.x_wall - jnp.dot(n, start)) * n
+        f_t = jnp.zeros_like(f)
+        ref, normal = (jnp.broadcast_to(v, f.shape + (3,)) for v in (held, n))
+    else:
+        f_t = rec.f_t
+        ref, normal = (
+            jnp.stack([jnp.broadcast_to(c, f.shape) for c in v], axis=-1) for v in (rec.ref, rec.normal)
+        )
     return Trajectory(
         rec.t,
         q,
@@ -203,6 +219,10 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
         jnp.asarray(task.x_wall, f.dtype),
         jnp.asarray(task.wall.normal, f.dtype),
         final.failed,
+        phase,
+        f_t,
+        ref,
+        normal,
     )
 
 

@@ -394,6 +394,13 @@ class Task:
         constants, so zeros and ones fold; a new robot compiles anew). plant: the simulated arm
         (None = same as ``robot``; a pytree leaf, so plants can be vmapped).
       sensor, switch, adapter: optional ``Sensor``, ``Switch``, ``Adapter`` (None = off).
+      surface: the contact geometry (``surfaces``; None = the Wall's plane; a ``Plane`` is stored
+        in the Wall). On a curved surface the Wall is the tangent plane at c0, the surface point
+        nearest the start: wall_normal = the normal there, x_wall = its offset (derived).
+      friction: ``surfaces.Friction`` on the tool (the plant's only). path: ``paths.Line``,
+        ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal.
+      orientation: "held" (fk(q_nominal)'s, default) or "normal" (static): turned with the
+        local normal along the path. force_limit: the sliding metrics' limit (N; None: 1.5 f_d).
     The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
     """
 
@@ -418,6 +425,12 @@ class Task:
     sensor: Sensor | None = None
     switch: Switch | None = None
     adapter: Adapter | None = None
+    surface: Any = None  # a surfaces.Sphere, Cylinder or SignedDistance (None: the Wall's plane)
+    friction: Any = None  # a surfaces.Friction (None: frictionless)
+    path: Any = None  # a paths.Line, Arc or Waypoints (None: press and hold)
+    settle: Any = 0.5  # () s from the ramp's end to the path's start
+    orientation: str = static("held")  # "held" or "normal" (tool turned with the local normal)
+    force_limit: Any = None  # () N: the sliding metrics' force limit (None: 1.5 f_d)
     _given: ClassVar[_Given]  # set per instance: the derived fields its user set (see replace)
 
     def __init__(self, **kwargs: Any) -> None:
@@ -429,6 +442,7 @@ class Task:
         robot = puma560() if robot is None else robot
         if not isinstance(robot, Robot):
             _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
+        kwargs = _plane_into_wall(kwargs)
         given = dict(kwargs)
         if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal and the offset
             given.setdefault("wall_normal", kwargs["wall"].normal)
@@ -436,6 +450,8 @@ class Task:
         defaults = {**robot_defaults(robot, given), **given}
         normal, start = defaults["wall_normal"], defaults["start"]
         x_wall = given.get("x_wall")
+        if kwargs.get("surface") is not None:  # curved: the Wall is the tangent plane at c0
+            normal, x_wall = _tangent_wall(kwargs, robot, start)
         if x_wall is None and _shape(normal) == (3,) and _shape(start) == (3,):
             x_wall = _wall_beyond(normal, start)
         values = {f.name: f.default for f in dataclasses.fields(Task)}
@@ -463,6 +479,17 @@ class Task:
     def n_steps(self) -> int:
         """Number of control steps, round(duration / dt)."""
         return int(round(self.duration / self.dt))
+
+    @property
+    def geometry(self) -> Any:
+        """The contact surface: ``surface``, or the Wall's plane as a ``surfaces.Plane``."""
+        from jaxforce.surfaces import Plane
+
+        return (
+            self.surface
+            if self.surface is not None
+            else _raw(Plane, normal=self.wall.normal, offset=self.x_wall)
+        )
 
     # Flat read access to the sub-configs (their "off" values when a sub-config is None).
     k_env = property(lambda self: self.wall.k_env, doc="Wall stiffness, N/m.")
@@ -501,9 +528,76 @@ class Task:
             if name not in given and name not in changed and changed & set(DEPENDS[name]):
                 kwargs.pop(name, None)
                 changed.add(name)
+        if changes.get("surface", self.surface) is not None:
+            # a curved surface derives its tangent plane (and x_goal on it) from the start
+            kwargs.pop("wall_normal", None)
+            kwargs.pop("x_wall", None)
+            if "x_goal" not in given and "x_goal" not in changes:
+                kwargs.pop("x_goal", None)
+        elif self.surface is not None and "x_goal" not in given and "x_goal" not in changes:
+            kwargs.pop("x_goal", None)
         new = Task(**{**kwargs, **changes})
         object.__setattr__(new, "_given", _Given(given | (set(DERIVED) & _named(changes))))
         return new
+
+
+def _raw(cls: Any, **fields: Any) -> Any:
+    """Returns an instance of a pytree dataclass with ``fields`` set, unchecked (leaves may be traced)."""
+    x = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(x, name, value)
+    return x
+
+
+def _plane_into_wall(kwargs: dict) -> dict:
+    """Returns ``kwargs`` with a ``surface=Plane(n, o)`` moved into the Wall's flat names (refused
+    next to wall_normal or x_wall, which would give the plane twice)."""
+    from jaxforce.surfaces import Plane, Surface
+
+    surface = kwargs.get("surface")
+    if surface is None:
+        return kwargs
+    if not isinstance(surface, Surface):
+        _fail(
+            "surface",
+            "None or a jaxforce Plane, Sphere, Cylinder or SignedDistance",
+            type(surface).__name__,
+        )
+    clash = sorted({"wall_normal", "x_wall", "wall"} & {k for k, v in kwargs.items() if v is not None})
+    if clash:
+        _fail(
+            "surface",
+            f"given without {' or '.join(clash)} (the surface is the contact geometry; on a curved "
+            "surface the Wall is derived as the tangent plane below the start, and a Plane is the Wall)",
+            type(surface).__name__,
+        )
+    if isinstance(surface, Plane):
+        return {**kwargs, "surface": None, "wall_normal": surface.normal, "x_wall": surface.offset}
+    return kwargs
+
+
+def _tangent_wall(kwargs: dict, robot: Robot, start: Any) -> tuple[Any, Any]:
+    """Returns (wall normal, x_wall) of a curved surface: its tangent plane at c0, the surface point
+    nearest ``start`` (concrete only; refuses a start inside the part)."""
+    from jaxforce.surfaces import tangent_plane
+
+    surface = kwargs["surface"]
+    if _shape(start) != (3,) or _not_numbers(start) or not is_concrete(start):
+        return TABLE_NORMAL, None  # the start's own checks refuse it, or a traced start
+    leaves = jax.tree.leaves(surface)
+    if not all(is_concrete(x) for x in leaves):
+        return TABLE_NORMAL, None
+    with np.errstate(all="ignore"):
+        n0, x_wall, sd = tangent_plane(surface, start)
+    if not (np.all(np.isfinite(n0)) and math.isfinite(x_wall) and sd > 0):
+        shown = tuple(float(c) for c in np.asarray(start, dtype=float))
+        _fail(
+            "start",
+            f"a point outside the part of Task.surface (signed distance > 0; here {sd:.4g} m: "
+            "the tool starts in front of the surface and approaches along its normal)",
+            shown,
+        )
+    return tuple(float(c) for c in n0), x_wall
 
 
 def _named(kwargs: dict) -> set:
@@ -528,7 +622,17 @@ DEPENDS = {
 
 
 # The scalar number fields of a Task (its sub-configs normalise their own).
-_SCALARS = ("ramp_slope", "x_goal", "f_desired", "ref_time_constant", "ik_damping", "ik_gain", "posture_gain")
+_SCALARS = (
+    "ramp_slope",
+    "x_goal",
+    "f_desired",
+    "ref_time_constant",
+    "ik_damping",
+    "ik_gain",
+    "posture_gain",
+    "settle",
+    "force_limit",
+)
 
 
 def _wall_beyond(normal: Any, start: Any) -> Any:
@@ -645,6 +749,114 @@ def _validate(task: Task, traced: bool = False) -> None:
         _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
     _check_start_ik(task)
     _check_geometry(task, traced)
+    _check_sliding(task, traced)
+
+
+# A path's points (Line.end, the waypoints, points along an arc) may lie this far off the surface
+# (they are projected onto it); farther means they were meant for another surface.
+PATH_TOLERANCE = 1e-3  # m
+ORIENTATIONS = ("held", "normal")
+
+
+def _check_sliding(task: Task, traced: bool) -> None:
+    """Checks the surface, friction and path fields: types, numbers, a start outside the part,
+    and path points on the surface (within ``PATH_TOLERANCE``) and within the arm's reach."""
+    from jaxforce.paths import Path
+    from jaxforce.surfaces import Friction, Surface
+
+    if task.surface is not None and not isinstance(task.surface, Surface):
+        _fail(
+            "surface",
+            "None or a jaxforce Plane, Sphere, Cylinder or SignedDistance",
+            type(task.surface).__name__,
+        )
+    if task.friction is not None and not isinstance(task.friction, Friction):
+        _fail("friction", "None or a jaxforce Friction(mu, v_s, viscous)", type(task.friction).__name__)
+    if task.friction is not None and traced:
+        task.friction._check(traced)
+    if task.path is not None and not isinstance(task.path, Path):
+        _fail("path", "None or a jaxforce Line, Arc or Waypoints", type(task.path).__name__)
+    if task.orientation not in ORIENTATIONS:
+        _fail("orientation", f"one of {ORIENTATIONS}", task.orientation)
+    _check_number("settle", task.settle, 0.0, False, "a finite number >= 0 (s)", traced)
+    _check_number("force_limit", task.force_limit, 0.0, True, "None or a finite number > 0 (N)", traced)
+    if task.surface is not None and task.x_wall_after is not None:
+        _fail(
+            "x_wall_after",
+            "None on a curved surface (a Switch moves the plane; k_env_after changes the material)",
+            task.x_wall_after,
+        )
+    if task.path is None or not all(
+        is_concrete(x) for x in jax.tree.leaves((task.path, task.geometry, task.start))
+    ):
+        return
+    surface = task.geometry
+    start = np.asarray(task.start, dtype=float)
+    c0 = np.asarray(start, dtype=float) + (
+        float(task.x_wall) - float(np.asarray(task.wall.normal) @ start)
+    ) * np.asarray(task.wall.normal, dtype=float)
+    pts = task.path.points(c0)
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    if not length > 1e-6:
+        _fail(
+            "path", "a path of length > 1 µm from c0, the surface point below the start", tuple(c0.tolist())
+        )
+    given = _given_points(task.path, pts)
+    off = [abs(_sd(surface, p)) for p in given]
+    worst = int(np.argmax(off))
+    if not off[worst] <= PATH_TOLERANCE:
+        _fail(
+            "path",
+            f"points on Task.surface (within {PATH_TOLERANCE:g} m; they are projected onto it): "
+            f"the point ({', '.join(f'{c:.4g}' for c in given[worst])}) is {off[worst]:.3g} m off it",
+            type(task.path).__name__,
+        )
+    projected = [p - _sd(surface, p) * _grad_sd(surface, p) for p in pts]
+    for p in projected:
+        if not _reachable(task.robot, p):
+            _fail(
+                "path",
+                f"a path within the arm's reach ({_reach_text(task.robot)}): its point "
+                f"({', '.join(f'{c:.3g}' for c in p)}) is out of reach",
+                type(task.path).__name__,
+            )
+    end = projected[-1]
+    miss = start_miss(task.robot, end)
+    if not miss <= START_TOLERANCE:
+        _fail(
+            "path",
+            f"a path whose end the arm reaches with its nominal tool orientation (IK from q_nominal "
+            f"ends {miss:.3g} m from ({', '.join(f'{c:.4g}' for c in end)}))",
+            type(task.path).__name__,
+        )
+
+
+def _given_points(path: Any, pts: np.ndarray) -> list:
+    """Returns the points a path's user gave, which must lie on the surface: a line's end, the
+    waypoints, the samples of an arc (whole circle arcs are in the surface or not at all)."""
+    from jaxforce.paths import Line, Waypoints
+
+    if isinstance(path, Line):
+        return [np.asarray(path.end, dtype=float)]
+    if isinstance(path, Waypoints):
+        return list(np.asarray(path.points, dtype=float))
+    return list(pts)
+
+
+def _sd(surface: Any, p: np.ndarray) -> float:
+    return float(surface._contact(tuple(_point_args(surface, p)))[0])
+
+
+def _grad_sd(surface: Any, p: np.ndarray) -> np.ndarray:
+    return -np.asarray([float(c) for c in surface._contact(tuple(_point_args(surface, p)))[1]])
+
+
+def _point_args(surface: Any, p: np.ndarray) -> list:
+    from jaxforce.surfaces import SignedDistance
+
+    if isinstance(surface, SignedDistance):
+        return [jnp.asarray(float(c)) for c in p]
+    return [float(c) for c in p]
 
 
 def _check_start_ik(task: Task) -> None:

@@ -197,9 +197,10 @@ def tune(
     swarm of fewer than ``mesh.MIN_PARTICLES_PER_DEVICE`` particles per device), with the same
     result.
 
-    ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"`` (``objectives.OBJECTIVES``) or any
-    hashable ``f(objectives.RunMetrics) -> ()`` written in ``jax.numpy``; a failed run or a
-    NaN/inf value scores +inf. ``fitness`` and ``pso_fitness`` are values of that objective.
+    ``objective``: ``"ise"``, ``"itae"``, ``"ise+overshoot"``, ``"sliding"``
+    (``objectives.OBJECTIVES``) or any hashable ``f(objectives.RunMetrics) -> ()`` written in
+    ``jax.numpy``; a failed run or a NaN/inf value scores +inf. ``fitness`` and ``pso_fitness``
+    are values of that objective.
 
     When every particle failed (ISE = +inf throughout), ``result.all_failed`` is True and, outside
     jit/vmap, a RuntimeWarning says so.
