@@ -33,7 +33,9 @@ PROJECTION_STEPS = 4  # SignedDistance: projection steps to the nearest surface 
 
 def _sqrt(x: Any) -> Any:
     # NumPy on concrete floats (construction-time checks in float64), jax.numpy on traced values
-    return math.sqrt(x) if isinstance(x, (int, float, np.floating)) else jnp.sqrt(x)
+    if isinstance(x, (int, float)):
+        return math.sqrt(x)
+    return np.sqrt(x) if isinstance(x, np.floating) else jnp.sqrt(x)
 
 
 def _vec(p: Any) -> A.Vec3:
@@ -215,10 +217,13 @@ def tangent_plane(surface: Surface, start: Any) -> tuple[np.ndarray, float, floa
     """Returns (n0, n0·c0, sd(start)) in float64 NumPy: the normal at the start's nearest surface
     point c0 and the offset of the tangent plane there (a Task's ``Wall`` on a curved surface)."""
     x = np.asarray(start, dtype=float)
-    p: A.Vec3 = (float(x[0]), float(x[1]), float(x[2]))
+    p: A.Vec3 = (x[0], x[1], x[2])  # NumPy float64: a degenerate point gives NaN, not an exception
     if isinstance(surface, SignedDistance):
         p = (jnp.asarray(p[0]), jnp.asarray(p[1]), jnp.asarray(p[2]))
-    (c_t, n_t), sd_t = surface._project(p), surface._contact(p)[0]
+    try:
+        (c_t, n_t), sd_t = surface._project(p), surface._contact(p)[0]
+    except ZeroDivisionError:  # a point on a sphere's centre or a cylinder's axis: no nearest point
+        return np.full(3, np.nan), math.nan, math.nan
     c, n, sd = np.asarray(c_t, float), np.asarray(n_t, float), float(sd_t)
     n = n / np.linalg.norm(n)
     return n, float(n @ c), sd

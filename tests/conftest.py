@@ -111,6 +111,7 @@ XDIST_GROUPS = {
     "test_loop_regression.py": "short",
     "test_notebooks.py": "notebooks",
     "test_explorer.py": "notebooks",  # the notebooks' reduced horizon, compiled once
+    "test_surfaces.py": "surfaces",  # its module fixtures' sliding programs, compiled once
 }
 
 
@@ -138,6 +139,9 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
     },
     "test_fusion_helper_benchmark.py": {"test_a_worker_reports_its_first_call_rate_and_bits": "a worker"},
+    "test_surfaces.py": {
+        "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
+    },
 }
 
 
