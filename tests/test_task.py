@@ -97,7 +97,7 @@ def test_static_fields_are_marked_on_the_fields_and_each_sub_config_validates_it
     import dataclasses
 
     static = {f.name for f in dataclasses.fields(jf.Task) if f.metadata.get("static")}
-    assert static == {"dt", "duration", "feedforward", "ik_iters", "integrator", "robot"}
+    assert static == {"dt", "duration", "feedforward", "ik_iters", "integrator", "robot", "orientation"}
     assert [f.name for f in dataclasses.fields(jf.task.Sensor) if f.metadata.get("static")] == ["delay"]
     with pytest.raises(ValueError, match=r"Task\.wall_normal must be"):
         jf.task.Wall(normal=(1.0, 1.0, 0.0))
