@@ -61,7 +61,7 @@ class Path:
     def _point(self, geo: tuple, s: Any) -> A.Vec3:
         raise NotImplementedError
 
-    def points(self, c0: Any, n: int = 33) -> np.ndarray:
+    def sample(self, c0: Any, n: int = 33) -> np.ndarray:
         """Returns (n, 3) points of the path (before projection) evenly spaced in arc length, float64."""
         x = np.asarray(c0, dtype=float)
         geo = self._prepare((float(x[0]), float(x[1]), float(x[2])))

@@ -795,7 +795,7 @@ def _check_sliding(task: Task, traced: bool) -> None:
     c0 = np.asarray(start, dtype=float) + (
         float(task.x_wall) - float(np.asarray(task.wall.normal) @ start)
     ) * np.asarray(task.wall.normal, dtype=float)
-    pts = task.path.points(c0)
+    pts = task.path.sample(c0)
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
     if not length > 1e-6:
         _fail(

@@ -201,6 +201,37 @@ def test_the_trapezoidal_profile_reaches_its_length_and_a_short_path_is_a_triang
         assert np.max(np.abs(np.diff(speed) / np.diff(tau)[1:])) < 1.0 * 1.001  # |acceleration| <= accel
 
 
+def test_arcs_and_waypoints_trace_their_circle_and_polyline_by_arc_length(f64):
+    c0 = np.array([0.6, -0.1501, 0.0])
+    arc = jf.Arc(tuple(CENTER), (0.0, 0.0, 2.0), 0.5)
+    pts = arc.sample(c0, 11)
+    np.testing.assert_allclose(np.linalg.norm(pts - CENTER, axis=1), RADIUS, rtol=1e-12)  # on the circle
+    np.testing.assert_allclose(pts[0], c0, atol=1e-15)
+    angles = np.unwrap(np.arctan2(pts[:, 1] - CENTER[1], pts[:, 0] - CENTER[0]))
+    np.testing.assert_allclose(
+        angles - angles[0], np.linspace(0, 0.5, 11), atol=1e-12
+    )  # right-handed about +z
+    corners = np.array([[0.6, -0.1, 0.0], [0.6, -0.1, 0.05]])
+    way = jf.Waypoints(corners)
+    pts = way.sample(c0, 2001)
+    lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    # evenly spaced along 0.0501 + 0.05 m (but for the one chord that cuts the corner)
+    assert np.sum(np.abs(lengths / (0.1001 / 2000) - 1) > 1e-9) == 1
+    assert np.min(np.linalg.norm(pts - corners[0], axis=1)) < 1e-12  # passes the corner
+    np.testing.assert_allclose(pts[-1], corners[-1], atol=1e-15)
+
+
+def test_the_normal_orientation_turns_by_the_smallest_rotation_between_the_normals(f64):
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        a, b = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
+        R = np.array(loop._turn(tuple(a), tuple(b)), dtype=float)
+        np.testing.assert_allclose(R @ a, b, atol=1e-12)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(R @ np.cross(a, b), np.cross(a, b), atol=1e-12)  # about a × b
+        assert np.linalg.det(R) == pytest.approx(1.0)
+
+
 def test_a_plane_surface_is_the_paper_wall_and_compiles_to_the_same_program():
     a, b = jf.Task(surface=jf.Plane((1.0, 0.0, 0.0), 0.6)), jf.Task()
     assert a.surface is None and not loop.sliding(a)
