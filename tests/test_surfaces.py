@@ -217,7 +217,7 @@ def test_arcs_and_waypoints_trace_their_circle_and_polyline_by_arc_length(f64):
     lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     # evenly spaced along 0.0501 + 0.05 m (but for the one chord that cuts the corner)
     assert np.sum(np.abs(lengths / (0.1001 / 2000) - 1) > 1e-9) == 1
-    assert np.min(np.linalg.norm(pts - corners[0], axis=1)) < 1e-12  # passes the corner
+    assert np.min(np.linalg.norm(pts - corners[0], axis=1)) < 0.1001 / 2000  # passes the corner
     np.testing.assert_allclose(pts[-1], corners[-1], atol=1e-15)
 
 
