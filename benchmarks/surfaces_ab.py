@@ -6,7 +6,8 @@ tree (``--baseline``, A) then on the candidate (``--candidate``, B, default ``HE
 evaluation (``pso.evaluate`` of ``tune.swarm_ise`` over the host devices, XLA CPU's multi-output
 fusion as the ``jaxforce`` command sets it), float32, ``--particles`` x ``--steps``; a worker
 reports its median wall time over ``--repeats`` calls, the CPU seconds of those calls
-(``time.process_time``: every thread), and every particle's ISE hash:
+(``time.process_time``: every thread), every particle's ISE hash and the hash of XLA's compiled
+program without its source locations (``_program_sha1``: equal hashes, the same instructions):
 
 - ``paper``: the paper's case (``Task()`` at the horizon; k_env = 500 N/m): the surface options
   are off, so A and B must give the same bits at the same speed;
@@ -28,6 +29,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
@@ -75,6 +77,7 @@ def measure(spec: dict) -> dict:
     t0 = time.perf_counter()
     compiled = jax.jit(evaluate).lower(positions, task).compile()
     compile_s = time.perf_counter() - t0
+    program = _program_sha1(compiled.as_text())
     out = np.asarray(compiled(positions, task).block_until_ready())
     times = []
     cpu0 = time.process_time()
@@ -94,7 +97,19 @@ def measure(spec: dict) -> dict:
         "devices": 1 if swarm is None else swarm.size,
         "n_failed": int(np.sum(~np.isfinite(out))),
         "sha1": hashlib.sha1(out.tobytes()).hexdigest(),
+        "program_sha1": program,
     }
+
+
+def _program_sha1(text: str) -> str:
+    """Returns the SHA-1 of XLA's compiled program text without its source locations (the
+    metadata, the file and function tables and stack-frame ids: they name the tree's files and
+    lines): two trees that compile to the same instructions give the same hash."""
+    lines = [ln for ln in text.splitlines() if not re.match(r"^[0-9]+ [{\"]", ln)]
+    body = "\n".join(lines)
+    body = re.sub(r", metadata=\{[^}]*\}", "", body)
+    body = re.sub(r"stack_frame_id=[0-9]+", "", body)
+    return hashlib.sha1(body.encode()).hexdigest()
 
 
 def _task(jaxforce, program: str, steps: int):
@@ -122,17 +137,18 @@ def summary(record: dict) -> dict:
         "sliding_over_paper": [],
         "sliding_over_paper_cpu": [],
     }
-    same = []
+    same, program = [], []
     for k in range(record["rounds"]):
         a, b, s = runs.get((k, "paper", "A")), runs.get((k, "paper", "B")), runs.get((k, "sliding", "B"))
         if a and b:
             rows["paper_B_over_A"].append(b["rate"] / a["rate"])
             rows["paper_B_over_A_cpu"].append(b["rate_per_cpu_s"] / a["rate_per_cpu_s"])
             same.append(a["sha1"] == b["sha1"])
+            program.append(a.get("program_sha1") == b.get("program_sha1"))
         if b and s:
             rows["sliding_over_paper"].append(s["rate"] / b["rate"])
             rows["sliding_over_paper_cpu"].append(s["rate_per_cpu_s"] / b["rate_per_cpu_s"])
-    out: dict = {"same_bits": all(same) if same else None}
+    out: dict = {"same_bits": all(same) if same else None, "same_program": all(program) if program else None}
     for name, values in rows.items():
         if values:
             out[name] = {
@@ -183,7 +199,10 @@ def markdown(record: dict) -> str:
                 f"| {key} | {r['median_s']:.3f} | {r['cpu_s_per_call']:.3f} | {r['rate']:,.0f} | "
                 f"{r['rate_per_cpu_s']:,.0f} | {r['compile_s']:.1f} |"
             )
-    lines.append(f"\nSame bits A/B (paper): {s['same_bits']}.")
+    lines.append(
+        f"\nSame bits A/B (paper): {s['same_bits']}; same compiled XLA program (instructions, "
+        f"source locations aside): {s['same_program']}."
+    )
     return "\n".join(lines) + "\n"
 
 

@@ -44,7 +44,7 @@ from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
 from jaxforce.paths import profile, timing
 from jaxforce.robot import Robot
-from jaxforce.task import WORKSPACE_RADIUS, Task
+from jaxforce.task import SETTLE, WORKSPACE_RADIUS, Task
 
 START_IK_ITERS = 50
 
@@ -220,7 +220,7 @@ def surface_consts(task: Task) -> SurfaceConsts:
     d0 = surface._contact(start)[0]
     depth_goal = task.x_goal - task.x_wall
     t_goal = (depth_goal + d0) / task.ramp_slope
-    t_slide = t_goal + task.settle
+    t_slide = t_goal + (SETTLE if task.settle is None else task.settle)
     if task.path is None:
         return SurfaceConsts(c0, n0, d0, depth_goal, t_goal, t_slide, None, None, None)
     geo = task.path._prepare(c0)

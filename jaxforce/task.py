@@ -398,7 +398,8 @@ class Task:
         in the Wall). On a curved surface the Wall is the tangent plane at c0, the surface point
         nearest the start: wall_normal = the normal there, x_wall = its offset (derived).
       friction: ``surfaces.Friction`` on the tool (the plant's only). path: ``paths.Line``,
-        ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal.
+        ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal (None:
+        ``SETTLE`` = 0.5 s; None keeps the paper's Task free of a leaf its step does not use).
       orientation: "held" (fk(q_nominal)'s, default) or "normal" (static): turned with the
         local normal along the path. force_limit: the sliding metrics' limit (N; None: 1.5 f_d).
     The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
@@ -428,7 +429,7 @@ class Task:
     surface: Any = None  # a surfaces.Sphere, Cylinder or SignedDistance (None: the Wall's plane)
     friction: Any = None  # a surfaces.Friction (None: frictionless)
     path: Any = None  # a paths.Line, Arc or Waypoints (None: press and hold)
-    settle: Any = 0.5  # () s from the ramp's end to the path's start
+    settle: Any = None  # () s from the ramp's end to the path's start (None: SETTLE)
     orientation: str = static("held")  # "held" or "normal" (tool turned with the local normal)
     force_limit: Any = None  # () N: the sliding metrics' force limit (None: 1.5 f_d)
     _given: ClassVar[_Given]  # set per instance: the derived fields its user set (see replace)
@@ -755,6 +756,7 @@ def _validate(task: Task, traced: bool = False) -> None:
 # A path's points (Line.end, the waypoints, points along an arc) may lie this far off the surface
 # (they are projected onto it); farther means they were meant for another surface.
 PATH_TOLERANCE = 1e-3  # m
+SETTLE = 0.5  # s: the default settle time between the approach and the path
 ORIENTATIONS = ("held", "normal")
 
 
@@ -778,7 +780,7 @@ def _check_sliding(task: Task, traced: bool) -> None:
         _fail("path", "None or a jaxforce Line, Arc or Waypoints", type(task.path).__name__)
     if task.orientation not in ORIENTATIONS:
         _fail("orientation", f"one of {ORIENTATIONS}", task.orientation)
-    _check_number("settle", task.settle, 0.0, False, "a finite number >= 0 (s)", traced)
+    _check_number("settle", task.settle, 0.0, False, "None or a finite number >= 0 (s)", traced)
     _check_number("force_limit", task.force_limit, 0.0, True, "None or a finite number > 0 (N)", traced)
     if task.surface is not None and task.x_wall_after is not None:
         _fail(
