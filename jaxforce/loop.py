@@ -20,6 +20,14 @@ the order moves numbers at the 1e-3 level):
 ``plant``  — q̈ = forward_dynamics(plant, q, q̇, τ, F_true) (eq. 10), integrated by
              ``integrators.INTEGRATORS[task.integrator]``.
 
+With a surface, friction, a path or the "normal" orientation (``sliding(task)``; static) the
+step is ``_surface_step``: the same stages with the geometry local — ``sense`` takes the depth,
+its rate and the normal at the tool point from ``Task.geometry`` and adds the friction to the
+plant's tool wrench (``surface_contact``); ``outer`` ramps the depth below the reference surface
+point; the commanded pose is c_ref + (x_r + Δx) n_ref, the reference point and normal of the path
+at t (``reference``; ``phase`` says which part of the task t is in). Without them the step below
+is the wall's, unchanged (docs/model.md, "Surfaces, friction and paths").
+
 A run fails (ISE = +inf, decided in ``simulate``) when any state is non-finite, or the tool gets
 more than ``WORKSPACE_RADIUS`` from the wall plane or sideways from its start line. The start
 pose q0 is damped least-squares IK from ``robot.q_nominal`` (50 iterations) to the start point

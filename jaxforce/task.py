@@ -12,6 +12,10 @@ x_r(t), the commanded x_c, the goal ``x_goal`` and the wall offset are all measu
 the tool's tangential position (its start point's) and orientation are held. For the paper's
 wall, n = +x and x is the base-frame x.
 
+Beyond the wall (``surfaces``, ``paths``): ``surface`` (a Sphere, Cylinder or SignedDistance; a
+Plane is stored as the Wall, and on a curved surface the Wall is derived as the tangent plane
+below the start), ``friction``, ``path``, ``settle``, ``orientation`` and ``force_limit``.
+
 The flat names of the paper's parameters work on construction, on reading and in ``replace``:
 ``Task(k_env=1000.0)``, ``task.x_wall``, ``task.replace(k_env=k, switch_time=1.0)``.
 
