@@ -1,24 +1,25 @@
 """The paper case's swarm speed before and after the surface options, and a sliding task's speed.
 
-An interleaved A/B in fresh processes, in each of ``--rounds`` rounds: ``paper`` on the baseline
-tree (``--baseline``, A) then on the candidate (``--candidate``, B, default ``HEAD``), then
-``sliding`` on B — commits unpacked with ``git archive``. Each program is one PSO swarm
-evaluation (``pso.evaluate`` of ``tune.swarm_ise`` over the host devices, XLA CPU's multi-output
-fusion as the ``jaxforce`` command sets it), float32, ``--particles`` x ``--steps``; a worker
-reports its median wall time over ``--repeats`` calls, the CPU seconds of those calls
-(``time.process_time``: every thread), every particle's ISE hash and the hash of XLA's compiled
-program without its source locations (``_program_sha1``: equal hashes, the same instructions):
+An interleaved A/B in fresh processes, in each of ``--rounds`` rounds: ``paper`` on the
+baseline tree (``--baseline``, A), then on the candidate (``--candidate``, B, default ``HEAD``),
+then ``sliding`` on B, the odd rounds in the reverse order; commits unpacked with ``git
+archive``. Each program is one PSO swarm evaluation (``pso.evaluate`` of ``tune.swarm_ise`` over
+the host devices, XLA CPU's multi-output fusion as the ``jaxforce`` command sets it), float32,
+``--particles`` x ``--steps``. A worker reports its median wall time over ``--repeats`` calls,
+the CPU seconds of those calls (``time.process_time``: every thread), every particle's ISE hash
+and the hash of XLA's compiled program without its source locations (``_program_sha1``: equal
+hashes, the same instructions):
 
 - ``paper``: the paper's case (``Task()`` at the horizon; k_env = 500 N/m): the surface options
   are off, so A and B must give the same bits at the same speed;
 - ``sliding``: a sliding task on a sphere with friction — ``Sphere((0.8, −0.1501, 0), 0.2)``
   below the paper's start, ``Friction(0.3, 1e-3)``, an ``Arc`` of 0.15 rad about the sphere's z
-  axis at 0.1 m/s, ``settle=0.1`` — with the paper's gains.
+  axis at 0.1 m/s, ``settle=0.1``, the paper's joint gains (the particles are impedance gains).
 
 ``summary`` gives per round the ratios B/A (paper) and sliding/paper-B (both on B), their
 medians, lowest and highest, by wall time and by CPU seconds, and the load averages. Example::
 
-    python benchmarks/surfaces_ab.py --baseline e459075 --particles 2000 --rounds 7
+    python benchmarks/surfaces_ab.py --baseline e459075 --particles 2000 --rounds 9
 """
 
 from __future__ import annotations
@@ -177,8 +178,9 @@ def markdown(record: dict) -> str:
     lines = [
         f"Record {record['host']} {record['date'][:16]}: baseline {record['baseline']} (A) against "
         f"{record['candidate']} (B), {record['rounds']} rounds of fresh processes (paper A, paper B, "
-        f"sliding B); {record['particles']:,} particles x {record['steps']} steps float32; load "
-        f"average {record['loadavg_start'][0]:.1f} at the start, {record['loadavg_end'][0]:.1f} at the end.",
+        f"sliding B; odd rounds reversed); {record['particles']:,} particles x {record['steps']} steps "
+        f"float32; load average {record['loadavg_start'][0]:.1f} at the start, "
+        f"{record['loadavg_end'][0]:.1f} at the end.",
         "",
         "| ratio | median | lowest | highest | rounds |",
         "|---|---:|---:|---:|---:|",
@@ -267,8 +269,10 @@ def main(argv: list[str] | None = None) -> int:
             "loadavg_start": list(os.getloadavg()),
             "runs": [],
         }
+        order = (("paper", "A"), ("paper", "B"), ("sliding", "B"))
         for round_ in range(args.rounds):
-            for program, side in (("paper", "A"), ("paper", "B"), ("sliding", "B")):
+            # odd rounds run the other way round, so that no side always follows the same one
+            for program, side in order if round_ % 2 == 0 else order[::-1]:
                 spec = {
                     "program": program,
                     "side": side,
