@@ -66,6 +66,8 @@ class Path:
         x = np.asarray(c0, dtype=float)
         geo = self._prepare((float(x[0]), float(x[1]), float(x[2])))
         length = float(self._length(geo))
+        if not length > 0:  # a path of no length (refused by the Task's checks)
+            return np.tile(x, (n, 1))
         return np.array([[float(x) for x in self._point(geo, length * i / (n - 1))] for i in range(n)])
 
 

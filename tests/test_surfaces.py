@@ -263,6 +263,7 @@ BAD = [
     (lambda: jf.Task(surface=jf.Sphere((0.5, -0.1501, 0.0), 0.1)), "Task.start"),  # at its centre
     (lambda: jf.Task(path=jf.Line((0.61, -0.12, 0.0))), "Task.path"),  # 1 cm off the wall plane
     (lambda: jf.Task(path=jf.Line((0.6, -1.2, 0.0))), "Task.path"),  # out of the PUMA's reach
+    (lambda: jf.Task(path=jf.Line((0.6, -0.1501, 0.0))), "Task.path"),  # ends where it starts
     (lambda: jf.Task(orientation="sideways"), "Task.orientation"),
     (lambda: jf.Task(settle=-1.0), "Task.settle"),
     (lambda: jf.Task(force_limit=0.0), "Task.force_limit"),
