@@ -4,11 +4,12 @@ Reproduces "PSO based Adaptive Force Controller for 6 DOF Robot Manipulators" (T
 Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX configuration.
 """
 
-from jaxforce import integrators, loop, pso, refine
+from jaxforce import integrators, loop, paths, pso, refine, surfaces
 from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.export import export
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
+from jaxforce.paths import Arc, Line, Waypoints
 from jaxforce.robot import (
     Robot,
     from_dh,
@@ -21,22 +22,31 @@ from jaxforce.robot import (
 )
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
 from jaxforce.space import Entry, Space
+from jaxforce.surfaces import Cylinder, Friction, Plane, SignedDistance, Sphere
 from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
 from jaxforce.tune import SpaceResult, TuneResult, tune, tune_sweep
 from jaxforce.urdf import from_urdf
 
 __all__ = [
     "Adapter",
+    "Arc",
+    "Cylinder",
     "Entry",
+    "Friction",
+    "Line",
+    "Plane",
     "Robot",
     "Sensor",
+    "SignedDistance",
     "Space",
     "SpaceResult",
+    "Sphere",
     "Switch",
     "Task",
     "Trajectory",
     "TuneResult",
     "Wall",
+    "Waypoints",
     "checked",
     "coriolis_torque",
     "export",
@@ -56,12 +66,14 @@ __all__ = [
     "mass_matrix",
     "metrics",
     "panda",
+    "paths",
     "pose_error",
     "pso",
     "puma560",
     "refine",
     "rnea",
     "simulate",
+    "surfaces",
     "tune",
     "tune_sweep",
     "ur5",
