@@ -1,5 +1,9 @@
 """The ``jaxforce`` command line: ``reproduce``, ``simulate`` and ``tune``.
 
+``simulate`` and ``tune`` run a sliding task with ``--surface``, ``--friction`` and ``--path``
+(the part touches the default wall plane in front of the start, so the approach is unchanged);
+``tune`` minimises the ``"sliding"`` objective when a path is given (``--objective``).
+
 Argument parsing and printing only; the work is done by ``jaxforce.experiments`` and the
 library. Bad arguments (and ``ValueError`` from the library; an output directory that cannot
 be written, checked before the run) exit with status 2 and one line on stderr naming the
@@ -267,8 +271,213 @@ def _task(args: argparse.Namespace):
             raise _Usage("argument --wall-normal: must not be the zero vector")
         options["wall_normal"] = tuple(n / np.linalg.norm(n))
     task = jf.Task(**options)
+    sliding = _sliding_options(args, task)
+    if sliding:
+        task = jf.Task(**options, **sliding)
     check_dtype(task, np.result_type(jax.numpy.result_type(float)))  # the dtype the CLI runs in
     return task
+
+
+# ------------------------------------------------------------------------------------------
+# surfaces, friction and a path (``--surface``, ``--friction``, ``--path``)
+
+SURFACES = ("plane", "sphere", "bowl", "cylinder", "bore")  # bowl, bore: a Sphere, a Cylinder inside=True
+PATHS = ("line", "arc")
+RADIUS, SLIP_VELOCITY, PATH_LENGTH, SPEED, ACCEL, SETTLE = 0.25, 0.005, 0.1, 0.1, 1.0, 0.5
+
+
+def _sliding_arguments(p: argparse.ArgumentParser) -> None:
+    """Adds the part (--surface, --radius, --axis), --friction and the path (--path, --direction,
+    --length, --speed, --accel, --settle) to a sub-command."""
+    g = p.add_argument_group(
+        "surface, friction and path",
+        "The part touches the wall plane at the point in front of the start (0.1 m beyond it "
+        "along --wall-normal), so the approach is the same on every part: a sphere or cylinder "
+        "bulges towards the tool there, a bowl or bore (the inside of one) curves round it.",
+    )
+    g.add_argument(
+        "--surface",
+        choices=SURFACES,
+        default=None,
+        help="the part under the tool (default: the plain wall, as today; 'plane' is the same plane)",
+    )
+    g.add_argument(
+        "--radius",
+        type=_positive,
+        default=None,
+        metavar="M",
+        help=f"radius of a sphere, bowl, cylinder or bore (m, default: {RADIUS:g})",
+    )
+    g.add_argument(
+        "--axis",
+        type=_number,
+        nargs=3,
+        default=None,
+        metavar=("AX", "AY", "AZ"),
+        help="axis of a cylinder or bore, at right angles to the wall normal (default: the "
+        "horizontal one, y for the PUMA)",
+    )
+    g.add_argument(
+        "--friction",
+        type=_nonnegative,
+        default=None,
+        metavar="MU",
+        help="Coulomb coefficient µ of tool-part friction (>= 0; default: none). Regularised: "
+        "µ f_n tanh(|v_t| / v_s); the controller does not know it",
+    )
+    g.add_argument(
+        "--slip-velocity",
+        type=_positive,
+        default=None,
+        metavar="M_PER_S",
+        help=f"v_s of the friction's regularisation (m/s, > 0, default: {SLIP_VELOCITY:g}); with --friction",
+    )
+    g.add_argument(
+        "--path",
+        choices=PATHS,
+        default=None,
+        help="slide the reference along the surface after the settle time: 'line' straight (on a "
+        "curved part: its end projected onto the part), 'arc' a circle about the part's centre or "
+        "axis (curved parts only); default: no path, press and hold",
+    )
+    g.add_argument(
+        "--direction",
+        type=_number,
+        nargs=3,
+        default=None,
+        metavar=("DX", "DY", "DZ"),
+        help="direction of the path at its start, tangent to the part (its normal component is "
+        "removed; default: +y for the PUMA, else the horizontal one)",
+    )
+    g.add_argument(
+        "--length",
+        type=_positive,
+        default=None,
+        metavar="M",
+        help=f"length of the path along the surface (m, default: {PATH_LENGTH:g})",
+    )
+    g.add_argument(
+        "--speed",
+        type=_positive,
+        default=None,
+        metavar="M_PER_S",
+        help=f"cruise speed of the path's trapezoidal profile (m/s, default: {SPEED:g})",
+    )
+    g.add_argument(
+        "--accel",
+        type=_positive,
+        default=None,
+        metavar="M_PER_S2",
+        help=f"acceleration of the path's trapezoidal profile (m/s², default: {ACCEL:g})",
+    )
+    g.add_argument(
+        "--settle",
+        type=_nonnegative,
+        default=None,
+        metavar="S",
+        help=f"time between the end of the approach and the start of the path (s, default: {SETTLE:g})",
+    )
+
+
+def _unit(v: Any, flag: str) -> Any:
+    import numpy as np
+
+    v = np.asarray(v, dtype=float)
+    norm = float(np.linalg.norm(v))
+    if not norm > 1e-9:
+        raise _Usage(f"argument {flag}: must not be the zero vector (or lie along the wall normal)")
+    return v / norm
+
+
+def _across(n: Any) -> Any:
+    """Returns a unit vector at right angles to ``n``: the horizontal one (z × n), else y × n."""
+    import numpy as np
+
+    e = np.array([0.0, 0.0, 1.0]) if abs(float(n[2])) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = np.cross(e, n)
+    return a / np.linalg.norm(a)
+
+
+def _tangent(args: argparse.Namespace, n: Any, default: Any) -> Any:
+    """Returns the unit path direction at the contact: --direction less its component along n."""
+    import numpy as np
+
+    if args.direction is None:
+        return default
+    d = np.asarray(args.direction, dtype=float)
+    return _unit(d - (d @ n) * n, "--direction")
+
+
+def _sliding_options(args: argparse.Namespace, task: Any) -> dict[str, Any]:
+    """Returns the Task fields that --surface, --friction and --path set ({} when none is given)."""
+    import numpy as np
+
+    import jaxforce as jf
+
+    path_flags = ("direction", "length", "speed", "accel", "settle")
+    if args.surface not in ("sphere", "bowl", "cylinder", "bore") and args.radius is not None:
+        raise _Usage("argument --radius: only with --surface sphere, bowl, cylinder or bore")
+    if args.surface not in ("cylinder", "bore") and args.axis is not None:
+        raise _Usage("argument --axis: only with --surface cylinder or bore")
+    if args.friction is None and args.slip_velocity is not None:
+        raise _Usage("argument --slip-velocity: only with --friction")
+    for name in path_flags:
+        if args.path is None and getattr(args, name) is not None:
+            raise _Usage(f"argument --{name}: only with --path")
+    if args.surface is None and args.friction is None and args.path is None:
+        return {}
+    n = np.asarray(task.wall_normal, dtype=float)
+    contact = np.asarray(task.start, dtype=float) + (float(task.x_wall) - n @ np.asarray(task.start)) * n
+    r = args.radius if args.radius is not None else RADIUS
+    out: dict[str, Any] = {}
+    axis = None
+    centre = None
+    if args.surface == "plane":
+        out["surface"] = jf.Plane(tuple(n), float(task.x_wall))
+    elif args.surface in ("sphere", "bowl"):
+        inside = args.surface == "bowl"
+        centre = contact + (-r if inside else r) * n
+        out["surface"] = jf.Sphere(tuple(centre), r, inside=inside)
+    elif args.surface in ("cylinder", "bore"):
+        inside = args.surface == "bore"
+        axis = _across(n) if args.axis is None else np.asarray(args.axis, dtype=float)
+        axis = _unit(axis - (axis @ n) * n, "--axis")
+        centre = contact + (-r if inside else r) * n
+        out["surface"] = jf.Cylinder(tuple(centre), tuple(axis), r, inside=inside)
+    if args.friction is not None:
+        v_s = args.slip_velocity if args.slip_velocity is not None else SLIP_VELOCITY
+        out["friction"] = jf.Friction(args.friction, v_s)
+    if args.path is not None:
+        default = np.array([0.0, 1.0, 0.0]) if abs(float(n[1])) < 0.9 else _across(n)
+        d = _tangent(args, n, _unit(default - (default @ n) * n, "--direction"))
+        length = args.length if args.length is not None else PATH_LENGTH
+        speed = args.speed if args.speed is not None else SPEED
+        accel = args.accel if args.accel is not None else ACCEL
+        if args.path == "line":
+            end = contact + length * d
+            if centre is not None:  # onto the part: its nearest point (radially from centre / axis)
+                rel = end - centre
+                if axis is not None:
+                    rel = rel - (rel @ axis) * axis
+                end = end - rel + r * rel / np.linalg.norm(rel)
+            out["path"] = jf.Line(tuple(end), speed=speed, accel=accel)
+        else:
+            if centre is None:
+                raise _Usage(
+                    "argument --path: 'arc' needs a curved --surface (sphere, bowl, cylinder or bore)"
+                )
+            radial = contact - centre
+            if axis is not None:  # a circle round the cylinder's axis
+                if abs(float(d @ axis)) > 1.0 - 1e-9:
+                    raise _Usage(
+                        "argument --direction: along the cylinder's axis an arc is a line (use --path line)"
+                    )
+                turn = axis if float(np.cross(axis, radial) @ d) > 0 else -axis
+            else:  # a great circle of the sphere through d
+                turn = np.cross(radial, d) / np.linalg.norm(np.cross(radial, d))
+            out["path"] = jf.Arc(tuple(centre), tuple(turn), length / r, speed=speed, accel=accel)
+        out["settle"] = args.settle if args.settle is not None else SETTLE
+    return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -278,6 +487,7 @@ def _task(args: argparse.Namespace):
 def build_parser() -> argparse.ArgumentParser:
     """Returns the ``jaxforce`` parser with its three sub-commands."""
     from jaxforce.experiments import QUICK, SWEEP_K_ENVS
+    from jaxforce.objectives import OBJECTIVES
     from jaxforce.pso import VARIANTS
     from jaxforce.tune import ITERS, N_PARTICLES
 
@@ -417,6 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall stiffness in N/m (default: 500)",
     )
     _arm_arguments(s)
+    _sliding_arguments(s)
     s.add_argument("--m", type=_positive, required=True, metavar="KG", help="impedance mass (kg, > 0)")
     s.add_argument(
         "--b", type=_nonnegative, required=True, metavar="NS_PER_M", help="impedance damping (N s/m, >= 0)"
@@ -450,6 +661,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall stiffness in N/m (default: 500)",
     )
     _arm_arguments(t)
+    _sliding_arguments(t)
+    t.add_argument(
+        "--objective",
+        choices=tuple(OBJECTIVES),
+        default=None,
+        help="what the PSO minimises (jaxforce.objectives): default 'sliding' with --path, else 'ise'",
+    )
     t.add_argument(
         "--particles",
         type=_integer(1),
@@ -584,6 +802,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     progress.stage("simulating (the first call compiles the closed loop: ~10 s on a CPU) ...")
     traj = jf.simulate(params, task)
     m = {k: float(v) for k, v in jf.metrics(traj).items()}
+    m.update(_slide_metrics(params, task))
     failed = bool(traj.failed)
     if plot is not None:
         E.response_figure(traj, args.k_env, [args.m, args.b, args.k]).savefig(plot, dpi=E.DPI)
@@ -624,6 +843,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     plot = _check_plot_file(args.plot)
     task = _task(args)
     progress = _progress(args)
+    objective = args.objective or ("sliding" if args.path is not None else "ise")
     result, timing = E.tune_timed(
         task,
         jax.random.key(args.seed),
@@ -632,6 +852,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         variant=args.variant,
         refine_steps=args.refine_steps,
         progress=progress,
+        objective=objective,
     )
     params = [float(v) for v in np.asarray(result.params)]
     hist = np.asarray(result.swarm.history_gbest)
@@ -645,6 +866,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "refine_steps": args.refine_steps,
         "duration": args.duration,
         "params": {"m": params[0], "b": params[1], "k": params[2]},
+        "objective": objective,
         "fitness": float(result.fitness),
         "pso_fitness": float(result.pso_fitness),
         "settle_iteration": E.settle_iteration(hist),
@@ -656,6 +878,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "run_s": timing.run_s,
         "particles_per_s": timing.simulations_per_s,
     }
+    sliding = _slide_metrics(np.asarray(params, np.float32), task) if args.path is not None else {}
+    if sliding:
+        info["sliding"] = sliding
     if plot is not None:
         traj = jf.simulate(jax.numpy.asarray(params), task)
         E.response_figure(traj, args.k_env, params).savefig(plot, dpi=E.DPI)
@@ -671,7 +896,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         + f", on {info['devices']} {jax.devices()[0].platform} device{'s' if info['devices'] > 1 else ''}"
     )
     print(f"  tuned {E.params_label(params)}")
-    print(f"  ISE {info['fitness']:.6g} N² s (after PSO {info['pso_fitness']:.6g})")
+    if objective == "ise":
+        print(f"  ISE {info['fitness']:.6g} N² s (after PSO {info['pso_fitness']:.6g})")
+    else:
+        print(f"  objective {objective!r} {info['fitness']:.6g} (after PSO {info['pso_fitness']:.6g})")
+    for name, v in sliding.items():
+        print(f"  {name:<26} {v:>12.6g} {SLIDE_UNITS.get(name, '')}")
     print(
         f"  gbest within 1 % of its final value from iteration {info['settle_iteration']} "
         f"(0 = initial swarm); last improvement at iteration {info['last_improvement']}"
@@ -683,6 +913,25 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     )
     _fail_if_all_failed(result, task)
     return 0
+
+
+SLIDE_UNITS = {
+    "slide_rms_force_error": "N",
+    "slide_max_force_error": "N",
+    "slide_time_over_limit": "s",
+    "slide_time_out_of_contact": "s",
+    "slide_rms_path_error": "m",
+}
+
+
+def _slide_metrics(params: Any, task: Any) -> dict[str, float]:
+    """Returns the sliding-phase figures of ``objectives.run_metrics`` ({} for a task without a path)."""
+    from jaxforce import objectives
+
+    if getattr(task, "path", None) is None:
+        return {}
+    rm = objectives.run_metrics(params, task)
+    return {name: float(getattr(rm, name)) for name in SLIDE_UNITS}
 
 
 def _fail_if_all_failed(result: Any, task: Any) -> None:
@@ -706,13 +955,33 @@ FLAGS = {
     "x_goal": "--wall-normal",
     "start": "--robot",
     "params": "--m/--b/--k",
+    "surface": "--surface",
+    "friction": "--friction",
+    "path": "--path",
+    "settle": "--settle",
+    "Sphere": "--radius",
+    "Cylinder": "--radius",
+    "Friction": "--friction",
+    "Line": "--path",
+    "Arc": "--path",
+}
+# ... and the fields of a sub-config whose flag is another than its class's
+DOTTED_FLAGS = {
+    "Cylinder.axis": "--axis",
+    "Friction.v_s": "--slip-velocity",
+    "Line.speed": "--speed",
+    "Arc.speed": "--speed",
+    "Line.accel": "--accel",
+    "Arc.accel": "--accel",
 }
 
 
 def _usage_message(message: str) -> str:
     """Returns a library ValueError's message prefixed with the flag it is about, when known."""
+    dotted = re.match(r"(?:Task\.)?(\w+\.\w+)", message)
     found = re.match(r"(?:Task\.)?(\w+)", message)
-    flag = FLAGS.get(found.group(1)) if found else None
+    flag = DOTTED_FLAGS.get(dotted.group(1)) if dotted else None
+    flag = flag or (FLAGS.get(found.group(1)) if found else None)
     return f"argument {flag}: {message}" if flag and not message.startswith("argument") else message
 
 

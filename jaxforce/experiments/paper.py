@@ -123,8 +123,10 @@ def tune_timed(
     refine_steps: int = 0,
     progress: Progress | None = None,
     cache: CompileCache = CACHE,
+    objective: str = "ise",
 ) -> tuple[TuneResult, Timing]:
-    """Returns (``tune(task, key, …)`` as NumPy, Timing) with compilation timed separately.
+    """Returns (``tune(task, key, …)`` as NumPy, Timing) with compilation timed separately
+    (``objective``: a name of ``objectives.OBJECTIVES``).
 
     One tune takes seconds, so ``progress`` only hears of the compilation and the run, not of
     every iteration: no host callback, so the executable is the same whatever the progress sink.
@@ -133,7 +135,12 @@ def tune_timed(
 
     def one(task: Task, key: jax.Array) -> TuneResult:
         return tune(
-            task, key, n_particles, iters, variant=variant, **{**TUNE_PINNED, "refine_steps": refine_steps}
+            task,
+            key,
+            n_particles,
+            iters,
+            variant=variant,
+            **{**TUNE_PINNED, "refine_steps": refine_steps, "objective": objective},
         )
 
     label = f"{variant} PSO, {n_particles} particles × {iters} iterations"
@@ -141,7 +148,14 @@ def tune_timed(
         label += f" + {refine_steps} refinement steps (the gradient compiles slowly: minutes on a CPU)"
     sims = n_particles * (iters + 1)
     return cache.run(
-        ("tune", n_particles, iters, variant, refine_steps), one, (task, key), progress, label, 0, 1, sims
+        ("tune", n_particles, iters, variant, refine_steps) + (() if objective == "ise" else (objective,)),
+        one,
+        (task, key),
+        progress,
+        label,
+        0,
+        1,
+        sims,
     )
 
 
