@@ -27,7 +27,11 @@
   benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``) and
   ``<!-- joint:flops -->`` from joint_model_flops.json (its ``--programs swarm`` run);
   ``<!-- fusion:table -->`` (and the README's ``<!-- fusion:summary -->``) from
-  benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``).
+  benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``);
+  ``<!-- sliding:table -->`` (and the README's ``<!-- sliding:speed -->``) from
+  benchmarks/results/sliding/sliding.json (``python benchmarks/sliding.py``), and the README's
+  ``<!-- sliding:table -->`` from docs/results/sliding.json (``python -m
+  jaxforce.experiments.sliding --out docs/results``).
 
 Every rendered table starts with its record's date and commit, and quotes the record's seconds
 and rates only while the record measured today's ``jaxforce/`` (``harness.current``: the git tree
@@ -59,11 +63,13 @@ from benchmarks import (  # noqa: E402
     objective_study,
     particles_per_second,
     slices,
+    sliding,
     tune_study,
     tuners,
     xla_options,
 )
 from jaxforce.experiments import arms  # noqa: E402
+from jaxforce.experiments import sliding as sliding_study  # noqa: E402
 from jaxforce.experiments.render import render_readme, replace_blocks, reports  # noqa: E402
 
 BENCH_RESULTS = ROOT / "benchmarks" / "results"
@@ -92,6 +98,7 @@ SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
 FUSION_JSON = Path("benchmarks") / "results" / "fusion" / "fusion_helper.json"
 JOINT_AB_JSON = Path("benchmarks") / "results" / "joint_model" / "joint_model_ab.json"
 JOINT_FLOPS_JSON = JOINT_AB_JSON.with_name("joint_model_flops.json")
+SLIDING_BENCH_JSON = Path("benchmarks") / "results" / "sliding" / "sliding.json"
 
 
 def _json(path: Path) -> dict:
@@ -159,6 +166,12 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     new = replace_blocks(new, {"table": objective_study.readme_block(objectives_record)}, tag="objectives")
     fusion_record = _json(root / FUSION_JSON)
     new = replace_blocks(new, {"summary": fusion_helper.readme_block(fusion_record)}, tag="fusion")
+    sliding_record = _json(root / "docs" / "results" / sliding_study.JSON_NAME)
+    sliding_bench = _json(root / SLIDING_BENCH_JSON)
+    sliding_current = harness.current(sliding_bench, root)
+    blocks = {"table": sliding_study.readme_block(sliding_record)}
+    blocks["speed"] = sliding.readme_block(sliding_bench, sliding_current)
+    new = replace_blocks(new, blocks, tag="sliding")
     out[readme] = (text, new)
     text = results_md.read_text(encoding="utf-8")
     new = render_results_md(text, root / "benchmarks" / "results")
@@ -179,6 +192,7 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     joint = {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}
     joint["flops"] = joint_model_ab.flops_markdown(_json(root / JOINT_FLOPS_JSON))
     new = replace_blocks(new, joint, tag="joint")
+    new = replace_blocks(new, {"table": sliding.markdown(sliding_bench, sliding_current)}, tag="sliding")
     out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
