@@ -959,26 +959,22 @@ FLAGS = {
     "friction": "--friction",
     "path": "--path",
     "settle": "--settle",
-    "Sphere": "--radius",
-    "Cylinder": "--radius",
-    "Friction": "--friction",
-    "Line": "--path",
-    "Arc": "--path",
 }
-# ... and the fields of a sub-config whose flag is another than its class's
+# ... and the fields of the sub-configs (Task.surface.radius, Task.path.speed ...)
 DOTTED_FLAGS = {
-    "Cylinder.axis": "--axis",
-    "Friction.v_s": "--slip-velocity",
-    "Line.speed": "--speed",
-    "Arc.speed": "--speed",
-    "Line.accel": "--accel",
-    "Arc.accel": "--accel",
+    "surface.radius": "--radius",
+    "surface.axis": "--axis",
+    "friction.mu": "--friction",
+    "friction.v_s": "--slip-velocity",
+    "path.speed": "--speed",
+    "path.accel": "--accel",
+    "path.angle": "--length",
 }
 
 
 def _usage_message(message: str) -> str:
     """Returns a library ValueError's message prefixed with the flag it is about, when known."""
-    dotted = re.match(r"(?:Task\.)?(\w+\.\w+)", message)
+    dotted = re.match(r"(?:Task\.)?(\w+\.\w+)", message)  # Task.surface.radius ...
     found = re.match(r"(?:Task\.)?(\w+)", message)
     flag = DOTTED_FLAGS.get(dotted.group(1)) if dotted else None
     flag = flag or (FLAGS.get(found.group(1)) if found else None)

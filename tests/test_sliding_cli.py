@@ -123,3 +123,17 @@ def test_the_sliding_flags_are_documented_in_the_help():
     for flag in ("--surface", "--friction", "--path", "--objective", "--settle"):
         assert flag in text
     assert isinstance(cli.build_parser(), argparse.ArgumentParser)
+
+
+@pytest.mark.parametrize(
+    "message, flag",
+    [
+        ("Task.surface.radius must be a finite number > 0 (m), got -1.0", "--radius"),
+        ("Task.friction.v_s must be a finite number > 0 (m/s), got 0.0", "--slip-velocity"),
+        ("Task.path.speed must be a finite number > 0 (m/s), got 0.0", "--speed"),
+        ("Task.path must stay within the arm's reach, got a point 1.2 m from its base", "--path"),
+        ("Task.k_env must be >= 0, got -1", "--k-env"),
+    ],
+)
+def test_a_library_message_about_a_sliding_field_names_its_flag(message, flag):
+    assert cli._usage_message(message) == f"argument {flag}: {message}"
