@@ -138,6 +138,12 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
     },
     "test_fusion_helper_benchmark.py": {"test_a_worker_reports_its_first_call_rate_and_bits": "a worker"},
+    "test_sliding_study.py": {
+        "test_the_quick_study_runs_the_physics_end_to_end": "four sliding loops, tuned"
+    },
+    "test_sliding_cli.py": {
+        "test_tune_json_of_a_sliding_task_minimises_the_sliding_objective": "a sliding loop, tuned"
+    },
 }
 
 

@@ -137,3 +137,16 @@ def test_the_sliding_flags_are_documented_in_the_help():
 )
 def test_a_library_message_about_a_sliding_field_names_its_flag(message, flag):
     assert cli._usage_message(message) == f"argument {flag}: {message}"
+
+
+def test_tune_json_of_a_sliding_task_minimises_the_sliding_objective(capsys):
+    """Slow tier: compiles the sliding loop (swarm and single run)."""
+    import json
+
+    argv = ["tune", "--surface", "sphere", "--friction", "0.3", "--path", "arc", "--settle", "0.2"]
+    argv += ["--duration", "1.0", "--particles", "8", "--iters", "1", "--json", "--quiet", "--no-cache"]
+    status, out, err = run_main(argv, capsys)
+    assert status == 0, err
+    info = json.loads(out)
+    assert info["objective"] == "sliding" and set(info["sliding"]) == set(cli.SLIDE_UNITS)
+    assert 0.0 <= info["sliding"]["slide_rms_force_error"] <= info["sliding"]["slide_max_force_error"]

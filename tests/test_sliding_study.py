@@ -144,3 +144,17 @@ def test_the_committed_record_obeys_the_series_spring_force_and_its_own_bounds()
     # frictionless sliding on the plane at constant speed: the static force of the series springs
     plane = record["cases"]["plane"]["sets"]["paper"]
     assert plane["metrics"]["slide_mean_force"] == pytest.approx(plane["f_series_spring"], rel=0.01)
+
+
+def test_the_quick_study_runs_the_physics_end_to_end(tmp_path, capsys):
+    """Slow tier: every case compiled and tuned at --quick size (minutes on two cores)."""
+    assert sliding.main(["--out", str(tmp_path), "--quick"]) == 0
+    record = json.loads((tmp_path / sliding.JSON_NAME).read_text())
+    assert record["command"] == "python -m jaxforce.experiments.sliding --quick"
+    for name, c in record["cases"].items():
+        tuned, paper = c["sets"]["retuned"], c["sets"]["paper"]
+        assert tuned["metrics"]["objective"] == pytest.approx(c["tune"]["fitness"], rel=1e-3), name
+        assert any(p == 2 for p in paper["phase"]), name  # the horizon reaches the sliding phase
+        k = paper["params"][2]
+        assert paper["f_series_spring"] == pytest.approx(500.0 * 30.0 / (500.0 + k))
+    assert sliding.readme_block(record) in capsys.readouterr().out
