@@ -67,7 +67,7 @@ MU, V_SLIP = 0.3, 0.005  # Coulomb coefficient; slip velocity of the tanh regula
 R_CYLINDER, R_SPHERE, R_BOWL = 0.25, 0.25, 0.3  # m
 DURATION = 2.5  # s: 0.125 s approach + 0.5 s settle + 1.1 s path + 0.775 s hold
 N_PARTICLES, ITERS = 16, 10
-QUICK = dict(duration=1.2, n_particles=4, iters=1)
+QUICK: dict[str, Any] = dict(duration=1.2, n_particles=4, iters=1)
 OBJECTIVE = "sliding"
 TRACE_EVERY = 10  # steps between the recorded points of the traces
 SLIDE_METRICS = (
@@ -437,6 +437,11 @@ def readme_block(record: dict) -> str:
 # the command
 
 
+def _png(fig: Any) -> Callable[[Any], None]:
+    """Returns a writer of ``fig`` as a PNG at DPI into a binary file (``store.write_atomic``)."""
+    return lambda f: fig.savefig(f, format="png", dpi=DPI)
+
+
 def main(argv: Sequence[str] | None = None, compute: Callable[..., dict] | None = None) -> int:
     """Runs the study and writes sliding.json, sliding_force.png and sliding_path.png into --out;
     returns the exit status (130: interrupted, the finished cases kept)."""
@@ -465,7 +470,7 @@ def main(argv: Sequence[str] | None = None, compute: Callable[..., dict] | None 
             return 130
         store.write_atomic(out / JSON_NAME, json.dumps(record) + "\n")
         for name, fig in ((FORCE_FIGURE, force_figure(record)), (PATH_FIGURE, path_figure(record))):
-            store.write_atomic(out / name, lambda f, fig=fig: fig.savefig(f, format="png", dpi=DPI))
+            store.write_atomic(out / name, _png(fig))
     print(readme_block(record))
     return 0
 
