@@ -926,11 +926,13 @@ SLIDE_UNITS = {
 
 def _slide_metrics(params: Any, task: Any) -> dict[str, float]:
     """Returns the sliding-phase figures of ``objectives.run_metrics`` ({} for a task without a path)."""
+    import jax
+
     from jaxforce import objectives
 
     if getattr(task, "path", None) is None:
         return {}
-    rm = objectives.run_metrics(params, task)
+    rm = jax.jit(objectives.run_metrics)(params, task)
     return {name: float(getattr(rm, name)) for name in SLIDE_UNITS}
 
 

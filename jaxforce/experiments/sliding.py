@@ -49,9 +49,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+import jaxforce as jf
+from jaxforce import objectives
 from jaxforce.experiments import store
+from jaxforce.experiments.config import TUNE_PINNED
 from jaxforce.experiments.figures import DPI, LEGEND_SIZE, TITLE_SIZE, WIDE, _finish, figure, params_text
 
 JSON_NAME, FORCE_FIGURE, PATH_FIGURE = "sliding.json", "sliding_force.png", "sliding_path.png"
@@ -148,10 +153,8 @@ def geometry(name: str) -> dict[str, Any]:
     raise ValueError(f"case must be one of {CASES}, got {name!r}")
 
 
-def case_task(name: str, duration: float = DURATION):
+def case_task(name: str, duration: float = DURATION) -> jf.Task:
     """Returns the ``Task`` of one case (the paper's task with the case's part, friction and path)."""
-    import jaxforce as jf
-
     g = geometry(name)
     if g["surface"] == "plane":
         surface = jf.Plane(NORMAL, CONTACT[0])
@@ -169,6 +172,9 @@ def case_task(name: str, duration: float = DURATION):
     )
 
 
+_run_metrics = jax.jit(objectives.run_metrics)  # one compiled program per case's structure
+
+
 def _round(values: Any, digits: int = 6) -> list:
     """Returns the values (any shape) as nested lists of floats with ``digits`` significant digits."""
     a = np.asarray(values, dtype=float)
@@ -178,13 +184,8 @@ def _round(values: Any, digits: int = 6) -> list:
 def evaluate(params: Sequence[float], task: Any) -> dict[str, Any]:
     """Returns one gain set's entry: its params, the sliding metrics and objective, the ISE, the
     mean normal force over the sliding phase and its traces (every ``TRACE_EVERY`` steps)."""
-    import jax.numpy as jnp
-
-    import jaxforce as jf
-    from jaxforce import objectives
-
     p = jnp.asarray(params, jnp.result_type(float))
-    rm = objectives.run_metrics(p, task)
+    rm = _run_metrics(p, task)
     traj = jf.simulate(p, task)
     phase = np.asarray(traj.phase)
     f = np.asarray(traj.f, dtype=float)
@@ -210,9 +211,6 @@ def evaluate(params: Sequence[float], task: Any) -> dict[str, Any]:
 
 def case(name: str, key: Any, duration: float, n_particles: int, iters: int, paper: Sequence[float]) -> dict:
     """Returns one case's record: the task's numbers, the PSO run and both gain sets' entries."""
-    import jaxforce as jf
-    from jaxforce.experiments.config import TUNE_PINNED
-
     task = case_task(name, duration)
     result = jf.tune(task, key, n_particles, iters, **{**TUNE_PINNED, "objective": OBJECTIVE})
     tuned = [float(v) for v in np.asarray(result.params)]
@@ -257,8 +255,6 @@ def run(
     of work (its own key, ``fold_in`` of the study's stream) kept in ``units`` when it finishes
     and loaded from there when an earlier run finished it. ``compute`` (default ``case``)
     computes one case."""
-    import jax
-
     compute = compute or case
     key = jax.random.fold_in(jax.random.key(config["seed"]), STREAM)
     quick = {k: config[k] for k in QUICK} == QUICK
