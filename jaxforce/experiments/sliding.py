@@ -32,7 +32,9 @@ PSO run of that size buys, not the best gains there are.
 Writes ``sliding.json``, ``sliding_force.png`` (the normal force along the path) and
 ``sliding_path.png`` (the 3-D path on the surface); each case is a unit of work kept in
 ``--out/.jaxforce-units-sliding`` (``store``), so an interrupted run resumes. ``--quick`` is a
-smoke-test size (4 particles × 1 iteration, 1.2 s horizon: the path is cut short).
+smoke-test size (4 particles × 1 iteration, 1.2 s horizon: the path is cut short). Run as a
+script it sets XLA CPU's multi-output fusion (the command's) and classic emitters (the test
+suite's; about a quarter of the compile time) unless ``XLA_FLAGS`` already chooses them.
 
 Run from the repository root::
 
@@ -472,4 +474,14 @@ def main(argv: Sequence[str] | None = None, compute: Callable[..., dict] | None 
 
 
 if __name__ == "__main__":
+    import os
+
+    from jaxforce.fusion import xla_flags_with_fusion
+
+    # Before the backend starts: the command's multi-output fusion (tune needs no helper process)
+    # and XLA CPU's classic emitters (as the test suite: a quarter of the compile time).
+    flags = xla_flags_with_fusion(os.environ.get("XLA_FLAGS", ""), None)
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        flags += " --xla_cpu_use_fusion_emitters=false"
+    os.environ["XLA_FLAGS"] = flags.strip()
     raise SystemExit(main())
