@@ -3,7 +3,8 @@ plane with and without friction, round a pipe, across a ball and inside a bowl.
 
 Every case is the paper's task (the PUMA 560 from its default start, f_d = 30 N, k_env = 500
 N/m, the approach ramp at 0.8 m/s) with another part under the tool and a path on it: after the
-approach and ``SETTLE`` s of settling the reference slides ``PATH_LENGTH`` m along the surface
+approach and ``SETTLE`` s of settling (five time constants of the force reference, so that the
+sliding figures measure the sliding and not the reference's rise) the reference slides ``PATH_LENGTH`` m along the surface
 at ``SPEED`` m/s (trapezoidal profile, ``ACCEL`` m/s²) and then holds at the end. All parts
 touch the paper's wall plane x = 0.6 m at the point in front of the start (``CONTACT``), so the
 approach is the paper's in every case and only the geometry, the friction and the motion differ:
@@ -26,13 +27,13 @@ on the case itself with objective ``"sliding"`` (``N_PARTICLES`` × ``ITERS``, r
 ``fold_in`` stream of the master seed per case). Each set is simulated and scored over the
 sliding phase (phase 2): RMS and max |f_n − f_d|, time above the force limit and out of contact,
 RMS tangential path error (``objectives.run_metrics``). The swarm is small (16 × 10: 176 closed
-loops of 2.5 s per case), so the study runs in minutes on two cores; what it reports is what a
+loops of 2.6 s per case), so the study runs in minutes on two cores; what it reports is what a
 PSO run of that size buys, not the best gains there are.
 
 Writes ``sliding.json``, ``sliding_force.png`` (the normal force along the path) and
 ``sliding_path.png`` (the 3-D path on the surface); each case is a unit of work kept in
 ``--out/.jaxforce-units-sliding`` (``store``), so an interrupted run resumes. ``--quick`` is a
-smoke-test size (4 particles × 1 iteration, 1.2 s horizon: the path is cut short). Run as a
+smoke-test size (4 particles × 1 iteration, 1.4 s horizon: the path is cut short). Run as a
 script it sets XLA CPU's multi-output fusion (the command's) and classic emitters (the test
 suite's; about a quarter of the compile time) unless ``XLA_FLAGS`` already chooses them.
 
@@ -69,12 +70,14 @@ CONTACT = (0.6, -0.1501, 0.0)  # m: the paper's wall point in front of the PUMA'
 NORMAL = (1.0, 0.0, 0.0)  # the paper's wall normal (into the part)
 PATH_LENGTH = 0.1  # m, along the surface
 SPEED, ACCEL = 0.1, 1.0  # m/s, m/s²
-SETTLE = 0.5  # s after the approach ramp reached its goal
+# s after the approach ramp reached its goal: 5 time constants of the force reference Gr(s), so
+# the sliding figures measure the sliding, not the reference filter's rise (0.7 % of f_d left)
+SETTLE = 1.0
 MU, V_SLIP = 0.3, 0.005  # Coulomb coefficient; slip velocity of the tanh regularisation, m/s
 R_CYLINDER, R_SPHERE, R_BOWL = 0.25, 0.25, 0.3  # m
-DURATION = 2.5  # s: 0.125 s approach + 0.5 s settle + 1.1 s path + 0.775 s hold
+DURATION = 2.6  # s: 0.125 s approach + 1 s settle + 1.1 s path + 0.375 s hold
 N_PARTICLES, ITERS = 16, 10
-QUICK: dict[str, Any] = dict(duration=1.2, n_particles=4, iters=1)
+QUICK: dict[str, Any] = dict(duration=1.4, n_particles=4, iters=1)
 OBJECTIVE = "sliding"
 TRACE_EVERY = 10  # steps between the recorded points of the traces
 SLIDE_METRICS = (
