@@ -51,10 +51,13 @@ def test_the_study_resumes_per_case_and_gives_the_uninterrupted_record(tmp_path,
     argv = ["--out", str(tmp_path / "a"), "--quick"]
     assert sliding.main(argv, compute=_fake_case(computed, interrupt_at="sphere")) == 130
     err = capsys.readouterr().err
-    assert "kept case-plane, case-plane_friction, case-cylinder in" in err and err.count("\n") == 1
+    assert (
+        "kept case-plane, case-plane_friction, case-plane_up, case-cylinder in" in err
+        and err.count("\n") == 1
+    )
     assert not (tmp_path / "a" / sliding.JSON_NAME).exists()
     assert sliding.main(argv, compute=_fake_case(computed)) == 0
-    assert computed == [*sliding.CASES[:3], "sphere", "sphere", "bowl"]  # the first three loaded
+    assert computed == [*sliding.CASES[:4], "sphere", "sphere", "bowl"]  # the first four loaded
     resumed = json.loads((tmp_path / "a" / sliding.JSON_NAME).read_text())
     for name in (sliding.FORCE_FIGURE, sliding.PATH_FIGURE):
         assert (tmp_path / "a" / name).read_bytes()[:4] == b"\x89PNG"
@@ -68,7 +71,7 @@ def test_the_study_resumes_per_case_and_gives_the_uninterrupted_record(tmp_path,
     # another size is another configuration: its units are not mixed in
     assert sliding.main(["--out", str(tmp_path / "a")], compute=_fake_case(computed)) == 0
     assert "discarded the finished cases" in capsys.readouterr().err
-    assert computed[-5:] == list(sliding.CASES)
+    assert computed[-len(sliding.CASES) :] == list(sliding.CASES)
 
 
 def _rotate(v, axis, angle):
@@ -83,6 +86,7 @@ def test_every_part_touches_the_papers_wall_point_and_the_path_is_path_length_lo
     if g["surface"] == "plane":
         end = np.asarray(g["end"])
         assert end[0] == contact[0] and np.linalg.norm(end - contact) == pytest.approx(sliding.PATH_LENGTH)
+        assert (end - contact)[2 if name == "plane_up" else 1] == pytest.approx(sliding.PATH_LENGTH)
         return
     c = np.asarray(g["center"])
     radial = contact - c
@@ -113,11 +117,12 @@ def test_the_readme_table_quotes_the_committed_record():
             cells = [x.strip() for x in rows[2 * i + j].strip("|").split("|")]
             m = c["sets"][label]["metrics"]
             assert cells[1] == label
-            rms, peak = (float(x) for x in cells[3].split(" / "))
+            assert float(cells[3]) == pytest.approx(m["objective"], rel=5e-4), name
+            rms, peak = (float(x) for x in cells[4].split(" / "))
             assert rms == pytest.approx(m["slide_rms_force_error"], rel=5e-3), name
             assert peak == pytest.approx(m["slide_max_force_error"], rel=5e-3), name
-            assert float(cells[4]) == pytest.approx(m["slide_time_out_of_contact"], rel=5e-3, abs=1e-9)
-            assert float(cells[6]) == pytest.approx(m["slide_rms_path_error"] * 1e3, rel=5e-3, abs=1e-9)
+            assert float(cells[5]) == pytest.approx(m["slide_time_out_of_contact"], rel=5e-3, abs=1e-9)
+            assert float(cells[7]) == pytest.approx(m["slide_rms_path_error"] * 1e3, rel=5e-3, abs=1e-9)
         before = c["sets"]["paper"]["metrics"]["slide_rms_force_error"]
         after = c["sets"]["retuned"]["metrics"]["slide_rms_force_error"]
         gain = [x.strip() for x in rows[2 * i + 1].strip("|").split("|")][-1]

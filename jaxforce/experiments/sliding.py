@@ -4,13 +4,17 @@ plane with and without friction, round a pipe, across a ball and inside a bowl.
 Every case is the paper's task (the PUMA 560 from its default start, f_d = 30 N, k_env = 500
 N/m, the approach ramp at 0.8 m/s) with another part under the tool and a path on it: after the
 approach and ``SETTLE`` s of settling (five time constants of the force reference, so that the
-sliding figures measure the sliding and not the reference's rise) the reference slides ``PATH_LENGTH`` m along the surface
-at ``SPEED`` m/s (trapezoidal profile, ``ACCEL`` m/s²) and then holds at the end. All parts
-touch the paper's wall plane x = 0.6 m at the point in front of the start (``CONTACT``), so the
-approach is the paper's in every case and only the geometry, the friction and the motion differ:
+sliding figures measure the sliding, not the reference's rise) the reference slides
+``PATH_LENGTH`` m along the surface at ``SPEED`` m/s (trapezoidal profile, ``ACCEL`` m/s²) and
+then holds at the end. All parts touch the paper's wall plane x = 0.6 m at the point in front
+of the start (``CONTACT``), so the approach is the paper's in every case and only the geometry,
+the friction and the motion differ:
 
 - ``plane`` / ``plane_friction``: the paper's wall (``Plane``), a straight line in +y, µ = 0 and
   µ = 0.3;
+- ``plane_up``: the same wall, a straight line upwards (+z), µ = 0.3: the pipe's direction of
+  travel without its curvature (the PUMA moves its tool up with the shoulder and elbow, whose
+  joint gains are a tenth of the base joint's that moves it in y);
 - ``cylinder``: a horizontal pipe (axis along y, radius ``R_CYLINDER``), polished round its
   circumference (an arc about its axis, upwards), µ = 0.3;
 - ``sphere``: across a ball (radius ``R_SPHERE``, convex: the contact normal turns away from the
@@ -23,12 +27,12 @@ orientation is held (the paper's). The controller knows none of it: it sees the 
 
 Two gain sets per case: ``paper``, the reproduction's fixed gains (docs/results/results.json,
 the ISE-optimal gains of the press-and-hold task at 500 N/m), and ``retuned``, the standard PSO
-on the case itself with objective ``"sliding"`` (``N_PARTICLES`` × ``ITERS``, refinement off, one
-``fold_in`` stream of the master seed per case). Each set is simulated and scored over the
-sliding phase (phase 2): RMS and max |f_n − f_d|, time above the force limit and out of contact,
-RMS tangential path error (``objectives.run_metrics``). The swarm is small (16 × 10: 176 closed
-loops of 2.6 s per case), so the study runs in minutes on two cores; what it reports is what a
-PSO run of that size buys, not the best gains there are.
+on the case itself with objective ``"sliding"`` (``N_PARTICLES`` × ``ITERS``: tune's default
+swarm, refinement off, one ``fold_in`` stream of the master seed per case). Each set is
+simulated and scored over the sliding phase (phase 2): RMS and max |f_n − f_d|, time above the
+force limit and out of contact, RMS tangential path error (``objectives.run_metrics``). The
+swarm is tune's default (80 × 10: 880 closed loops of 2.6 s per case, each swarm one vmapped
+call), so the study runs in minutes on two cores.
 
 Writes ``sliding.json``, ``sliding_force.png`` (the normal force along the path) and
 ``sliding_path.png`` (the 3-D path on the surface); each case is a unit of work kept in
@@ -65,7 +69,7 @@ from jaxforce.experiments.figures import DPI, LEGEND_SIZE, TITLE_SIZE, WIDE, _fi
 JSON_NAME, FORCE_FIGURE, PATH_FIGURE = "sliding.json", "sliding_force.png", "sliding_path.png"
 UNITS_NAME = f"{store.UNITS}-sliding"
 STREAM = 103  # fold_in index of the master seed for this study
-CASES = ("plane", "plane_friction", "cylinder", "sphere", "bowl")
+CASES = ("plane", "plane_friction", "plane_up", "cylinder", "sphere", "bowl")
 CONTACT = (0.6, -0.1501, 0.0)  # m: the paper's wall point in front of the PUMA's default start
 NORMAL = (1.0, 0.0, 0.0)  # the paper's wall normal (into the part)
 PATH_LENGTH = 0.1  # m, along the surface
@@ -76,7 +80,7 @@ SETTLE = 1.0
 MU, V_SLIP = 0.3, 0.005  # Coulomb coefficient; slip velocity of the tanh regularisation, m/s
 R_CYLINDER, R_SPHERE, R_BOWL = 0.25, 0.25, 0.3  # m
 DURATION = 2.6  # s: 0.125 s approach + 1 s settle + 1.1 s path + 0.375 s hold
-N_PARTICLES, ITERS = 16, 10
+N_PARTICLES, ITERS = 80, 10  # tune's defaults (benchmarks/tune_study.py: reliable)
 QUICK: dict[str, Any] = dict(duration=1.4, n_particles=4, iters=1)
 OBJECTIVE = "sliding"
 TRACE_EVERY = 10  # steps between the recorded points of the traces
@@ -93,6 +97,7 @@ PAPER_K_ENV = 500.0  # N/m: the stiffness whose fixed gains are "the paper's"
 DESCRIPTIONS = {
     "plane": "plane, µ = 0",
     "plane_friction": f"plane, µ = {MU:g}",
+    "plane_up": f"plane, upwards, µ = {MU:g}",
     "cylinder": f"round a pipe (R = {R_CYLINDER:g} m), µ = {MU:g}",
     "sphere": f"across a ball (R = {R_SPHERE:g} m), µ = {MU:g}",
     "bowl": f"inside a bowl (R = {R_BOWL:g} m), µ = {MU:g}",
@@ -118,6 +123,8 @@ def geometry(name: str) -> dict[str, Any]:
     "arc_axis", "angle" (arc)}. Arcs turn the contact point about ``arc_axis`` (right hand)."""
     if name in ("plane", "plane_friction"):
         return dict(surface="plane", path="line", end=_plus(CONTACT, (0.0, PATH_LENGTH, 0.0)))
+    if name == "plane_up":  # the pipe's direction of travel on the plane: the control for curvature
+        return dict(surface="plane", path="line", end=_plus(CONTACT, (0.0, 0.0, PATH_LENGTH)))
     if name == "cylinder":  # axis along y through the point R beyond the contact; the arc goes up
         c = _plus(CONTACT, NORMAL, R_CYLINDER)
         return dict(
@@ -409,9 +416,10 @@ def readme_block(record: dict) -> str:
     """Returns the README's table: per case and gain set the sliding metrics, and what re-tuning
     divides the RMS force error by."""
     rows = [
-        "| case | gains | (m, b, k) | RMS / max \\|f_n − f_d\\| (N) | time out of contact (s) | "
-        "time over the force limit (s) | RMS path error (mm) | RMS force error ÷ |",
-        "|---|---|---|---|---|---|---|---|",
+        f'| case | gains | (m, b, k) | objective "{OBJECTIVE}" (N² s) | RMS / max \\|f_n − f_d\\| (N) | '
+        "time out of contact (s) | time over the force limit (s) | RMS path error (mm) | "
+        "RMS force error ÷ |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for c in record["cases"].values():
         before = c["sets"]["paper"]["metrics"]["slide_rms_force_error"]
@@ -421,6 +429,7 @@ def readme_block(record: dict) -> str:
             gain = "—" if label == "paper" else _ratio(before, m["slide_rms_force_error"])
             rows.append(
                 f"| {c['description'] if label == 'paper' else ''} | {label} | {params_text(s['params'])} | "
+                f"{m['objective']:.4g} | "
                 f"{m['slide_rms_force_error']:.3g} / {m['slide_max_force_error']:.3g} | "
                 f"{m['slide_time_out_of_contact']:.3g} | {m['slide_time_over_limit']:.3g} | "
                 f"{m['slide_rms_path_error'] * 1e3:.3g} | {gain} |"
