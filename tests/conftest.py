@@ -111,6 +111,7 @@ XDIST_GROUPS = {
     "test_loop_regression.py": "short",
     "test_notebooks.py": "notebooks",
     "test_explorer.py": "notebooks",  # the notebooks' reduced horizon, compiled once
+    "test_surfaces.py": "surfaces",  # its module fixtures' sliding programs, compiled once
 }
 
 
@@ -143,6 +144,9 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     },
     "test_sliding_cli.py": {
         "test_tune_json_of_a_sliding_task_minimises_the_sliding_objective": "a sliding loop, tuned"
+    },
+    "test_surfaces.py": {
+        "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
     },
 }
 
