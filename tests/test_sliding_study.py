@@ -65,7 +65,9 @@ def test_the_study_resumes_per_case_and_gives_the_uninterrupted_record(tmp_path,
         monkeypatch.setattr(sliding, name, lambda record: __import__("matplotlib.figure").figure.Figure())
     assert sliding.main(["--out", str(tmp_path / "b"), "--quick"], compute=_fake_case([])) == 0
     whole = json.loads((tmp_path / "b" / sliding.JSON_NAME).read_text())
+    assert resumed.pop("date") <= whole.pop("date")  # the time the record was made, and nothing else
     assert resumed == whole and list(whole["cases"]) == list(sliding.CASES)
+    assert whole["commit"] and "source" in whole  # which code made it (provenance.stamp)
     assert whole["command"] == "python -m jaxforce.experiments.sliding --quick"
     assert not list((tmp_path / "a").glob(store.TMP_PREFIX + "*"))
     # another size is another configuration: its units are not mixed in

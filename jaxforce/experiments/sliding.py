@@ -49,6 +49,7 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import math
 import sys
@@ -62,7 +63,7 @@ import numpy as np
 
 import jaxforce as jf
 from jaxforce import objectives
-from jaxforce.experiments import store
+from jaxforce.experiments import provenance, store
 from jaxforce.experiments.config import TUNE_PINNED
 from jaxforce.experiments.figures import DPI, LEGEND_SIZE, TITLE_SIZE, WIDE, _finish, figure, params_text
 
@@ -168,6 +169,8 @@ def geometry(name: str) -> dict[str, Any]:
 def case_task(name: str, duration: float = DURATION) -> jf.Task:
     """Returns the ``Task`` of one case (the paper's task with the case's part, friction and path)."""
     g = geometry(name)
+    surface: Any
+    path: Any
     if g["surface"] == "plane":
         surface = jf.Plane(NORMAL, CONTACT[0])
     elif g["surface"] == "cylinder":
@@ -438,7 +441,7 @@ def readme_block(record: dict) -> str:
     rows.append(
         f"Re-tuned: the standard PSO, {record['n_particles']} particles × {record['iters']} iterations, "
         f'objective `"{record["objective"]}"`, per case; paper: the reproduction\'s fixed gains at '
-        f"500 N/m. Sliding phase only; `{record['command']}`."
+        f"500 N/m. Sliding phase only; `{record['command']}`, {provenance.describe(record)}."
     )
     return "\n".join(rows) + "\n"
 
@@ -465,6 +468,10 @@ def main(argv: Sequence[str] | None = None, compute: Callable[..., dict] | None 
     config = config_of(args.seed, **sizes)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    made = {  # which code made the record: the tree of jaxforce/ as it runs now
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        **provenance.stamp(Path(__file__).resolve().parent),
+    }
     with store.interruptible(), store.lock(out):  # resumable per case (``store``)
         store.remove_temporaries(out)
         units, why = store.open_units(out, store.fingerprint(config), fresh=args.fresh, name=UNITS_NAME)
@@ -478,6 +485,7 @@ def main(argv: Sequence[str] | None = None, compute: Callable[..., dict] | None 
                 f"interrupted; kept {kept} in {units}/: run the same command again to resume", file=sys.stderr
             )
             return 130
+        record.update(made)
         store.write_atomic(out / JSON_NAME, json.dumps(record) + "\n")
         for name, fig in ((FORCE_FIGURE, force_figure(record)), (PATH_FIGURE, path_figure(record))):
             store.write_atomic(out / name, _png(fig))
