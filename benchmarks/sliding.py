@@ -6,7 +6,7 @@ particles (``particles_per_second.particles``: log-uniform in the PSO box, seed 
 
 - ``paper``: the paper's task, ISE (``tune.swarm_ise``, what ``tune`` evaluates by default);
 - ``sliding``: the study's ``sphere`` case (``jaxforce.experiments.sliding``: a ball of radius
-  0.25 m, µ = 0.3 regularised Coulomb friction, a great-circle arc at 0.1 m/s after 1 s of
+  0.25 m, µ = 0.3 regularised Coulomb friction, a great-circle arc at 0.1 m/s after 1.5 s of
   settling), ISE through the same ``swarm_ise``: what the surface, the friction and the path
   cost the loop;
 - ``sliding_objective``: the same task scored by the ``"sliding"`` objective
@@ -48,7 +48,7 @@ OUT = HERE / "results" / "sliding" / "sliding.json"
 CASES = ("paper", "sliding", "sliding_objective")
 BASELINE = "paper"
 TARGET = 0.7  # the sliding task's rate / the paper case's
-STEPS = 2000  # the paper's 2 s: the approach, 1 s of settling and 0.875 s of sliding
+STEPS = 2000  # the paper's 2 s: the approach, 1.5 s of settling and 0.375 s of sliding
 DT = 1e-3
 
 

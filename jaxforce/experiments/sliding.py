@@ -3,7 +3,7 @@ plane with and without friction, round a pipe, across a ball and inside a bowl.
 
 Every case is the paper's task (the PUMA 560 from its default start, f_d = 30 N, k_env = 500
 N/m, the approach ramp at 0.8 m/s) with another part under the tool and a path on it: after the
-approach and ``SETTLE`` s of settling (five time constants of the force reference, so that the
+approach and ``SETTLE`` s of settling (7.5 time constants of the force reference, so that the
 sliding figures measure the sliding, not the reference's rise) the reference slides
 ``PATH_LENGTH`` m along the surface at ``SPEED`` m/s (trapezoidal profile, ``ACCEL`` m/s²) and
 then holds at the end. All parts touch the paper's wall plane x = 0.6 m at the point in front
@@ -31,7 +31,7 @@ on the case itself with objective ``"sliding"`` (``N_PARTICLES`` × ``ITERS``: t
 swarm, refinement off, one ``fold_in`` stream of the master seed per case). Each set is
 simulated and scored over the sliding phase (phase 2): RMS and max |f_n − f_d|, time above the
 force limit and out of contact, RMS tangential path error (``objectives.run_metrics``). The
-swarm is tune's default (80 × 10: 880 closed loops of 2.6 s per case, each swarm one vmapped
+swarm is tune's default (80 × 10: 880 closed loops of 3 s per case, each swarm one vmapped
 call), so the study runs in minutes on two cores.
 
 Writes ``sliding.json``, ``sliding_force.png`` (the normal force along the path) and
@@ -75,12 +75,12 @@ CONTACT = (0.6, -0.1501, 0.0)  # m: the paper's wall point in front of the PUMA'
 NORMAL = (1.0, 0.0, 0.0)  # the paper's wall normal (into the part)
 PATH_LENGTH = 0.1  # m, along the surface
 SPEED, ACCEL = 0.1, 1.0  # m/s, m/s²
-# s after the approach ramp reached its goal: 5 time constants of the force reference Gr(s), so
-# the sliding figures measure the sliding, not the reference filter's rise (0.7 % of f_d left)
-SETTLE = 1.0
+# s after the approach ramp reached its goal: 7.5 time constants of the force reference Gr(s),
+# so the sliding figures measure the sliding, not the reference filter's rise (0.06 % of f_d left)
+SETTLE = 1.5
 MU, V_SLIP = 0.3, 0.005  # Coulomb coefficient; slip velocity of the tanh regularisation, m/s
 R_CYLINDER, R_SPHERE, R_BOWL = 0.25, 0.25, 0.3  # m
-DURATION = 2.6  # s: 0.125 s approach + 1 s settle + 1.1 s path + 0.375 s hold
+DURATION = 3.0  # s: 0.125 s approach + 1.5 s settle + 1.1 s path + 0.275 s hold
 N_PARTICLES, ITERS = 80, 10  # tune's defaults (benchmarks/tune_study.py: reliable)
 QUICK: dict[str, Any] = dict(duration=1.4, n_particles=4, iters=1)
 OBJECTIVE = "sliding"
@@ -317,7 +317,7 @@ def force_figure(record: dict):
     fig, axes = figure((len(names) + cols - 1) // cols, cols)
     for ax, name in zip(axes.ravel(), names):
         c = record["cases"][name]
-        for label, colour in (("paper", "C3"), ("retuned", "C0")):
+        for label, colour, lw in (("paper", "C3", 2.6), ("retuned", "C0", 1.2)):  # paper below
             s = c["sets"][label]
             phase = np.asarray(s["phase"])
             sliding = phase == 2
@@ -328,7 +328,7 @@ def force_figure(record: dict):
                 dist[sliding] * 1e3,
                 np.asarray(s["f"], dtype=float)[sliding],
                 color=colour,
-                lw=1.4,
+                lw=lw,
                 label=f"{label} {params_text(s['params'])}: RMS {m['slide_rms_force_error']:.3g} N, "
                 f"max {m['slide_max_force_error']:.3g} N",
             )
@@ -345,7 +345,7 @@ def force_figure(record: dict):
     return fig
 
 
-def _surface_patch(g: dict, around: np.ndarray, size: float = 0.09, n: int = 9) -> tuple:
+def _surface_patch(g: dict, around: np.ndarray, size: float = 0.07, n: int = 8) -> tuple:
     """Returns (X, Y, Z) of a wireframe patch of the case's surface around the point ``around``."""
     u = np.linspace(-size, size, n)
     if g["surface"] == "plane":
@@ -369,7 +369,8 @@ def _surface_patch(g: dict, around: np.ndarray, size: float = 0.09, n: int = 9) 
 
 def path_figure(record: dict):
     """Returns the figure: per case the surface around the path (wireframe), the reference path on
-    it and the tool's path with both gain sets (the tool sits inside the part by f_n / k_env)."""
+    it and the tool's path with both gain sets from the start of the sliding on (the tool sits
+    inside the part by f_n / k_env), all axes at one scale."""
     from matplotlib.figure import Figure
 
     names = list(record["cases"])
@@ -380,22 +381,28 @@ def path_figure(record: dict):
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
         c = record["cases"][name]
         ref = np.asarray(c["sets"]["paper"]["ref"], dtype=float)
+        ref = ref[np.asarray(c["sets"]["paper"]["phase"]) >= 2]
         mid = ref[len(ref) // 2 :].mean(axis=0) if len(ref) else np.asarray(CONTACT)
         X, Y, Z = _surface_patch(c["geometry"], np.asarray(CONTACT) + (mid - np.asarray(CONTACT)) * 0.5)
         ax.plot_wireframe(X, Y, Z, color="0.75", lw=0.5)
         ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.2, label="reference on the surface")
-        for label, colour in (("paper", "C3"), ("retuned", "C0")):
+        shown = [ref, np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)]
+        for label, colour, lw in (("paper", "C3", 2.6), ("retuned", "C0", 1.2)):  # paper below
             s = c["sets"][label]
             tool = np.asarray(s["tool"], dtype=float)
-            on = np.asarray(s["phase"]) >= 1
+            on = np.asarray(s["phase"]) >= 2
+            shown.append(tool[on])
             ax.plot(
                 tool[on, 0],
                 tool[on, 1],
                 tool[on, 2],
                 color=colour,
-                lw=1.4,
+                lw=lw,
                 label=f"tool, {label}: path error RMS {s['metrics']['slide_rms_path_error'] * 1e3:.3g} mm",
             )
+        pts = np.concatenate(shown)
+        ax.set_box_aspect(tuple(np.maximum(np.ptp(pts, axis=0), 1e-3)))  # equal scales: true shapes
+        ax.view_init(elev=20, azim=-150)  # from the tool's side of the part
         ax.set_xlabel("x (m)", fontsize=LEGEND_SIZE)
         ax.set_ylabel("y (m)", fontsize=LEGEND_SIZE)
         ax.set_zlabel("z (m)", fontsize=LEGEND_SIZE)
@@ -403,7 +410,8 @@ def path_figure(record: dict):
         ax.set_title(c["description"], fontsize=TITLE_SIZE)
         ax.legend(fontsize=LEGEND_SIZE - 1, loc="upper left")
     fig.suptitle(
-        "Paths on the surface from settling to the end (the tool presses into the part by f_n / k_env)",
+        "Paths on the surface while sliding and at the end, equal scales (the tool point sits inside the "
+        "part by f_n / k_env = 6 cm along the normal)",
         fontsize=TITLE_SIZE + 1,
     )
     return fig
@@ -412,7 +420,7 @@ def path_figure(record: dict):
 def _ratio(before: float, after: float) -> str:
     if not (math.isfinite(before) and math.isfinite(after)) or after == 0:
         return "-"
-    return f"×{before / after:.2g}"
+    return f"×{before / after:.3g}"
 
 
 def readme_block(record: dict) -> str:
