@@ -142,6 +142,7 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_sliding_study.py": {
         "test_the_quick_study_runs_the_physics_end_to_end": "four sliding loops, tuned"
     },
+    "test_sliding_benchmark.py": {"test_tiny_mode_writes_a_record_of_every_case": "the benchmark's workers"},
     "test_sliding_cli.py": {
         "test_tune_json_of_a_sliding_task_minimises_the_sliding_objective": "a sliding loop, tuned"
     },

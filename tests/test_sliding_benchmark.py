@@ -67,3 +67,15 @@ def test_results_md_shows_the_committed_record_and_its_ratios():
         ]
         row = next(ln for ln in block.splitlines() if ln.startswith(f"| {bench.LABELS[case]} |"))
         assert f"| {statistics.median(ratios):.2f}x | {min(ratios):.2f}x | {max(ratios):.2f}x |" in row
+
+
+def test_tiny_mode_writes_a_record_of_every_case(tmp_path):
+    """Slow tier: three workers compile the paper and the sliding programs in fresh processes."""
+    out = tmp_path / "s.json"
+    argv = ["--particles", "16", "--steps", "20", "--rounds", "1", "--repeats", "1", "--out", str(out)]
+    assert bench.main(argv) == 0
+    record = json.loads(out.read_text())
+    assert [r["case"] for r in record["runs"]] == list(bench.CASES) and all(r["ok"] for r in record["runs"])
+    assert all(r["n_failed"] == 0 and r["median_rate"] > 0 for r in record["runs"])
+    assert record["command"] == "python benchmarks/sliding.py " + " ".join(argv)
+    assert not list(tmp_path.glob(".jaxforce-units-*"))  # the finished record leaves no units behind
