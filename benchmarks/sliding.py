@@ -145,6 +145,19 @@ def summary(record: dict) -> list[dict]:
     return rows
 
 
+def _load(record: dict) -> str:
+    """Returns the sentence on the machine's load while the record was made."""
+    start, end = record.get("loadavg_start"), record.get("loadavg_end")
+    cores = (record.get("machine") or {}).get("cpu_count")
+    if not (start and end and cores):
+        return "Load average not recorded."
+    return (
+        f"Load average {start[0]:g} at the start and {end[0]:g} at the end on {cores} cores: where "
+        "it exceeds the cores, the workers wait for the CPU and the ratio by CPU seconds is the "
+        "steadier figure."
+    )
+
+
 LABELS = {
     "paper": "paper task (plane, press and hold), ISE",
     "sliding": "ball + friction µ = 0.3 + arc path, ISE",
@@ -160,7 +173,7 @@ def markdown(record: dict, current: bool = True) -> str:
         f"{record['devices']} devices, {record['repeats']} steady calls per run, {record['rounds']} "
         f"rounds; ratios against the paper task of the same round (target >= {TARGET:g}x)."
     )
-    lines = [harness.heading(record, what), ""]
+    lines = [harness.heading(record, what), "", _load(record), ""]
     if not current:
         lines += [harness.stale_note(record), ""]
     rate = "| particle-steps/s (median) " if current else ""
@@ -195,7 +208,8 @@ def readme_block(record: dict, current: bool = True) -> str:
     speed = ""
     if current and BASELINE in rows:
         speed = f" The paper task ran at {rows[BASELINE]['median_rate']:,.0f} particle-steps/s."
-    return f"{when}. " + "; ".join(parts) + f" (target >= {TARGET:g}x; `{record['command']}`)." + speed + "\n"
+    tail = f" (target >= {TARGET:g}x; `{record['command']}`). {_load(record)}{speed}\n"
+    return f"{when}. " + "; ".join(parts) + tail
 
 
 def main(argv: list[str] | None = None) -> int:
