@@ -740,7 +740,7 @@ def _print_metrics(header: str, m: dict) -> None:
     print(header)
     for name, value in m.items():
         v = float(value)
-        print(f"  {name:<20} {v:>12.6g} {METRIC_UNITS.get(name, '')}")
+        print(f"  {name:<20} {v:>12.6g} {METRIC_UNITS.get(name, SLIDE_UNITS.get(name, ''))}")
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -818,7 +818,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                         "duration": args.duration,
                         "failed": failed,
                         "metrics": m,
-                        "units": E.METRIC_UNITS,
+                        "units": {**E.METRIC_UNITS, **(SLIDE_UNITS if task.path is not None else {})},
                     }
                 ),
                 indent=1,
