@@ -37,7 +37,7 @@ call), so the study runs in minutes on two cores.
 Writes ``sliding.json``, ``sliding_force.png`` (the normal force along the path) and
 ``sliding_path.png`` (the 3-D path on the surface); each case is a unit of work kept in
 ``--out/.jaxforce-units-sliding`` (``store``), so an interrupted run resumes. ``--quick`` is a
-smoke-test size (4 particles × 1 iteration, 1.4 s horizon: the path is cut short). Run as a
+smoke-test size (4 particles × 1 iteration, 2 s horizon: the path is cut short). Run as a
 script it sets XLA CPU's multi-output fusion (the command's) and classic emitters (the test
 suite's; about a quarter of the compile time) unless ``XLA_FLAGS`` already chooses them.
 
@@ -82,7 +82,7 @@ MU, V_SLIP = 0.3, 0.005  # Coulomb coefficient; slip velocity of the tanh regula
 R_CYLINDER, R_SPHERE, R_BOWL = 0.25, 0.25, 0.3  # m
 DURATION = 3.0  # s: 0.125 s approach + 1.5 s settle + 1.1 s path + 0.275 s hold
 N_PARTICLES, ITERS = 80, 10  # tune's defaults (benchmarks/tune_study.py: reliable)
-QUICK: dict[str, Any] = dict(duration=1.4, n_particles=4, iters=1)
+QUICK: dict[str, Any] = dict(duration=2.0, n_particles=4, iters=1)
 OBJECTIVE = "sliding"
 TRACE_EVERY = 10  # steps between the recorded points of the traces
 SLIDE_METRICS = (
