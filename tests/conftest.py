@@ -153,6 +153,13 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
     },
     "test_fusion_helper_benchmark.py": {"test_a_worker_reports_its_first_call_rate_and_bits": "a worker"},
+    "test_sliding_study.py": {
+        "test_the_quick_study_runs_the_physics_end_to_end": "four sliding loops, tuned"
+    },
+    "test_sliding_benchmark.py": {"test_tiny_mode_writes_a_record_of_every_case": "the benchmark's workers"},
+    "test_sliding_cli.py": {
+        "test_tune_json_of_a_sliding_task_minimises_the_sliding_objective": "a sliding loop, tuned"
+    },
     "test_surfaces.py": {
         "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
     },

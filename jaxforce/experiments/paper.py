@@ -125,9 +125,11 @@ def tune_timed(
     progress: Progress | None = None,
     cache: CompileCache = CACHE,
     space: Space | None = None,
+    objective: str = "ise",
 ) -> tuple[Any, Timing]:
     """Returns (``tune(task, key, …)`` as NumPy, Timing) with compilation timed separately
-    (with a ``space``, ``tune``'s ``SpaceResult``).
+    (with a ``space``, ``tune``'s ``SpaceResult``; ``objective``: a name of
+    ``objectives.OBJECTIVES``).
 
     One tune takes seconds, so ``progress`` only hears of the compilation and the run, not of
     every iteration: no host callback, so the executable is the same whatever the progress sink.
@@ -135,7 +137,7 @@ def tune_timed(
     progress = progress or Progress()
 
     def one(task: Task, key: jax.Array) -> Any:
-        options = {**TUNE_PINNED, "refine_steps": refine_steps}
+        options = {**TUNE_PINNED, "refine_steps": refine_steps, "objective": objective}
         if space is not None:
             return tune(task, key, n_particles, iters, variant=variant, space=space, **options)
         return tune(task, key, n_particles, iters, variant=variant, **options)
@@ -145,7 +147,9 @@ def tune_timed(
         label += f" + {refine_steps} refinement steps (the gradient compiles slowly: minutes on a CPU)"
     sims = n_particles * (iters + 1)
     return cache.run(
-        ("tune", n_particles, iters, variant, refine_steps) + (() if space is None else (space,)),
+        ("tune", n_particles, iters, variant, refine_steps)
+        + (() if space is None else (space,))
+        + (() if objective == "ise" else (objective,)),
         one,
         (task, key),
         progress,
