@@ -7,6 +7,7 @@ Seeboonruang, Kaitwanidvilai). Importing the package changes no global JAX confi
 from jaxforce import integrators, loop, paths, pso, refine, surfaces
 from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
+from jaxforce.export import export
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
 from jaxforce.paths import Arc, Line, Waypoints
 from jaxforce.robot import (
@@ -20,21 +21,25 @@ from jaxforce.robot import (
     with_payload,
 )
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
+from jaxforce.space import Entry, Space
 from jaxforce.surfaces import Cylinder, Friction, Plane, SignedDistance, Sphere
 from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
-from jaxforce.tune import TuneResult, tune, tune_sweep
+from jaxforce.tune import SpaceResult, TuneResult, tune, tune_sweep
 from jaxforce.urdf import from_urdf
 
 __all__ = [
     "Adapter",
     "Arc",
     "Cylinder",
+    "Entry",
     "Friction",
     "Line",
     "Plane",
     "Robot",
     "Sensor",
     "SignedDistance",
+    "Space",
+    "SpaceResult",
     "Sphere",
     "Switch",
     "Task",
@@ -44,6 +49,7 @@ __all__ = [
     "Waypoints",
     "checked",
     "coriolis_torque",
+    "export",
     "fk",
     "fk_links",
     "forward_dynamics",

@@ -130,9 +130,19 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     },
     "test_notebooks.py": {"test_notebook_runs": "a notebook's kernel"},
     "test_cli.py": {
-        "test_tune_json_fills_the_cache_and_a_second_run_loads_it_with_the_same_result_and_progress": "2 runs"
+        "test_tune_json_fills_the_cache_and_a_second_run_loads_it_with_the_same_result_and_progress": (
+            "2 runs"
+        ),
+        "test_tune_a_task_file_over_a_space_file_and_export_the_admittance_yaml": (
+            "the command's tune over a space"
+        ),
     },
     "test_compile_times.py": {"test_tiny_mode_writes_record": "the benchmark's workers"},
+    "test_space.py": {
+        "test_sweep_restarts_and_robust_tunes_over_a_space_agree_with_single_tunes": (
+            "a space's sweep, restarts and robust programs"
+        )
+    },
     "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},
     "test_xla_options.py": {"test_worker_measures_the_swarm_evaluation_in_a_fresh_process": "a worker"},
     "test_fusion_helper.py": {
