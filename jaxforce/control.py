@@ -85,3 +85,22 @@ def joint_acceleration_ref(
             a = K1[i] * e + K2[i] * (qd_des[i] - qd[i])
             out.append(a + qdd_des[i] if feedforward == "full" else a)
     return out
+
+
+def low_pass(alpha: jax.Array, u: jax.Array, y_prev: jax.Array) -> jax.Array:
+    """Returns y = α u + (1 − α) y⁻: the force/torque sensor's exponential smoothing, as
+    ros2_control's admittance_controller applies it (control_toolbox ``exponentialSmoothing``
+    with ``ft_sensor.filter_coefficient`` α; α = 1 passes u, α → 0 holds the last value)."""
+    return alpha * u + (1.0 - alpha) * y_prev
+
+
+def force_pi(
+    err: jax.Array, integral: jax.Array, k_p: jax.Array, k_i: jax.Array, limit: jax.Array, dt: float
+) -> tuple[jax.Array, jax.Array]:
+    """Returns (u, I⁺): the PI's output u = k_p e + I⁺ and its integral contribution
+    I⁺ = clip(I + k_i e dt, −limit, limit) (N), e the force error of this step.
+
+    Anti-windup by clamping the contribution itself: at the clamp the integral stops growing, and
+    it unwinds as soon as the error changes sign (no stored excess to work off)."""
+    new = jnp.clip(integral + k_i * err * dt, -limit, limit)
+    return k_p * err + new, new

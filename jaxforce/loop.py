@@ -38,13 +38,21 @@ import jax.numpy as jnp
 from jaxforce import _algebra as A
 from jaxforce._barrier import cut, cuts, opaque_one, share
 from jaxforce.adapt import nearest_index, rls_update
-from jaxforce.control import contact_force, impedance_zoh, joint_acceleration_ref, ramp, reference_gain
+from jaxforce.control import (
+    contact_force,
+    force_pi,
+    impedance_zoh,
+    joint_acceleration_ref,
+    low_pass,
+    ramp,
+    reference_gain,
+)
 from jaxforce.dynamics import forward_dynamics_frames, rnea_frames
 from jaxforce.integrators import INTEGRATORS
 from jaxforce.kinematics import Frame, ik_rp, jacobian_from_frames, link_frames, tool_frame
-from jaxforce.paths import profile, timing
+from jaxforce.paths import Arc, Line, Waypoints, profile, timing
 from jaxforce.robot import Robot
-from jaxforce.task import WORKSPACE_RADIUS, Task
+from jaxforce.task import NORMAL_AXIS, WORKSPACE_RADIUS, Task
 
 START_IK_ITERS = 50
 
@@ -61,6 +69,14 @@ class Consts(NamedTuple):
     zoh: tuple  # (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1) impedance filter discretisation of params
     zoh_table: tuple | None  # the schedule's discretisations, 6 × (G,) (adapter only)
     surface: SurfaceConsts | None = None  # the surface code's constants (``sliding(task)`` only)
+    adm: AdmittanceConsts | None = None  # the 6-D admittance's constants (``Task.admittance`` only)
+
+
+class AdmittanceConsts(NamedTuple):
+    """Per-rollout constants of the 6-D admittance (``Task.admittance``)."""
+
+    zoh: tuple  # 6 × (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1), axes x … rz; None: z (``Consts.zoh``), unselected
+    axis: A.Vec3  # without a path: the base axis t1 is made from (the one least along n0)
 
 
 class SurfaceConsts(NamedTuple):
@@ -100,6 +116,9 @@ class LoopState(NamedTuple):
     failed: jax.Array  # () bool, the run blew up or left the workspace
     f_past: tuple | None  # sensor delay × () true forces of the last steps (oldest first), N
     adapter: AdapterState | None
+    f_filt: Any = None  # the sensor low-pass's last output: () N; 6-D: ((), 3 × () tangential force)
+    pi: Any = None  # () the force PI's integral contribution I, N (``Task.force_pi``)
+    adm: Any = None  # 6-D admittance: (o, ȯ, θ, θ̇), 4 × 3 × () base-frame tangential and rotation offsets
 
 
 class Contact(NamedTuple):
@@ -122,6 +141,8 @@ class Sensed(NamedTuple):
     f_meas: jax.Array  # () force the controller sees, N
     f_past: tuple | None  # updated delay line
     contact: Contact | None = None  # the surface code's contact
+    w_t: Any = None  # 3 × () tangential force the 6-axis sensor reports, base frame, N (6-D only)
+    f_filt: Any = None  # the low-pass's new state (``LoopState.f_filt``)
 
 
 class Outer(NamedTuple):
@@ -134,6 +155,7 @@ class Outer(NamedTuple):
     on: jax.Array
     ise: jax.Array
     adapter: AdapterState | None
+    pi: Any = None  # the force PI's new integral contribution
 
 
 class Record(NamedTuple):
@@ -154,16 +176,21 @@ class Record(NamedTuple):
     f_t: Any = None  # () friction force magnitude, N (surface code only)
     ref: Any = None  # 3 × () reference surface point, m (surface code only)
     normal: Any = None  # 3 × () contact normal at the tool point (surface code only)
+    frame: Any = None  # (t1, t2, n): the task frame's axes, 3 × 3 × () (6-D admittance only)
+    offset: Any = None  # 6 × () the admittance offsets along / about x, y, z, rx, ry, rz, m and rad
+    wrench: Any = None  # 6 × () the measured wrench the 6-D filter reads, task frame, N and N m
 
 
 def sliding(task: Task) -> bool:
-    """Returns whether ``task`` runs the surface code (a surface, friction, a path or the
-    "normal" orientation); otherwise the step is the wall's, exactly as without these options."""
+    """Returns whether ``task`` runs the surface code (a surface, friction, a path, the "normal"
+    orientation or the 6-D admittance); otherwise the step is the wall's, exactly as without
+    these options."""
     return (
         task.surface is not None
         or task.friction is not None
         or task.path is not None
         or task.orientation != "held"
+        or task.admittance is not None
     )
 
 
@@ -209,7 +236,31 @@ def prepare(params: jax.Array, task: Task) -> Consts:
         _zoh_tuple(*impedance_zoh(params, task.dt)),
         zoh_table,
         surface_consts(task) if sliding(task) else None,
+        admittance_consts(task, params.dtype) if task.admittance is not None else None,
     )
+
+
+def admittance_consts(task: Task, dtype: Any) -> AdmittanceConsts:
+    """Returns the 6-D admittance's ``AdmittanceConsts``: each selected axis's exact ZOH (eq. 16's
+    discretisation with its (M, D, K)), and the base axis least along n0 (ties: the first)."""
+    a = task.admittance
+    assert a is not None
+    rows = [i for i in range(6) if a.selected_axes[i] and i != NORMAL_AXIS]
+    zoh: list = [None] * 6
+    if rows:
+        table = jnp.stack(
+            [
+                jnp.stack([jnp.asarray(getattr(a, f), dtype)[i] for f in ("mass", "damping", "stiffness")])
+                for i in rows
+            ]
+        )
+        phi, gamma = jax.vmap(impedance_zoh, (0, None))(table, task.dt)
+        for j, i in enumerate(rows):
+            zoh[i] = _zoh_tuple(phi[j], gamma[j])
+    n0 = jnp.asarray(task.wall.normal, dtype)
+    pick = jnp.argmin(jnp.abs(n0))
+    axis = cast(A.Vec3, tuple(jnp.where(pick == c, 1.0, 0.0).astype(dtype) for c in range(3)))
+    return AdmittanceConsts(tuple(zoh), axis)
 
 
 def surface_consts(task: Task) -> SurfaceConsts:
@@ -263,7 +314,11 @@ def init(params: jax.Array, task: Task, consts: Consts | None = None) -> LoopSta
     if task.adapter is not None:
         k_nominal = jnp.asarray(task.k_env, params.dtype)
         adapter = AdapterState(k_nominal, jnp.asarray(1e6, params.dtype), k_nominal, consts.zoh)
-    f_past = (zero,) * task.sensor_delay if task.sensor is not None and task.sensor_delay else None
+    six = consts.adm is not None
+    reading = (zero, (zero,) * 3) if six else zero  # what the sensor reports: 6-D adds the tangential force
+    f_past = (reading,) * task.sensor_delay if task.sensor is not None and task.sensor_delay else None
+    f_filt = reading if task.filter_coefficient is not None else None
+    adm = ((zero,) * 3,) * 4 if six else None
     return LoopState(
         consts.q0,
         rest,
@@ -276,6 +331,9 @@ def init(params: jax.Array, task: Task, consts: Consts | None = None) -> LoopSta
         jnp.array(False),
         f_past,
         adapter,
+        f_filt,
+        zero if task.force_pi is not None else None,
+        adm,
     )
 
 
@@ -345,17 +403,43 @@ def sense(
         f, p, x = contact.f, contact.p, task.x_wall + contact.depth
     else:
         f, p, x = wall_contact(task, consts, plant, plant_frames, s.qd, t)
-    f_meas, f_past = f, s.f_past
+    six = consts.adm is not None
+    w_t: Any = None
+    if six:  # a 6-axis sensor: the tangential force too (the moments about the tool point are 0)
+        assert contact is not None
+        w_t = A.vsub(contact.wrench[:3], A.vscale(f, contact.normal))
+    reading: Any = (f, w_t) if six else f
+    meas, f_past = reading, s.f_past
     if f_past is not None:
-        f_meas, f_past = f_past[0], f_past[1:] + (f,)
+        meas, f_past = f_past[0], f_past[1:] + (reading,)
+    f_meas: Any
+    f_meas, w_t = meas if six else (meas, None)
     if task.sensor is not None and task.noise_key is not None:
-        noise = jax.random.normal(jax.random.fold_in(task.noise_key, k.astype(jnp.int32)), (), f.dtype)
+        key = jax.random.fold_in(task.noise_key, k.astype(jnp.int32))
+        noise = jax.random.normal(key, (), f.dtype)
         f_meas = f_meas + task.force_noise_std * noise
-    return Sensed(p, x, f, f_meas, f_past, contact)
+        if six:  # the same standard deviation on each tangential direction
+            assert contact is not None
+            nu = jax.random.normal(jax.random.fold_in(key, 1), (3,), f.dtype)
+            nu3 = (nu[0], nu[1], nu[2])
+            nu3 = A.vsub(nu3, A.vscale(A.dot(nu3, contact.normal), contact.normal))
+            w_t = A.vadd(w_t, A.vscale(task.force_noise_std, nu3))
+    f_filt = s.f_filt
+    if f_filt is not None:  # the controller's low-pass on what the sensor reports
+        alpha = task.filter_coefficient
+        if six:
+            f_meas = low_pass(alpha, f_meas, f_filt[0])
+            w_t = tuple(low_pass(alpha, u, y) for u, y in zip(w_t, f_filt[1]))
+            f_filt = (f_meas, w_t)
+        else:
+            f_meas = low_pass(alpha, f_meas, f_filt)
+            f_filt = f_meas
+    return Sensed(p, x, f, f_meas, f_past, contact, w_t, f_filt)
 
 
 def outer(task: Task, consts: Consts, s: LoopState, sensed: Sensed, t: jax.Array) -> Outer:
-    """Returns the outer loop's update: force reference, ISE, adapter, impedance filter, x_c."""
+    """Returns the outer loop's update: force reference, ISE, adapter, the force PI (``Task.force_pi``),
+    impedance filter, x_c (the 6-D admittance's other axes: ``admittance``)."""
     sc, contact = consts.surface, sensed.contact
     if sc is None:
         x_ref = ramp(t, consts.x_start, task.ramp_slope, task.x_goal)
@@ -383,11 +467,15 @@ def outer(task: Task, consts: Consts, s: LoopState, sensed: Sensed, t: jax.Array
         assert consts.zoh_table is not None  # prepared whenever the adapter is on
         zoh = tuple(jnp.where(drift, table[idx], cur) for table, cur in zip(consts.zoh_table, adapter.zoh))
         adapter = AdapterState(k_hat, rls_p, jnp.where(drift, k_hat, adapter.k_gains), zoh)
+    pi = s.pi
+    if task.force_pi is not None:
+        limit = task.f_desired if task.pi_limit is None else task.pi_limit
+        err, pi = force_pi(err, pi, task.k_p, task.k_i, limit, task.dt)
     dx = (
         zoh[0] * s.dx[0] + zoh[1] * s.dx[1] + zoh[4] * err,
         zoh[2] * s.dx[0] + zoh[3] * s.dx[1] + zoh[5] * err,
     )
-    return Outer(x_ref, x_ref + dx[0], dx, f_ref, on, ise, adapter)
+    return Outer(x_ref, x_ref + dx[0], dx, f_ref, on, ise, adapter, pi)
 
 
 def inner(
@@ -522,6 +610,7 @@ def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopS
     out = outer(task, consts, s, sensed, t)
     q_des, qd_des, tau = inner(task, consts, s, frames, out.x_cmd, sensed.f_meas)
     q, qd = plant(task, consts, s, tau, t, plant_frames, sensed.f)
+    adm = None
     tangent = A.vsub(A.vsub(sensed.p, A.vscale(sensed.x, consts.normal)), consts.p_tangent)
     away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | (
         jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS
@@ -541,6 +630,9 @@ def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopS
         s.failed | away | ~finite,
         sensed.f_past,
         out.adapter,
+        sensed.f_filt,
+        out.pi,
+        adm,
     )
     k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
     return new, Record(
@@ -563,6 +655,15 @@ def _surface_step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tup
     if task.orientation == "normal":
         R_cmd = A.matmul(_turn(consts.surface.n0, n_ref), consts.R0)  # type: ignore[union-attr]
     f_tip = A.vscale(sensed.f_meas, contact.normal) + (0.0, 0.0, 0.0)  # a one-axis sensor
+    adm, six = None, None
+    if consts.adm is not None:
+        six = admittance(task, consts, s, sensed, t, n_ref, out.dx[0])
+        adm = six.state
+        p_cmd = A.vadd(p_cmd, six.shift)
+        if six.turn is not None:
+            R_cmd = A.matmul(six.turn, R_cmd)
+        assert sensed.w_t is not None
+        f_tip = A.vadd(A.vscale(sensed.f_meas, contact.normal), sensed.w_t) + (0.0, 0.0, 0.0)
     q_des, qd_des, tau = inner_pose(task, consts, s, frames, R_cmd, p_cmd, f_tip)
     q, qd = plant(task, consts, s, tau, t, plant_frames, sensed.f, contact.wrench)
     e = A.vsub(sensed.p, c_ref)
@@ -583,6 +684,9 @@ def _surface_step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tup
         s.failed | away | ~finite,
         sensed.f_past,
         out.adapter,
+        sensed.f_filt,
+        out.pi,
+        adm,
     )
     k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
     x_wall = task.x_wall
@@ -602,6 +706,9 @@ def _surface_step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tup
         contact.f_t,
         c_ref,
         contact.normal,
+        None if six is None else six.frame,
+        None if six is None else six.offset,
+        None if six is None else six.wrench,
     )
 
 
@@ -614,5 +721,127 @@ def _turn(a: A.Vec3, b: A.Vec3) -> A.Mat3:
     rows = [
         tuple(A.add(1.0 if r == col else 0.0, A.add(vx[r][col], A.mul(h, vx2[r][col]))) for col in range(3))
         for r in range(3)
+    ]
+    return cast(A.Mat3, tuple(rows))
+
+
+class SixAxis(NamedTuple):
+    """Output of ``admittance``: the 6-D admittance's step."""
+
+    state: tuple  # the new (o, ȯ, θ, θ̇) (``LoopState.adm``)
+    shift: A.Vec3  # o: the commanded position's tangential offset, base frame, m
+    turn: A.Mat3 | None  # exp([θ]×): the commanded orientation's offset (None: no rotation axis selected)
+    frame: tuple  # (t1, t2, n)
+    offset: tuple  # 6 × () offsets in the task frame (m, rad); z is the normal filter's Δx
+    wrench: tuple  # 6 × () the measured wrench in the task frame (N, N m)
+
+
+def travel(task: Task, consts: Consts, t: jax.Array) -> A.Vec3:
+    """Returns the direction of travel of the reference at time t (not unit, before projection):
+    the path's tangent at its arc length s(t), s clamped to [0, L] (so its first direction
+    before the path starts, its last after it ends); without a path the base axis least along
+    n0 (``AdmittanceConsts.axis``)."""
+    sc, ac = consts.surface, consts.adm
+    assert sc is not None and ac is not None
+    path = task.path
+    if path is None:
+        return ac.axis
+    s = profile(t - sc.t_slide, sc.length, path.speed, path.accel)
+    geo = sc.path
+    assert geo is not None
+    if isinstance(path, Line):
+        return geo[1]
+    if isinstance(path, Arc):
+        _, e1, e2, rho = geo
+        c, sn = jnp.cos(s / rho), jnp.sin(s / rho)
+        return A.vsub(A.vscale(c, e2), A.vscale(sn, e1))
+    assert isinstance(path, Waypoints)
+    _, steps, _, starts = geo
+    d = steps[0]
+    for step, start in zip(steps[1:], starts[1:]):
+        d = tuple(jnp.where(s >= start, a, b) for a, b in zip(step, d))
+    return d
+
+
+def task_frame(task: Task, consts: Consts, t: jax.Array, n: A.Vec3) -> tuple[A.Vec3, A.Vec3, A.Vec3]:
+    """Returns (t1, t2, n): the task frame at the reference point, n its normal, t1 the direction
+    of travel (``travel``) projected onto the tangent plane and normalised, t2 = n × t1."""
+    d = travel(task, consts, t)
+    d = A.vsub(d, A.vscale(A.dot(d, n), n))
+    t1 = A.vscale(1.0 / jnp.sqrt(A.dot(d, d)), d)
+    return t1, A.cross(n, t1), n
+
+
+def admittance(
+    task: Task,
+    consts: Consts,
+    s: LoopState,
+    sensed: Sensed,
+    t: jax.Array,
+    n_ref: A.Vec3,
+    dx_normal: jax.Array,
+) -> SixAxis:
+    """Returns the 6-D admittance's step (``Task.admittance``, docs/model.md "6-D admittance").
+
+    Each selected axis a_i of the task frame (x, y, rx, ry, rz; z is ``outer``'s filter) runs
+    M ẍ + D ẋ + K x = w_d,i − w_i by its exact ZOH: the desired wrench w_d is f_d along n alone,
+    so these axes read −w_i, the measured wrench (what the tool exerts on the part: the
+    tangential friction reaction; the moments of a point contact about the tool point are 0).
+    The state is kept as base-frame vectors (o, ȯ for the tangential offsets, θ, θ̇ for the
+    rotation) and read in the current frame each step, so the offset is continuous where the
+    frame turns (a polyline's corner) and stays in the tangent plane as it tilts; an unselected
+    axis reads no force and holds its reference (no component of the state along it).
+    """
+    ac = consts.adm
+    assert ac is not None and sensed.w_t is not None and sensed.contact is not None
+    frame = task_frame(task, consts, t, n_ref)
+    force = A.vadd(A.vscale(sensed.f_meas, sensed.contact.normal), sensed.w_t)
+    moment = (0.0, 0.0, 0.0)  # a point contact at the tool point
+    w = (A.dot(force, frame[0]), A.dot(force, frame[1]), sensed.f_meas) + tuple(
+        A.dot(moment, a) for a in frame
+    )
+    o, od, th, thd = s.adm
+    new = []
+    offsets: list = []
+    for lin, (x, v) in enumerate(((o, od), (th, thd))):
+        x1: A.Vec3 = (0.0, 0.0, 0.0)
+        v1: A.Vec3 = (0.0, 0.0, 0.0)
+        for j, a in enumerate(frame):
+            i = 3 * lin + j
+            zoh = ac.zoh[i]
+            if i == NORMAL_AXIS:
+                offsets.append(dx_normal)
+            elif zoh is None:
+                offsets.append(jnp.zeros_like(dx_normal))
+            else:
+                xi, vi, e = A.dot(x, a), A.dot(v, a), -w[i]
+                xn = zoh[0] * xi + zoh[1] * vi + zoh[4] * e
+                vn = zoh[2] * xi + zoh[3] * vi + zoh[5] * e
+                x1, v1 = A.vadd(x1, A.vscale(xn, a)), A.vadd(v1, A.vscale(vn, a))
+                offsets.append(xn)
+        new.append((x1, v1))
+    (o, od), (th, thd) = new
+    turn = None
+    if any(task.admittance.selected_axes[3:]):  # type: ignore[union-attr]
+        turn = _rotation(th)
+    return SixAxis((o, od, th, thd), o, turn, frame, tuple(offsets), w)
+
+
+def _rotation(v: A.Vec3) -> A.Mat3:
+    """Returns exp([v]×) = I + a [v]× + b [v]×², a = sin|v|/|v|, b = (1 − cos|v|)/|v|² (Rodrigues;
+    the series near 0, so that v = 0 gives I and finite derivatives)."""
+    s2 = A.dot(v, v)
+    small = s2 < 1e-8
+    safe = jnp.where(small, 1.0, s2)
+    r = jnp.sqrt(safe)
+    a = jnp.where(small, 1.0 - s2 / 6.0, jnp.sin(r) / r)
+    b = jnp.where(small, 0.5 - s2 / 24.0, (1.0 - jnp.cos(r)) / safe)
+    vx = ((0.0, -v[2], v[1]), (v[2], 0.0, -v[0]), (-v[1], v[0], 0.0))
+    vx2 = A.matmul(vx, vx)
+    rows = [
+        tuple(
+            A.add(1.0 if r_ == c else 0.0, A.add(A.mul(a, vx[r_][c]), A.mul(b, vx2[r_][c]))) for c in range(3)
+        )
+        for r_ in range(3)
     ]
     return cast(A.Mat3, tuple(rows))

@@ -45,6 +45,9 @@ class Trajectory(NamedTuple):
     f_t: Any = None  # (n,) friction force magnitude on the tool, N (0 without friction)
     ref: Any = None  # (n, 3) reference surface point (the held point without a path), m
     normal: Any = None  # (n, 3) contact normal at the tool point (into the part)
+    frame: Any = None  # (n, 3, 3) rows t1, t2, n: the task frame (6-D admittance only)
+    offset: Any = None  # (n, 6) admittance offsets along / about x, y, z, rx, ry, rz, m and rad (6-D only)
+    wrench: Any = None  # (n, 6) measured wrench in the task frame, N and N m (6-D only)
 
 
 def _cast(tree, dtype):
@@ -202,6 +205,14 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
         ref, normal = (
             jnp.stack([jnp.broadcast_to(c, f.shape) for c in v], axis=-1) for v in (rec.ref, rec.normal)
         )
+    frame = offset = wrench = None
+    if rec.offset is not None:
+        offset, wrench = (
+            jnp.stack([jnp.broadcast_to(c, f.shape) for c in v], axis=-1) for v in (rec.offset, rec.wrench)
+        )
+        frame = jnp.stack(
+            [jnp.stack([jnp.broadcast_to(c, f.shape) for c in a], axis=-1) for a in rec.frame], axis=-2
+        )
     return Trajectory(
         rec.t,
         q,
@@ -223,6 +234,9 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
         f_t,
         ref,
         normal,
+        frame,
+        offset,
+        wrench,
     )
 
 

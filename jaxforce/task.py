@@ -220,14 +220,17 @@ class Wall:
 @_pytree
 @dataclasses.dataclass(frozen=True, eq=False)
 class Sensor:
-    """The force sensor the controller reads: Gaussian noise and a delay (the plant sees the truth)."""
+    """The force sensor the controller reads: Gaussian noise and a delay (the plant sees the truth),
+    then the controller's low-pass on the reading (ros2_control admittance_controller's
+    ``ft_sensor.filter_coefficient``: y_k = α u_k + (1 − α) y_{k−1}, y_{−1} = 0; None: off)."""
 
     noise_std: Any = 0.0  # () noise standard deviation, N
     noise_key: Any = None  # a jax.random.key (required when noise_std > 0); one draw for every particle
     delay: int = static(0)  # delay in control steps, [0, 100]
+    filter_coefficient: Any = None  # () α in [0, 1] of the low-pass (1: no filtering; None: off)
 
     def __post_init__(self) -> None:
-        _normalise(self, ("noise_std",))
+        _normalise(self, ("noise_std", "filter_coefficient"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
@@ -237,6 +240,14 @@ class Sensor:
         d = self.delay
         if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d <= 100:
             _fail("sensor_delay", "an integer number of steps in [0, 100]", d)
+        a = self.filter_coefficient
+        if a is not None:
+            allowed = "None or a number in [0, 1] (1: no filtering)"
+            if _shape(a) != () or _not_numbers(a):
+                _fail("filter_coefficient", allowed, a)
+            require(
+                (_values(a) >= 0) & (_values(a) <= 1), f"Task.filter_coefficient must be {allowed}", a, traced
+            )
 
 
 @_pytree
@@ -301,6 +312,83 @@ class Adapter:
         _check_number("retune_ratio", self.retune_ratio, 1.0, False, "a finite number >= 1", traced)
 
 
+# The task frame's axes, in admittance_controller's order: x = t1 (the direction of travel), y =
+# t2 = n × t1, z = n (the contact normal, into the part), then rotations about them.
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+NORMAL_AXIS = 2  # z: the paper's filter, whose (m, b, k) are the params of ``jf.ise``
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class Admittance:
+    """The 6-D admittance of the outer loop: per axis of the task frame (x = t1, y = t2, z = n;
+    rx, ry, rz about them) M ẍ + D ẋ + K x = w_d − w, each discretised exactly (zero-order hold).
+
+    The normal axis z is the paper's filter: its numbers are the impedance params (m, b, k) of
+    ``jf.ise(params, task)``, which replace ``mass[2]``, ``damping[2]``, ``stiffness[2]`` (those
+    entries are checked like the others and otherwise not used). ``selected_axes`` (static) as
+    admittance_controller's: an unselected axis reads no force and stays at its reference; z
+    must be selected (the force reference acts along it). See docs/model.md, "6-D admittance".
+    """
+
+    mass: Any = None  # (6,) M, kg on x, y, z; kg m² on rx, ry, rz; > 0
+    damping: Any = None  # (6,) D, N s/m; N m s/rad; >= 0
+    stiffness: Any = None  # (6,) K, N/m; N m/rad; >= 0
+    selected_axes: tuple = static((True, True, True, False, False, False))
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "damping", "stiffness"):
+            object.__setattr__(self, name, _as_floats(getattr(self, name)))
+        sel = self.selected_axes
+        if isinstance(sel, (list, np.ndarray)):
+            object.__setattr__(self, "selected_axes", tuple(bool(x) for x in np.asarray(sel).tolist()))
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        _check_vector(
+            "admittance.mass", self.mass, (6,), True, "6 finite numbers > 0 (kg; kg m² on rx, ry, rz)", traced
+        )
+        for name, unit in (("damping", "N s/m; N m s/rad"), ("stiffness", "N/m; N m/rad")):
+            v, allowed = getattr(self, name), f"6 finite numbers >= 0 ({unit} on rx, ry, rz)"
+            _check_vector(f"admittance.{name}", v, (6,), False, allowed, traced)
+            require(_xp(v).all(_values(v) >= 0), f"Task.admittance.{name} must be {allowed}", v, traced)
+        sel = self.selected_axes
+        allowed = f"6 bools (True or False) for the axes {AXES}"
+        if (
+            not isinstance(sel, tuple)
+            or len(sel) != 6
+            or not all(isinstance(x, (bool, np.bool_)) for x in sel)
+        ):
+            _fail("admittance.selected_axes", allowed, sel)
+        if not sel[NORMAL_AXIS]:
+            _fail(
+                "admittance.selected_axes",
+                f"{allowed} with z (index {NORMAL_AXIS}, the contact normal) True: the force "
+                "reference acts along it",
+                sel,
+            )
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class ForcePI:
+    """A force PI on the normal filter's input: u = k_p e + I, I ← clip(I + k_i e dt, −limit,
+    limit), e = f_r − f_measured (N). k_p = 1, k_i = 0 is the paper's filter input e."""
+
+    k_p: Any = 1.0  # () proportional gain (dimensionless), >= 0
+    k_i: Any = 0.0  # () integral gain, 1/s, >= 0
+    limit: Any = None  # () anti-windup clamp on |I|, the integral's contribution, N (None: f_d)
+
+    def __post_init__(self) -> None:
+        _normalise(self, ("k_p", "k_i", "limit"))
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        _check_number("k_p", self.k_p, 0.0, False, "a finite number >= 0", traced)
+        _check_number("k_i", self.k_i, 0.0, False, "a finite number >= 0 (1/s)", traced)
+        _check_number("pi_limit", self.limit, 0.0, True, "None or a finite number > 0 (N)", traced)
+
+
 # Flat names of sub-config fields: flat name -> (sub-config field, its field).
 FLAT = {
     "k_env": ("wall", "k_env"),
@@ -316,8 +404,19 @@ FLAT = {
     "schedule": ("adapter", "schedule"),
     "rls_forgetting": ("adapter", "forgetting"),
     "retune_ratio": ("adapter", "retune_ratio"),
+    "filter_coefficient": ("sensor", "filter_coefficient"),
+    "k_p": ("force_pi", "k_p"),
+    "k_i": ("force_pi", "k_i"),
+    "pi_limit": ("force_pi", "limit"),
 }
-_SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adapter}
+_SUBCONFIGS = {
+    "wall": Wall,
+    "sensor": Sensor,
+    "switch": Switch,
+    "adapter": Adapter,
+    "force_pi": ForcePI,
+    "admittance": Admittance,
+}
 
 # Per-robot defaults (by ``Robot.name``): start point (m, base frame), wall normal and the joint
 # gains K1 (1/s²), K2 (1/s) of eq. (13)–(15). Unless given, the wall lies ``WALL_GAP`` beyond the
@@ -401,6 +500,8 @@ class Task:
         ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal.
       orientation: "held" (fk(q_nominal)'s, default) or "normal" (static): turned with the
         local normal along the path. force_limit: the sliding metrics' limit (N; None: 1.5 f_d).
+      admittance: ``Admittance``, the 6-D admittance in the task frame (None: the one-axis filter
+        along the normal). force_pi: ``ForcePI`` on the normal filter's input (None: off).
     The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
     """
 
@@ -431,6 +532,8 @@ class Task:
     settle: Any = 0.5  # () s from the ramp's end to the path's start
     orientation: str = static("held")  # "held" or "normal" (tool turned with the local normal)
     force_limit: Any = None  # () N: the sliding metrics' force limit (None: 1.5 f_d)
+    admittance: Admittance | None = None  # the 6-D admittance (None: the paper's one-axis filter)
+    force_pi: ForcePI | None = None  # a PI on the normal filter's input (None: off)
     _given: ClassVar[_Given]  # set per instance: the derived fields its user set (see replace)
 
     def __init__(self, **kwargs: Any) -> None:
@@ -505,6 +608,10 @@ class Task:
     schedule = property(lambda self: self.adapter.schedule if self.adapter else None)
     rls_forgetting = property(lambda self: self.adapter.forgetting if self.adapter else Adapter.forgetting)
     retune_ratio = property(lambda self: self.adapter.retune_ratio if self.adapter else Adapter.retune_ratio)
+    filter_coefficient = property(lambda self: self.sensor.filter_coefficient if self.sensor else None)
+    k_p = property(lambda self: self.force_pi.k_p if self.force_pi else None)
+    k_i = property(lambda self: self.force_pi.k_i if self.force_pi else None)
+    pi_limit = property(lambda self: self.force_pi.limit if self.force_pi else None)
 
     def replace(self, **changes: Any) -> Task:
         """Returns a copy with ``changes`` (fields or flat names) applied: what ``Task(...)``
@@ -686,7 +793,7 @@ def _is_off(sub: str, candidate: Any) -> bool:
     if sub == "switch":
         return candidate.k_env_after is None and candidate.x_wall_after is None
     if sub == "sensor":
-        return candidate.noise_key is None and candidate.delay == 0
+        return candidate.noise_key is None and candidate.delay == 0 and candidate.filter_coefficient is None
     return False
 
 
@@ -972,7 +1079,8 @@ def _named_numbers(task: Task):
             if value is not None:
                 for sf in dataclasses.fields(type(value)):
                     if not sf.metadata.get("static"):
-                        yield _FLAT_NAMES[(f.name, sf.name)], getattr(value, sf.name)
+                        name = _FLAT_NAMES.get((f.name, sf.name), f"{f.name}.{sf.name}")
+                        yield name, getattr(value, sf.name)
         elif value is not None:
             yield f.name, value
 
