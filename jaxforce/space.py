@@ -14,8 +14,13 @@ A ``Space`` is an ordered tuple of ``Entry`` (name, lower, upper, scale). Each n
   leaf alone is set (a direct pytree update inside the vmapped fitness, no re-derivation: searching
   ``x_wall`` leaves ``x_goal`` where the task has it, as ``robust.in_environment`` does).
 
-``TARGETS`` is the registry of the named targets; a new kind (per-axis admittance entries, force
-PI gains) is a class with ``apply`` and ``check`` and one line in it. Impedance entries the space
+- ``"mass_x"``, ``"damping_x"``, ``"stiffness_x"`` … ``"stiffness_rz"``: an axis of the 6-D
+  admittance (``Task.admittance``; x, y, rx, ry, rz: the normal z is m, b, k), selected;
+- the force PI's ``"k_p"``, ``"k_i"``, ``"pi_limit"`` and the sensor's ``"filter_coefficient"``
+  are Task leaves (flat names) like the others: the task must have a ``force_pi`` / ``sensor``.
+
+``TARGETS`` is the registry of the named targets; a new kind is a class with ``apply`` and
+``check`` and one line in it. Impedance entries the space
 does not search take the values in ``fixed``.
 
 Scales: ``"log"`` searches log10 of the value (bounds > 0), ``"linear"`` the value itself. A
@@ -117,7 +122,48 @@ class TaskLeaf:
                 raise ValueError(f"Space entry {name!r}: bound {bound!r} is not allowed: {e}") from None
 
 
-Target = Impedance | GainScale | TaskLeaf
+@dataclasses.dataclass(frozen=True)
+class AdmittanceAxis:
+    """Entry ``index`` (an axis of ``task.AXES`` other than z) of ``Task.admittance``'s
+    ``field`` ("mass", "damping" or "stiffness"); the axis must be selected."""
+
+    field: str
+    index: int
+
+    def apply(self, params: jax.Array, task: Task, value: jax.Array) -> tuple[jax.Array, Task]:
+        adm = task.admittance
+        row = jnp.asarray(getattr(adm, self.field), value.dtype).at[self.index].set(value)
+        return params, _set(task, "admittance", _set(adm, self.field, row))
+
+    def check(self, name: str, lower: float, upper: float, task: Task | None) -> None:
+        low, strict = (0.0, True) if self.field == "mass" else (0.0, False)
+        if lower < low or (strict and lower == low):
+            raise ValueError(
+                f"Space entry {name!r}: lower must be {'>' if strict else '>='} 0 "
+                f"({ADMITTANCE_UNITS[self.field][self.index >= 3]}), got {lower!r}"
+            )
+        if task is None:
+            return
+        if task.admittance is None:
+            raise ValueError(
+                f"Space entry {name!r} is a field of Task.admittance, which is off (None) in this task: "
+                "give the task an Admittance first"
+            )
+        if not task.admittance.selected_axes[self.index]:
+            raise ValueError(
+                f"Space entry {name!r}: axis {task_module.AXES[self.index]!r} is not selected in "
+                "Task.admittance.selected_axes, so its numbers have no effect"
+            )
+
+
+ADMITTANCE_FIELDS = ("mass", "damping", "stiffness")
+ADMITTANCE_UNITS = {
+    "mass": ("kg", "kg m²"),
+    "damping": ("N s/m", "N m s/rad"),
+    "stiffness": ("N/m", "N m/rad"),
+}
+
+Target = Impedance | GainScale | TaskLeaf | AdmittanceAxis
 
 # The named targets (Task leaves resolve by name in ``target``). Adding a kind: one line here.
 TARGETS: dict[str, Target] = {
@@ -127,6 +173,13 @@ TARGETS: dict[str, Target] = {
     "K1_scale": GainScale(1, 0),
     "K2_scale": GainScale(0, 1),
     "bandwidth_scale": GainScale(2, 1),
+    # the 6-D admittance's axes other than z, whose numbers are m, b, k: mass_x … stiffness_rz
+    **{
+        f"{field}_{axis}": AdmittanceAxis(field, i)
+        for field in ADMITTANCE_FIELDS
+        for i, axis in enumerate(task_module.AXES)
+        if i != task_module.NORMAL_AXIS
+    },
 }
 
 
@@ -160,6 +213,13 @@ def target(name: str) -> Target:
         return TARGETS[name]
     if name in TASK_LEAVES:
         return TaskLeaf(name, TASK_LEAVES[name])
+    normal = task_module.AXES[task_module.NORMAL_AXIS]
+    for field, param in zip(ADMITTANCE_FIELDS, IMPEDANCE):
+        if name == f"{field}_{normal}":
+            raise ValueError(
+                f"Space entry {name!r}: the admittance's normal axis {normal!r} takes the impedance "
+                f"params: search {param!r}"
+            )
     fields = {f.name: f for f in dataclasses.fields(Task)}
     if name in fields or name in FLAT:
         static = fields[name].metadata.get("static") if name in fields else name == "sensor_delay"
@@ -344,6 +404,11 @@ class Space:
             t = target(e.name)
             if isinstance(t, TaskLeaf):
                 changes[e.name] = float(x[i])
+            elif isinstance(t, AdmittanceAxis):
+                adm: Any = changes.get("admittance", task.admittance)
+                row = np.asarray(getattr(adm, t.field), float).copy()
+                row[t.index] = float(x[i])
+                changes["admittance"] = dataclasses.replace(adm, **{t.field: row})
             elif isinstance(t, GainScale):
                 s = float(x[i])
                 k1 = np.asarray(changes.get("K1", task.K1), float) * s**t.k1_power
