@@ -15,8 +15,9 @@ Formats (``FORMATS``):
 - ``"franka-force"``: the ``desired_mass_param`` parameters of franka_ros's
   ``force_example_controller`` (``desired_mass``, ``k_p``, ``k_i``), for ``dynparam load``.
 
-jaxforce's controller is one axis today: the impedance filter m ẍ + b ẋ + k x = f_r − f acts
-along the wall normal n, and every other direction holds its start pose. ``docs/export.md`` says
+jaxforce's controller is one axis by default: the impedance filter m ẍ + b ẋ + k x = f_r − f
+acts along the wall normal n, and every other direction holds its start pose; with a
+``Task.admittance`` it is six axes of the task frame, written as such. ``docs/export.md`` says
 which numbers map one to one, which do not, and the units. A value a controller's own parameter
 bounds refuse raises ValueError naming the parameter and its range.
 """
@@ -30,10 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from jaxforce.task import Task
+from jaxforce.task import AXES as TASK_AXES
+from jaxforce.task import NORMAL_AXIS, Task
 
 FORMATS = ("ros2-admittance", "franka-impedance", "franka-force")
-AXES = ("x", "y", "z", "rx", "ry", "rz")  # admittance_controller's order
+AXES = TASK_AXES  # admittance_controller's order x, y, z, rx, ry, rz (the task frame's too)
 GRAVITY = 9.81  # m/s², as force_example_controller renders desired_mass (desired_mass · −9.81 N along z)
 
 # Parameter bounds of the controllers' own definitions (validation / dynamic-reconfigure ranges).
@@ -67,13 +69,27 @@ def export(
     ``axis``: the control-frame axis the filter acts on ("x", "y" or "z"); by default the base
     axis the wall normal lies along (ValueError for an oblique normal: give the axis of a control
     frame aligned with it). ``controller``: the node name (default: the controller's own).
-    ``gains``: for ``"franka-force"``, its force PI gains {"k_p": ..., "k_i": ...}.
+    ``gains``: for ``"franka-force"``, its force PI gains {"k_p": ..., "k_i": ...} (default: the
+    task's ``force_pi``). With ``Task.admittance``, ``"ros2-admittance"`` writes its six axes
+    (the normal z with ``params``) in the task frame as the control frame.
     """
     if format not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
     m, b, k = _impedance(params)
     header = _header(format, m, b, k, task)
-    if format == "ros2-admittance":
+    if format == "ros2-admittance" and task.admittance is not None:
+        if axis is not None:
+            raise ValueError(
+                "axis: with Task.admittance the control frame is the task frame (x = t1, y = t2, "
+                f"z = n), the normal is its z; give no axis, got {axis!r}"
+            )
+        tree = ros2_admittance_6d(m, b, k, task, controller=controller or "admittance_controller")
+        header += (
+            f"# control frame: the task frame (x: direction of travel, y = z × x, z: the contact "
+            f"normal into the part); wrench reference: {float(task.f_desired):.9g} N along its z "
+            "(~/wrench_reference), through that filter\n"
+        )
+    elif format == "ros2-admittance":
         tree = ros2_admittance(m, b, k, task, axis=axis, controller=controller or "admittance_controller")
         i = normal_axis(task, axis)
         sign = float(np.sign(np.asarray(task.wall.normal, dtype=float)[i])) if axis is None else 1.0
@@ -169,29 +185,83 @@ def ros2_admittance(
     _within("admittance.mass", m, ROS2_MASS, "kg")
     _within("admittance.stiffness", k, ROS2_STIFFNESS, "N/m")
     zeta = damping_ratio(m, b, k)
+    _check_euler(m, b, k, task.dt, "")
+    return _ros2_tree(controller, [j == i for j in range(6)], [m] * 6, [zeta] * 6, [k] * 6, task)
+
+
+def ros2_admittance_6d(
+    m: float, b: float, k: float, task: Task, *, controller: str = "admittance_controller"
+) -> dict:
+    """Returns the ros2_control parameter tree of ``admittance_controller`` for the 6-D admittance
+    (``Task.admittance``): each axis's mass, ζ_i = D_i / (2 √(M_i S_i)) and stiffness, the normal
+    z with the params (m, b, k), ``selected_axes`` as given. An axis with S_i = 0 carries only
+    D_i = 0 (ζ_i = 0): admittance_controller computes D = 2 ζ √(M S)."""
+    adm = task.admittance
+    assert adm is not None
+    mass, damping, stiffness = (
+        np.asarray(getattr(adm, f), dtype=float).copy() for f in ("mass", "damping", "stiffness")
+    )
+    mass[NORMAL_AXIS], damping[NORMAL_AXIS], stiffness[NORMAL_AXIS] = m, b, k
+    zetas = []
+    for i, name in enumerate(AXES):
+        unit = ("kg", "N/m") if i < 3 else ("kg m²", "N m/rad")
+        _within(f"admittance.mass[{i}] ({name})", float(mass[i]), ROS2_MASS, unit[0])
+        _within(f"admittance.stiffness[{i}] ({name})", float(stiffness[i]), ROS2_STIFFNESS, unit[1])
+        if stiffness[i] == 0 and damping[i] == 0:
+            zetas.append(0.0)
+            continue
+        try:
+            zetas.append(damping_ratio(float(mass[i]), float(damping[i]), float(stiffness[i])))
+        except ValueError as e:
+            raise ValueError(f"axis {name} (index {i}): {e}") from None
+        if adm.selected_axes[i]:
+            _check_euler(float(mass[i]), float(damping[i]), float(stiffness[i]), task.dt, f" on axis {name}")
+    return _ros2_tree(
+        controller,
+        [bool(x) for x in adm.selected_axes],
+        [float(x) for x in mass],
+        zetas,
+        [float(x) for x in stiffness],
+        task,
+    )
+
+
+def _check_euler(m: float, b: float, k: float, dt: float, where: str) -> None:
+    rate = 1.0 / dt
+    rho = euler_spectral_radius(m, b, k, dt)
+    if not rho < 1.0:
+        raise ValueError(
+            f"admittance{where}: ros2's admittance_controller steps the filter by semi-implicit Euler "
+            f"at update_rate = {rate:g} Hz, and with (m, b, k) = ({m:g}, {b:g}, {k:g}) that step "
+            f"diverges (spectral radius {rho:.4g} >= 1; b·dt/m = {b * dt / m:.3g}): tune with "
+            "smaller bounds on b/m"
+        )
+
+
+def _ros2_tree(controller: str, selected: list, mass: list, zeta: list, stiffness: list, task: Task) -> dict:
     rate = 1.0 / task.dt
     if not math.isclose(rate, round(rate), rel_tol=1e-9):
         raise ValueError(
             f"Task.dt = {task.dt:g} s is no whole number of Hz (controller_manager's update_rate "
             "is an integer)"
         )
-    rho = euler_spectral_radius(m, b, k, task.dt)
-    if not rho < 1.0:
+    pi = task.force_pi
+    if pi is not None and not (float(pi.k_p) == 1.0 and float(pi.k_i) == 0.0):
         raise ValueError(
-            f"admittance: ros2's admittance_controller steps the filter by semi-implicit Euler at "
-            f"update_rate = {rate:g} Hz, and with (m, b, k) = ({m:g}, {b:g}, {k:g}) that step diverges "
-            f"(spectral radius {rho:.4g} >= 1; b·dt/m = {b * task.dt / m:.3g}): tune with smaller "
-            "bounds on b/m"
+            "Task.force_pi: ros2's admittance_controller has no force PI (its filter reads the "
+            f"wrench error alone), got k_p = {float(pi.k_p):g}, k_i = {float(pi.k_i):g}: export a "
+            "tune without it (k_p = 1, k_i = 0)"
         )
-    alpha = float(getattr(task.sensor, "filter_coefficient", None) or 1.0)  # no low-pass: α = 1
+    alpha = task.filter_coefficient
+    alpha = 1.0 if alpha is None else float(alpha)  # no low-pass: α = 1 is y = u
     return {
         controller: {
             "ros__parameters": {
                 "admittance": {
-                    "selected_axes": [j == i for j in range(6)],
-                    "mass": [m] * 6,
-                    "damping_ratio": [zeta] * 6,
-                    "stiffness": [k] * 6,
+                    "selected_axes": selected,
+                    "mass": mass,
+                    "damping_ratio": zeta,
+                    "stiffness": stiffness,
                     # the controller adds −joint_damping · q̇ to its joint accelerations (default
                     # 5 1/s): a damping the tuned filter never had
                     "joint_damping": 0.0,
@@ -224,10 +294,12 @@ def franka_force(task: Task, gains: Mapping[str, float] | None) -> dict:
             f"Task.wall_normal must be (0, 0, -1) for franka-force (force_example_controller presses "
             f"down along the base's z), got {n.tolist()}"
         )
+    if gains is None and task.force_pi is not None:
+        gains = {"k_p": float(task.force_pi.k_p), "k_i": float(task.force_pi.k_i)}
     if gains is None or set(gains) != {"k_p", "k_i"}:
         raise ValueError(
-            "gains must be {'k_p': ..., 'k_i': ...} for franka-force: jaxforce's controller has no "
-            f"force PI of its own to take them from, got {None if gains is None else dict(gains)}"
+            "gains must be {'k_p': ..., 'k_i': ...} for franka-force (or a Task.force_pi to take "
+            f"them from), got {None if gains is None else dict(gains)}"
         )
     mass = float(task.f_desired) / GRAVITY
     _within(
