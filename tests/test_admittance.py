@@ -26,8 +26,8 @@ ALPHA, K_P, K_I, LIMIT = 0.2, 0.8, 40.0, 1.5  # a low-pass and a PI whose clamp 
 STIFF = dict(K1=(4e4,) * 6, K2=(400.0,) * 6, feedforward="full", ref_time_constant=0.02)
 LINE = jf.Line((0.6, -0.1201, 0.0), speed=0.1, accel=4.0)  # along +y on the plane x = 0.6
 SLIDE_PARAMS = (0.1, 15.5, 100.0)
-MASS = (0.5, 1.0, 1.0, 1.0, 1.0, 1.0)
-DAMPING = (30.0, 40.0, 1.0, 1.0, 1.0, 1.0)
+MASS = (10.0, 20.0, 1.0, 1.0, 1.0, 1.0)  # heavy: the friction loop (docs/model.md)
+DAMPING = (400.0, 600.0, 1.0, 1.0, 1.0, 1.0)
 STIFFNESS = (1000.0, 500.0, 1.0, 1.0, 1.0, 1.0)
 XYZ = (True, True, True, False, False, False)
 Z_ONLY = (False, False, True, False, False, False)
@@ -191,10 +191,15 @@ def test_with_friction_the_travel_axis_reads_the_friction_force_and_yields_to_it
     friction = 0.3 * f_n * np.tanh(speed / 1e-3)
     wrench = np.asarray(traj.wrench)[sliding]
     # the tool drags the part along its travel (+t1): the sensor reads +friction on x
-    w_t = wrench[:, 0] * frame[sliding, 0] + wrench[:, 1] * frame[sliding, 1]
+    w_t = wrench[:, :1] * frame[sliding, 0] + wrench[:, 1:2] * frame[sliding, 1]
     np.testing.assert_allclose(np.linalg.norm(w_t, axis=1), friction, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(w_t, friction[:, None] * v_t / speed[:, None], rtol=1e-9, atol=1e-9)
-    assert np.min(wrench[:, 0]) > 1.0 and np.max(np.abs(wrench[:, 1])) < 1e-2 * np.max(wrench[:, 0])
+    # while the tool moves (|v_t| > 10 v_s) the friction is along the travel, +x; as it starts
+    # (|v_t| ~ v_s) the regularised friction flips with the tool's jitter (docs/model.md)
+    moving = speed > 1e-2
+    assert moving.sum() > 100
+    np.testing.assert_allclose(wrench[moving, 0], friction[moving], rtol=1e-6)
+    assert np.max(np.abs(wrench[moving, 1])) < 1e-3 * np.max(wrench[moving, 0])
     # and the x and y axes are their ZOH of −w (replayed from the record), x yields backwards
     adm = task.admittance
     for i in (0, 1):
@@ -205,7 +210,8 @@ def test_with_friction_the_travel_axis_reads_the_friction_force_and_yields_to_it
             s = phi @ s + gamma * -w
             out.append(s[0])
         np.testing.assert_allclose(np.asarray(traj.offset)[:, i], out, rtol=0, atol=1e-12)
-    assert np.min(np.asarray(traj.offset)[sliding, 0]) < -1e-3
+    last = np.where(sliding)[0][np.where(moving)[0][-1]]  # the end of the cruise: yielded backwards
+    assert np.asarray(traj.offset)[last, 0] < -1e-3
 
 
 def test_the_space_searches_the_admittance_axes_the_pi_and_the_filter():
