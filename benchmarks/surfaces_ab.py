@@ -1,23 +1,25 @@
 """The paper case's swarm speed before and after the surface options, and a sliding task's speed.
 
-An interleaved A/B in fresh processes, in each of ``--rounds`` rounds: ``paper`` on the baseline
-tree (``--baseline``, A) then on the candidate (``--candidate``, B, default ``HEAD``), then
-``sliding`` on B — commits unpacked with ``git archive``. Each program is one PSO swarm
-evaluation (``pso.evaluate`` of ``tune.swarm_ise`` over the host devices, XLA CPU's multi-output
-fusion as the ``jaxforce`` command sets it), float32, ``--particles`` x ``--steps``; a worker
-reports its median wall time over ``--repeats`` calls, the CPU seconds of those calls
-(``time.process_time``: every thread), and every particle's ISE hash:
+An interleaved A/B in fresh processes, in each of ``--rounds`` rounds: ``paper`` on the
+baseline tree (``--baseline``, A), then on the candidate (``--candidate``, B, default ``HEAD``),
+then ``sliding`` on B, the odd rounds in the reverse order; commits unpacked with ``git
+archive``. Each program is one PSO swarm evaluation (``pso.evaluate`` of ``tune.swarm_ise`` over
+the host devices, XLA CPU's multi-output fusion as the ``jaxforce`` command sets it), float32,
+``--particles`` x ``--steps``. A worker reports its median wall time over ``--repeats`` calls,
+the CPU seconds of those calls (``time.process_time``: every thread), every particle's ISE hash
+and the hash of XLA's compiled program without its source locations (``_program_sha1``: equal
+hashes, the same instructions):
 
 - ``paper``: the paper's case (``Task()`` at the horizon; k_env = 500 N/m): the surface options
   are off, so A and B must give the same bits at the same speed;
 - ``sliding``: a sliding task on a sphere with friction — ``Sphere((0.8, −0.1501, 0), 0.2)``
   below the paper's start, ``Friction(0.3, 1e-3)``, an ``Arc`` of 0.15 rad about the sphere's z
-  axis at 0.1 m/s, ``settle=0.1`` — with the paper's gains.
+  axis at 0.1 m/s, ``settle=0.1``, the paper's joint gains (the particles are impedance gains).
 
 ``summary`` gives per round the ratios B/A (paper) and sliding/paper-B (both on B), their
 medians, lowest and highest, by wall time and by CPU seconds, and the load averages. Example::
 
-    python benchmarks/surfaces_ab.py --baseline e459075 --particles 2000 --rounds 7
+    python benchmarks/surfaces_ab.py --baseline e459075 --particles 2000 --rounds 9
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
@@ -75,6 +78,7 @@ def measure(spec: dict) -> dict:
     t0 = time.perf_counter()
     compiled = jax.jit(evaluate).lower(positions, task).compile()
     compile_s = time.perf_counter() - t0
+    program = _program_sha1(compiled.as_text())
     out = np.asarray(compiled(positions, task).block_until_ready())
     times = []
     cpu0 = time.process_time()
@@ -94,7 +98,19 @@ def measure(spec: dict) -> dict:
         "devices": 1 if swarm is None else swarm.size,
         "n_failed": int(np.sum(~np.isfinite(out))),
         "sha1": hashlib.sha1(out.tobytes()).hexdigest(),
+        "program_sha1": program,
     }
+
+
+def _program_sha1(text: str) -> str:
+    """Returns the SHA-1 of XLA's compiled program text without its source locations (the
+    metadata, the file and function tables and stack-frame ids: they name the tree's files and
+    lines): two trees that compile to the same instructions give the same hash."""
+    lines = [ln for ln in text.splitlines() if not re.match(r"^[0-9]+ [{\"]", ln)]
+    body = "\n".join(lines)
+    body = re.sub(r", metadata=\{[^}]*\}", "", body)
+    body = re.sub(r"stack_frame_id=[0-9]+", "", body)
+    return hashlib.sha1(body.encode()).hexdigest()
 
 
 def _task(jaxforce, program: str, steps: int):
@@ -122,17 +138,18 @@ def summary(record: dict) -> dict:
         "sliding_over_paper": [],
         "sliding_over_paper_cpu": [],
     }
-    same = []
+    same, program = [], []
     for k in range(record["rounds"]):
         a, b, s = runs.get((k, "paper", "A")), runs.get((k, "paper", "B")), runs.get((k, "sliding", "B"))
         if a and b:
             rows["paper_B_over_A"].append(b["rate"] / a["rate"])
             rows["paper_B_over_A_cpu"].append(b["rate_per_cpu_s"] / a["rate_per_cpu_s"])
             same.append(a["sha1"] == b["sha1"])
+            program.append(a.get("program_sha1") == b.get("program_sha1"))
         if b and s:
             rows["sliding_over_paper"].append(s["rate"] / b["rate"])
             rows["sliding_over_paper_cpu"].append(s["rate_per_cpu_s"] / b["rate_per_cpu_s"])
-    out: dict = {"same_bits": all(same) if same else None}
+    out: dict = {"same_bits": all(same) if same else None, "same_program": all(program) if program else None}
     for name, values in rows.items():
         if values:
             out[name] = {
@@ -161,8 +178,9 @@ def markdown(record: dict) -> str:
     lines = [
         f"Record {record['host']} {record['date'][:16]}: baseline {record['baseline']} (A) against "
         f"{record['candidate']} (B), {record['rounds']} rounds of fresh processes (paper A, paper B, "
-        f"sliding B); {record['particles']:,} particles x {record['steps']} steps float32; load "
-        f"average {record['loadavg_start'][0]:.1f} at the start, {record['loadavg_end'][0]:.1f} at the end.",
+        f"sliding B; odd rounds reversed); {record['particles']:,} particles x {record['steps']} steps "
+        f"float32; load average {record['loadavg_start'][0]:.1f} at the start, "
+        f"{record['loadavg_end'][0]:.1f} at the end.",
         "",
         "| ratio | median | lowest | highest | rounds |",
         "|---|---:|---:|---:|---:|",
@@ -183,7 +201,10 @@ def markdown(record: dict) -> str:
                 f"| {key} | {r['median_s']:.3f} | {r['cpu_s_per_call']:.3f} | {r['rate']:,.0f} | "
                 f"{r['rate_per_cpu_s']:,.0f} | {r['compile_s']:.1f} |"
             )
-    lines.append(f"\nSame bits A/B (paper): {s['same_bits']}.")
+    lines.append(
+        f"\nSame bits A/B (paper): {s['same_bits']}; same compiled XLA program (instructions, "
+        f"source locations aside): {s['same_program']}."
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -248,8 +269,10 @@ def main(argv: list[str] | None = None) -> int:
             "loadavg_start": list(os.getloadavg()),
             "runs": [],
         }
+        order = (("paper", "A"), ("paper", "B"), ("sliding", "B"))
         for round_ in range(args.rounds):
-            for program, side in (("paper", "A"), ("paper", "B"), ("sliding", "B")):
+            # odd rounds run the other way round, so that no side always follows the same one
+            for program, side in order if round_ % 2 == 0 else order[::-1]:
                 spec = {
                     "program": program,
                     "side": side,

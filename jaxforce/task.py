@@ -12,6 +12,10 @@ x_r(t), the commanded x_c, the goal ``x_goal`` and the wall offset are all measu
 the tool's tangential position (its start point's) and orientation are held. For the paper's
 wall, n = +x and x is the base-frame x.
 
+Beyond the wall (``surfaces``, ``paths``): ``surface`` (a Sphere, Cylinder or SignedDistance; a
+Plane is stored as the Wall, and on a curved surface the Wall is derived as the tangent plane
+below the start), ``friction``, ``path``, ``settle``, ``orientation`` and ``force_limit``.
+
 The flat names of the paper's parameters work on construction, on reading and in ``replace``:
 ``Task(k_env=1000.0)``, ``task.x_wall``, ``task.replace(k_env=k, switch_time=1.0)``.
 
@@ -497,7 +501,8 @@ class Task:
         in the Wall). On a curved surface the Wall is the tangent plane at c0, the surface point
         nearest the start: wall_normal = the normal there, x_wall = its offset (derived).
       friction: ``surfaces.Friction`` on the tool (the plant's only). path: ``paths.Line``,
-        ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal.
+        ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal (None:
+        ``SETTLE`` = 0.5 s; None keeps the paper's Task free of a leaf its step does not use).
       orientation: "held" (fk(q_nominal)'s, default) or "normal" (static): turned with the
         local normal along the path. force_limit: the sliding metrics' limit (N; None: 1.5 f_d).
       admittance: ``Admittance``, the 6-D admittance in the task frame (None: the one-axis filter
@@ -529,7 +534,7 @@ class Task:
     surface: Any = None  # a surfaces.Sphere, Cylinder or SignedDistance (None: the Wall's plane)
     friction: Any = None  # a surfaces.Friction (None: frictionless)
     path: Any = None  # a paths.Line, Arc or Waypoints (None: press and hold)
-    settle: Any = 0.5  # () s from the ramp's end to the path's start
+    settle: Any = None  # () s from the ramp's end to the path's start (None: SETTLE)
     orientation: str = static("held")  # "held" or "normal" (tool turned with the local normal)
     force_limit: Any = None  # () N: the sliding metrics' force limit (None: 1.5 f_d)
     admittance: Admittance | None = None  # the 6-D admittance (None: the paper's one-axis filter)
@@ -862,6 +867,7 @@ def _validate(task: Task, traced: bool = False) -> None:
 # A path's points (Line.end, the waypoints, points along an arc) may lie this far off the surface
 # (they are projected onto it); farther means they were meant for another surface.
 PATH_TOLERANCE = 1e-3  # m
+SETTLE = 0.5  # s: the default settle time between the approach and the path
 ORIENTATIONS = ("held", "normal")
 
 
@@ -885,7 +891,7 @@ def _check_sliding(task: Task, traced: bool) -> None:
         _fail("path", "None or a jaxforce Line, Arc or Waypoints", type(task.path).__name__)
     if task.orientation not in ORIENTATIONS:
         _fail("orientation", f"one of {ORIENTATIONS}", task.orientation)
-    _check_number("settle", task.settle, 0.0, False, "a finite number >= 0 (s)", traced)
+    _check_number("settle", task.settle, 0.0, False, "None or a finite number >= 0 (s)", traced)
     _check_number("force_limit", task.force_limit, 0.0, True, "None or a finite number > 0 (N)", traced)
     if task.surface is not None and task.x_wall_after is not None:
         _fail(
