@@ -100,6 +100,7 @@ XDIST_GROUPS = {
     "test_studies.py": "reproduction",
     "test_resume.py": "reproduction",
     "test_tune.py": "tune",
+    "test_space.py": "tune",  # the 6 × 3 swarm on T = 0.5 s of test_tune: one worker, one compile
     "test_parallel.py": "tune",
     "test_robust.py": "tune",
     # test_simulate's SHORT horizon (float32 and float64) and the paper's float64 loop: on one
@@ -141,7 +142,10 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_space.py": {
         "test_sweep_restarts_and_robust_tunes_over_a_space_agree_with_single_tunes": (
             "a space's sweep, restarts and robust programs"
-        )
+        ),
+        "test_a_constrained_tune_of_the_approach_speed_finds_the_dense_grids_best_feasible_slope": (
+            "a dense grid and a constrained tune"
+        ),
     },
     "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},
     "test_xla_options.py": {"test_worker_measures_the_swarm_evaluation_in_a_fresh_process": "a worker"},
