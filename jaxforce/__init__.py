@@ -23,15 +23,17 @@ from jaxforce.robot import (
 from jaxforce.simulate import Trajectory, ise, metrics, simulate
 from jaxforce.space import Entry, Space
 from jaxforce.surfaces import Cylinder, Friction, Plane, SignedDistance, Sphere
-from jaxforce.task import Adapter, Sensor, Switch, Task, Wall
+from jaxforce.task import Adapter, Admittance, ForcePI, Sensor, Switch, Task, Wall
 from jaxforce.tune import SpaceResult, TuneResult, tune, tune_sweep
 from jaxforce.urdf import from_urdf
 
 __all__ = [
     "Adapter",
+    "Admittance",
     "Arc",
     "Cylinder",
     "Entry",
+    "ForcePI",
     "Friction",
     "Line",
     "Plane",

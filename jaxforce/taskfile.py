@@ -7,7 +7,8 @@ lists of numbers:
 - ``"robot"`` (and ``"plant"``): a preset name (``"puma560"``, ``"ur5"``, ``"panda"``), a URDF path
   (a string ending in ``.urdf``, relative to the file's folder), or ``{"urdf": PATH, "base_link":
   ..., "tip_link": ...}``;
-- a sub-config (``"wall"``, ``"sensor"``, ``"switch"``, ``"adapter"``): an object with a ``"type"``
+- a sub-config (``"wall"``, ``"sensor"``, ``"switch"``, ``"adapter"``, ``"admittance"``,
+  ``"force_pi"``): an object with a ``"type"``
   key naming a class of ``CONFIGS`` and that class's fields (``{"type": "Sensor", "noise_std":
   0.2, "noise_key": 0, "delay": 2}``); objects nest (an Adapter's ``"schedule"`` is a
   ``{"type": "GainSchedule", "k_grid": [...], "params": [[m, b, k], ...]}``);
@@ -32,7 +33,7 @@ from typing import Any
 from jaxforce.adapt import GainSchedule
 from jaxforce.robot import Robot, panda, puma560, ur5
 from jaxforce.space import Entry, Space
-from jaxforce.task import FLAT, Adapter, Sensor, Switch, Task, Wall
+from jaxforce.task import FLAT, Adapter, Admittance, ForcePI, Sensor, Switch, Task, Wall
 
 # The config classes a file may name in "type" (adding one is one line here).
 CONFIGS: dict[str, type] = {
@@ -40,6 +41,8 @@ CONFIGS: dict[str, type] = {
     "Sensor": Sensor,
     "Switch": Switch,
     "Adapter": Adapter,
+    "Admittance": Admittance,
+    "ForcePI": ForcePI,
     "GainSchedule": GainSchedule,
 }
 ROBOTS = {"puma560": puma560, "ur5": ur5, "panda": panda}

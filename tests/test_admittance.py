@@ -319,3 +319,23 @@ def test_export_writes_the_six_axes_and_the_franka_pi(tmp_path):
 def test_bad_input_is_refused_naming_the_field(make, field):
     with pytest.raises(ValueError, match=field.replace("(", r"\(").replace(".", r"\.")):
         make()
+
+
+def test_a_task_file_gives_the_admittance_and_the_pi():
+    from jaxforce import taskfile
+
+    task = taskfile.task_from_dict(
+        {
+            "admittance": {
+                "type": "Admittance",
+                "mass": list(MASS),
+                "damping": list(DAMPING),
+                "stiffness": list(STIFFNESS),
+                "selected_axes": list(XYZ),
+            },
+            "force_pi": {"type": "ForcePI", "k_i": 2.0, "limit": 5.0},
+            "filter_coefficient": 0.3,
+        }
+    )
+    assert task.admittance.selected_axes == XYZ and list(task.admittance.mass) == list(MASS)
+    assert (task.k_p, task.k_i, task.pi_limit, task.filter_coefficient) == (1.0, 2.0, 5.0, 0.3)
