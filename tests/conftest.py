@@ -121,6 +121,9 @@ XDIST_GROUPS = {
 # the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- each a minute
 # or more of CPU on a 2-core machine, nothing shared with the rest of the suite.
 SLOW_TIER = {  # file: {test: what it compiles again}
+    "test_admittance.py": {
+        "test_the_paper_filter_is_the_normal_axis_alone": "the normal-only Admittance's loop"
+    },
     "test_fusion.py": {"test_multi_output_fusion_gives_the_default_fusions_ise_in_float64": "default fusion"},
     "test_grad_default_emitters.py": {
         "test_grad_matches_central_differences_with_default_settings": "default emitters, reverse mode"

@@ -1,10 +1,10 @@
 """The 6-D admittance, the force PI and the sensor low-pass against closed forms and replays.
 
-Three Task structures, each compiled once in float64 with a short horizon: the paper's wall
-with the low-pass and the PI (their numbers are leaves: neutral and active runs share a
-program), the same with an Admittance selecting the normal alone, and a sliding task (a 3 cm
-line on the paper's plane, friction µ a leaf: frictionless and frictional runs share a program)
-with x, y and z selected.
+Two Task structures, each compiled once in float64 with a short horizon: the paper's wall with
+the low-pass and the PI (their numbers are leaves: neutral and active runs share a program),
+and a sliding task (a 3 cm line on the paper's plane, friction µ a leaf: frictionless and
+frictional runs share a program) with x, y and z selected. The comparison with an Admittance
+selecting the normal alone compiles a third (the slow tier).
 """
 
 import math
@@ -57,16 +57,24 @@ def f64():
     jax.config.update("jax_enable_x64", old)
 
 
+def _wall_runs(**extra):
+    out = {}
+    for leaves, (alpha, k_p, k_i) in (("neutral", (1.0, 1.0, 0.0)), ("active", (ALPHA, K_P, K_I))):
+        task = _wall(alpha, k_p, k_i, **extra)
+        out[leaves] = (task, jf.simulate(jnp.array(PAPER), task))
+    return out
+
+
 @pytest.fixture(scope="module")
 def wall_runs(f64):
-    """{(structure, leaves): Trajectory}: one-axis and normal-only Admittance, neutral and active."""
-    z_only = Admittance((1.0,) * 6, (1.0,) * 6, (1.0,) * 6, selected_axes=Z_ONLY)
-    out = {}
-    for name, extra in (("one-axis", {}), ("z-only", dict(admittance=z_only))):
-        for leaves, (alpha, k_p, k_i) in (("neutral", (1.0, 1.0, 0.0)), ("active", (ALPHA, K_P, K_I))):
-            task = _wall(alpha, k_p, k_i, **extra)
-            out[name, leaves] = (task, jf.simulate(jnp.array(PAPER), task))
-    return out
+    """{leaves: (Task, Trajectory)}: the one-axis filter with the low-pass and the PI, neutral and active."""
+    return _wall_runs()
+
+
+@pytest.fixture(scope="module")
+def z_only_runs(f64):
+    """The same with an Admittance selecting the normal alone (another structure: the slow tier)."""
+    return _wall_runs(admittance=Admittance((1.0,) * 6, (1.0,) * 6, (1.0,) * 6, selected_axes=Z_ONLY))
 
 
 @pytest.fixture(scope="module")
@@ -125,10 +133,10 @@ def test_each_axis_of_the_6d_filter_is_the_exact_zoh_of_its_continuous_dynamics(
         np.testing.assert_allclose(vs, v_true, rtol=0, atol=1e-12 * vscale, err_msg=f"axis {i} speed")
 
 
-def test_the_paper_filter_is_the_normal_axis_alone(wall_runs):
+def test_the_paper_filter_is_the_normal_axis_alone(wall_runs, z_only_runs):
     for leaves in ("neutral", "active"):
-        _, a = wall_runs["one-axis", leaves]
-        _, b = wall_runs["z-only", leaves]
+        _, a = wall_runs[leaves]
+        _, b = z_only_runs[leaves]
         for field in ("f", "f_ref", "x_cmd", "f_measured", "tool"):
             np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
@@ -142,7 +150,7 @@ def test_the_paper_filter_is_the_normal_axis_alone(wall_runs):
 
 
 def test_the_low_pass_is_the_exponential_smoothing_recurrence(wall_runs):
-    _, traj = wall_runs["one-axis", "active"]
+    _, traj = wall_runs["active"]
     f, y, prev = np.asarray(traj.f), [], 0.0
     for u in f:  # y_k = α u_k + (1 − α) y_{k−1}, y_{−1} = 0 (no delay, no noise)
         prev = ALPHA * u + (1 - ALPHA) * prev
@@ -152,7 +160,7 @@ def test_the_low_pass_is_the_exponential_smoothing_recurrence(wall_runs):
 
 
 def test_the_force_pi_integrates_the_error_and_clamps_its_contribution(wall_runs):
-    task, traj = wall_runs["one-axis", "active"]
+    task, traj = wall_runs["active"]
     e = np.asarray(traj.f_ref) - np.asarray(traj.f_measured)
     phi, gamma = (np.asarray(a) for a in control.impedance_zoh(jnp.array(PAPER), task.dt))
     integral, dx, clamped, offsets = 0.0, np.zeros(2), 0, []
