@@ -347,3 +347,26 @@ def test_a_task_file_gives_the_admittance_and_the_pi():
     )
     assert task.admittance.selected_axes == XYZ and list(task.admittance.mass) == list(MASS)
     assert (task.k_p, task.k_i, task.pi_limit, task.filter_coefficient) == (1.0, 2.0, 5.0, 0.3)
+
+
+def test_a_tune_over_an_eleven_dimensional_space_returns_values_in_bounds_scored_as_resolved(f64):
+    # the 6-D admittance's translational numbers, ramp_slope and a joint-bandwidth scale
+    space = jf.Space(
+        m=(0.1, 10.0),
+        b=(1.0, 100.0),
+        k=(1.0, 1000.0),
+        mass_x=(4.0, 40.0),
+        damping_x=(10.0, 1000.0),
+        stiffness_x=(100.0, 1e4),
+        mass_y=(4.0, 40.0),
+        damping_y=(10.0, 1000.0),
+        stiffness_y=(100.0, 1e4),
+        ramp_slope=(0.5, 1.5, "linear"),
+        bandwidth_scale=(0.7, 1.4),
+    )
+    task = _slide(0.3)
+    result = jf.tune(task, jax.random.key(0), 8, 2, space=space)
+    x = np.array([float(result.values[name]) for name in space.names])
+    assert np.all(x >= space.lower) and np.all(x <= space.upper)
+    params, resolved = space.resolve(result.values, task)
+    np.testing.assert_allclose(float(jf.ise(params, resolved)), float(result.fitness), rtol=1e-9)
