@@ -1,5 +1,6 @@
 """The notebook's live explorer: each move of a slider draws exactly ``jf.simulate``'s force and
-reference, without compiling again."""
+reference (its own compiled program keeps only those, stacked a chunk of steps at a time), without
+compiling again."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -7,8 +8,7 @@ import pytest
 
 import jaxforce as jf
 from jaxforce import experiments as E
-from jaxforce.experiments.explorer import Explorer, sliders
-from jaxforce.simulate import _simulate
+from jaxforce.experiments.explorer import SEQUENTIAL_BYTES, Explorer, _response, sliders
 
 TASK = jf.Task(duration=E.QUICK["duration"])  # the notebooks' reduced horizon: compiled once for both
 
@@ -24,9 +24,10 @@ def _assert_draws(explorer, params, k_env, f_d):
 def test_update_draws_the_simulated_force_without_compiling_again():
     explorer = Explorer(TASK, (1.0, 60.0, 10.0))
     _assert_draws(explorer, (1.0, 60.0, 10.0), 500.0, 30.0)
-    compiled = _simulate._cache_size()
+    assert TASK.n_steps % (SEQUENTIAL_BYTES // 4) != 0  # whole chunks and a rest: both paths drawn
+    compiled = _response._cache_size()
     m = explorer.update(2.0, 30.0, 5.0, 2000.0, 20.0)
-    assert _simulate._cache_size() == compiled
+    assert _response._cache_size() == compiled
     _assert_draws(explorer, (2.0, 30.0, 5.0), 2000.0, 20.0)
     assert m["ise"] == explorer.last["ise"] and "k_env = 2000 N/m, f_d = 20 N" in explorer.axes.get_title()
     lo, hi = explorer.axes.get_ylim()

@@ -12,20 +12,82 @@ sliders to it (the optional ``[notebook]`` extra: ``pip install "jaxforce[notebo
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple, cast
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from matplotlib.figure import Figure
 
+from jaxforce import loop
+from jaxforce._checks import check_params
 from jaxforce.experiments.figures import params_label
-from jaxforce.simulate import metrics, simulate
-from jaxforce.task import Task
+from jaxforce.simulate import Trajectory, in_run_dtype, metrics
+from jaxforce.task import Task, check_dtype
 from jaxforce.tune import LOWER, UPPER
 
 START = (1.0, 60.0, 10.0)  # (m, b, k): kg, N s/m, N/m — a heavy, stiff, hand-picked impedance
 K_ENV_RANGE = (100.0, 20000.0)  # N/m, the sliders' range (the sweep's 250 ... 10000 and beyond)
 F_DESIRED_RANGE = (5.0, 60.0)  # N
+
+
+# XLA CPU's thunk executor runs a loop body's kernels one after another on the calling thread only
+# when every buffer of the body is at most this many bytes; a scan that stacks a whole horizon's
+# records into (n_steps,) buffers misses that and schedules every kernel of every step on its
+# thread pool: ``jf.simulate``'s 2,000 steps take about three times ``jf.ise``'s CPU time and more
+# in wall time (``loop.scan_steps``). ``_response`` therefore scans chunks of steps whose records
+# stay under it, inside a scan over the chunks.
+SEQUENTIAL_BYTES = 512
+
+
+class Response(NamedTuple):
+    """What the figure and ``metrics`` need of a run (the fields of ``simulate.Trajectory`` that
+    ``metrics`` reads, with ``simulate``'s values bit for bit)."""
+
+    t: jax.Array  # (n,) time, s
+    x: jax.Array  # (n,) tool coordinate along the wall normal, m
+    f: jax.Array  # (n,) contact force, N
+    f_ref: jax.Array  # (n,) filtered force reference f_r, N
+    f_desired: jax.Array  # () f_d, N
+    failed: jax.Array  # () bool
+
+
+def _records(task: Task, consts: loop.Consts, carry: tuple, length: int) -> tuple[tuple, tuple]:
+    def body(c: tuple, _: None) -> tuple[tuple, tuple]:
+        state, k = c
+        state, rec = loop.step(task, consts, state, k)
+        return (state, k + 1), (rec.t, rec.x, rec.f, rec.f_ref)
+
+    return jax.lax.scan(body, carry, None, length=length)
+
+
+@jax.jit
+def _response(params: jax.Array, task: Task) -> Response:
+    """``simulate``'s rollout (``in_run_dtype``, ``loop.prepare``, ``loop.init``, the steps with
+    the index in the carry: ``loop.scan_steps``), its records stacked a chunk at a time."""
+    params, task = in_run_dtype(params, task)
+    consts = loop.prepare(params, task)
+    carry = (loop.batched_like(loop.init(params, task, consts), params), jnp.zeros((), params.dtype))
+    chunk = max(1, SEQUENTIAL_BYTES // params.dtype.itemsize)
+    whole, rest = divmod(task.n_steps, chunk)
+    parts = []
+    if whole:
+        carry, recs = jax.lax.scan(lambda c, _: _records(task, consts, c, chunk), carry, None, length=whole)
+        parts.append(tuple(r.reshape(-1) for r in recs))
+    if rest:
+        carry, recs = _records(task, consts, carry, rest)
+        parts.append(recs)
+    t, x, f, f_ref = (jnp.concatenate(r) for r in zip(*parts))
+    return Response(t, x, f, f_ref, jnp.asarray(task.f_desired, f.dtype), carry[0].failed)
+
+
+def response(params: Any, task: Task) -> Response:
+    """Returns the force response of impedance ``params`` (m, b, k) on ``task``: ``simulate``'s
+    t, x, f, f_ref, f_desired and failed, bit for bit, in one compiled call that keeps only them
+    (checked like ``simulate``)."""
+    params = check_params(params)
+    check_dtype(task, params.dtype)
+    return _response(params, task)
 
 
 class Explorer:
@@ -51,14 +113,15 @@ class Explorer:
         """Simulates impedance (m, b, k) against a wall of ``k_env`` (N/m) pressing for
         ``f_desired`` (N), redraws the lines and returns the run's metrics (``jaxforce.metrics``)."""
         task = self.task.replace(k_env=float(k_env), f_desired=float(f_desired))
-        traj = simulate(jnp.asarray([m, b, k], dtype=jnp.result_type(float)), task)
-        t = np.asarray(traj.t)
-        self.force_line.set_data(t, np.asarray(traj.f))
-        self.reference_line.set_data(t, np.asarray(traj.f_ref))
+        run = response(jnp.asarray([m, b, k], dtype=jnp.result_type(float)), task)
+        # metrics reads only Response's fields; op by op, as for a Trajectory, so the same bits
+        self.last = {name: float(v) for name, v in metrics(cast(Trajectory, run)).items()}
+        t = np.asarray(run.t)
+        self.force_line.set_data(t, np.asarray(run.f))
+        self.reference_line.set_data(t, np.asarray(run.f_ref))
         self.axes.relim()
         self.axes.autoscale_view()
         self.axes.set_xlim(t[0], t[-1])
-        self.last = {name: float(v) for name, v in metrics(traj).items()}
         self.params, self.k_env, self.f_desired = (
             (float(m), float(b), float(k)),
             float(k_env),
