@@ -116,8 +116,10 @@ XDIST_GROUPS = {
 
 # The slow tier (``--slow``): tests whose claim needs the closed loop compiled again in fresh
 # processes -- under XLA's default settings, on several devices or jax.distributed processes, by
-# the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- each a minute
-# or more of CPU on a 2-core machine, nothing shared with the rest of the suite.
+# the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- or programs
+# that no other test compiles (the studies, the Panda's derivative), each a minute or more of CPU
+# on a 2-core machine, nothing shared with the rest of the suite. The README's examples marked
+# ``<!-- slow: why -->`` join it (``test_doc_blocks.py``).
 SLOW_TIER = {  # file: {test: what it compiles again}
     "test_fusion.py": {"test_multi_output_fusion_gives_the_default_fusions_ise_in_float64": "default fusion"},
     "test_grad_default_emitters.py": {
@@ -138,6 +140,11 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
     },
     "test_fusion_helper_benchmark.py": {"test_a_worker_reports_its_first_call_rate_and_bits": "a worker"},
+    "test_arms.py": {"test_gradient_through_the_panda_loop_is_finite": "the Panda's loop derivative"},
+    "test_studies.py": {"test_reproduce_extended_quick_writes_tables_and_figures": "the studies' 8 loops"},
+    "test_resume.py": {
+        "test_reproduce_extended_killed_part_way_resumes_to_the_same_bits": "the studies' loops, 3 runs"
+    },
 }
 
 
@@ -160,5 +167,7 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(group))
         if why is not None:
             item.add_marker(pytest.mark.slow)
-        if not slow and item.get_closest_marker("slow"):
-            item.add_marker(pytest.mark.skip(reason=f"slow tier ({why or 'marked slow'}): run with --slow"))
+        marked = item.get_closest_marker("slow")
+        if not slow and marked:
+            why = why or marked.kwargs.get("reason") or "marked slow"
+            item.add_marker(pytest.mark.skip(reason=f"slow tier ({why}): run with --slow"))

@@ -5,8 +5,6 @@ Independent truths: the analytic steady force of impedance + spring in series,
 on the plane's normal, the held tangential position, and a finite gradient.
 """
 
-import os
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -50,9 +48,6 @@ def test_tangential_position_is_held(arm_run):
     assert drift[-200:].max() < 1e-4  # m, at rest
 
 
-@pytest.mark.skipif(
-    os.environ.get("JAXFORCE_SLOW_TESTS") != "1", reason="compiles the Panda's loop derivative (minutes)"
-)
 def test_gradient_through_the_panda_loop_is_finite(x64):
     task = jf.Task(robot=jf.panda(), duration=0.3)
     g = jax.jacfwd(jf.ise)(jnp.array(PARAMS), task)  # forward mode: 3 parameters

@@ -3,8 +3,9 @@ process (a block may configure JAX before it starts, as the README tells readers
 directory that links the checkout's ``tests/data`` (the README's paths, such as its vendored URDF
 files, are relative to the checkout, where a reader runs them). A block that cannot run here says
 so on the line above its fence, ``<!-- not run: why -->``, and is only parsed, then skipped with
-that reason. The processes inherit the suite's XLA flags and persistent compilation cache
-(``conftest.py``)."""
+that reason; one that takes a minute or more of CPU says ``<!-- slow: why -->`` there and runs
+in the slow tier (``--slow``). The processes inherit the suite's XLA flags and persistent
+compilation cache (``conftest.py``)."""
 
 import os
 import re
@@ -18,18 +19,23 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FENCE = re.compile(r"^(?P<indent>[ ]*)```python[ ]*\n(?P<code>.*?)^(?P=indent)```[ ]*$", re.S | re.M)
 NOT_RUN = re.compile(r"<!--\s*not run:\s*(?P<why>.*?)\s*-->\s*$")
+SLOW = re.compile(r"<!--\s*slow:\s*(?P<why>.*?)\s*-->\s*$")
 
 
 def doc_blocks():
-    """Yields pytest params (code, skip reason or None), one per ```python block, id file:line."""
+    """Yields pytest params (code, skip reason or None), one per ```python block, id file:line;
+    those marked slow carry the slow marker with their reason."""
     for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         text = path.read_text()
         for m in FENCE.finditer(text):
             line = text.count("\n", 0, m.start()) + 1
             before = text[: m.start()].rstrip("\n").splitlines()
             skip = NOT_RUN.search(before[-1]) if before else None
+            slow = SLOW.search(before[-1]) if before else None
+            marks = [pytest.mark.slow(reason=slow.group("why"))] if slow else []
             code = textwrap.dedent(m.group("code"))
-            yield pytest.param(code, skip and skip.group("why"), id=f"{path.relative_to(ROOT)}:{line}")
+            where = f"{path.relative_to(ROOT)}:{line}"
+            yield pytest.param(code, skip and skip.group("why"), id=where, marks=marks)
 
 
 BLOCKS = list(doc_blocks())
@@ -39,6 +45,10 @@ def test_the_collector_finds_the_blocks_and_their_markers():
     ids = [p.id for p in BLOCKS]
     assert len(ids) >= 10 and any(i.startswith("README.md:") for i in ids)
     assert [p.values[1] for p in BLOCKS if p.values[1]] == ["it needs four hosts"]
+    slow = [p for p in BLOCKS if p.marks]
+    assert len(slow) == 3 and all(p.id.startswith("README.md:") for p in slow)
+    reasons = [m.kwargs["reason"] for p in slow for m in p.marks if m.name == "slow"]
+    assert len(reasons) == 3 and all(r.startswith("a fresh process") for r in reasons)
 
 
 @pytest.mark.parametrize("code, skip", BLOCKS)

@@ -142,9 +142,6 @@ def test_reproduce_killed_by_sigint_then_sigkill_resumes_to_the_same_bits(quick_
     _assert_equal_runs(out, quick_outputs, PAPER_UNITS, E.OUTPUT_FILES)
 
 
-@pytest.mark.skipif(
-    os.environ.get("JAXFORCE_SLOW_TESTS") != "1", reason="compiles the studies' loops (minutes)"
-)
 def test_reproduce_extended_killed_part_way_resumes_to_the_same_bits(quick_extended_outputs, tmp_path):
     quick_outputs = quick_extended_outputs
     out = tmp_path / "out"

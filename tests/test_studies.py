@@ -1,9 +1,8 @@
 """Studies: plant mismatch changes the plant only (by construction), the post-switch ISE, the
 switch study end to end on a fixed schedule, and the extended report and figures from typed
-results (the full ``studies.run`` is opt-in, JAXFORCE_SLOW_TESTS=1: it compiles eight loops)."""
+results (the full ``studies.run`` is in the slow tier: it compiles eight loops)."""
 
 import math
-import os
 
 import jax
 import jax.numpy as jnp
@@ -142,7 +141,6 @@ def test_switch_result_type_is_exported():
     )
 
 
-@pytest.mark.skipif(os.environ.get("JAXFORCE_SLOW_TESTS") != "1", reason="compiles 8 loops (minutes)")
 def test_reproduce_extended_quick_writes_tables_and_figures(quick_reproduction, tmp_path):
     paper = E.summarize(quick_reproduction, extended=True)
     ext = E.reproduce_extended(tmp_path, E.Config.quick(), paper)
