@@ -60,10 +60,23 @@ def rtb_reference():
 @pytest.fixture(scope="session")
 def quick_reproduction():
     """The reproduction at ``--quick`` size (``Config.quick()``), computed once per test process;
-    test_experiments and test_claims share it, and with it their compiled shapes."""
+    test_experiments and test_claims share it, and with it their compiled shapes.
+
+    Its programs are traced into the store that ``jaxforce reproduce`` run in a subprocess with
+    this environment reads (``experiments.programs``, next to the persistent compilation cache),
+    and their executables written to that cache, so the resume tests' subprocesses load them
+    instead of tracing and compiling them again (a stored program gives the same results, bit for
+    bit: test_resume compares them)."""
     from jaxforce import experiments as E
 
-    return E.run(E.Config.quick())
+    store, least = E.CACHE.store, jax.config.jax_persistent_cache_min_compile_time_secs
+    E.CACHE.store = Path(os.environ["JAX_COMPILATION_CACHE_DIR"]) / "jaxforce-programs"
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    try:
+        return E.run(E.Config.quick())
+    finally:
+        E.CACHE.store = store
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", least)
 
 
 @pytest.fixture(scope="session")

@@ -1,13 +1,18 @@
 """Tests of jaxforce.experiments through one reduced reproduction (``--quick``), shared with
 test_claims: every output file is written, results.json is strict JSON that reads back into the
-typed results, the figures follow the one style (150 dpi, 7 in wide), and a second run reuses
+typed results and names the commit and code it ran (so the README quotes its time while that
+code is today's), the figures follow the one style (150 dpi, 7 in wide), and a second run reuses
 the compilation."""
 
 import dataclasses
+import datetime
 import io
 import json
 import math
+import shutil
 import struct
+import subprocess
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -15,8 +20,10 @@ import pytest
 
 from jaxforce import experiments as E
 from jaxforce.cli import main
-from jaxforce.experiments import figures, report, results, store
+from jaxforce.experiments import figures, provenance, render, report, results, store
 from jaxforce.experiments.results import PaperResults
+
+ROOT = Path(__file__).resolve().parent.parent
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -69,7 +76,10 @@ def test_figures_share_one_dpi_and_width(out_dir):
 def test_results_json_reads_back_into_the_typed_results(out_dir, results_json):
     text = (out_dir / "results.json").read_text()
     typed = results.loads(PaperResults, text)
-    assert isinstance(typed, PaperResults) and results.dumps(typed) == text
+    # the file is the typed results and, after them, when the run began and which code it ran
+    plain = {k: v for k, v in results_json.items() if k not in STAMP}
+    assert isinstance(typed, PaperResults)
+    assert results.dumps(typed) == json.dumps(plain, indent=1, ensure_ascii=False) + "\n"
     assert typed.config == E.Config.quick()
     assert [r.k_env for r in typed.rows] == list(E.SWEEP_K_ENVS)
     assert results_json["rows"][0]["fixed"]["metrics"]["ise"] == typed.rows[0].fixed.metrics.ise
@@ -242,3 +252,29 @@ def test_progress_prints_compiling_and_a_line_per_quarter():
     assert sum("swarm evaluations" in line for line in lines) == 5  # 0 %, 25 %, 50 %, 75 %, 100 %
     assert lines[-1].startswith("  done in")
     assert np.isfinite(float(lines[-1].split()[2]))
+
+
+STAMP = ("date", "commit", "commit_date", "source", "dirty")
+
+
+def _git(*args):
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True).stdout
+
+
+def test_results_json_names_the_commit_and_code_it_ran_and_the_readme_quotes_its_time(out_dir, results_json):
+    assert set(STAMP) <= set(results_json) and list(results_json)[-len(STAMP) :] == list(STAMP)
+    assert results_json["commit"] == _git("rev-parse", "HEAD").strip()
+    assert results_json["source"] == provenance.source_tree(ROOT)  # the tree of jaxforce/ as it ran
+    began = datetime.datetime.fromisoformat(results_json["date"])
+    assert began.tzinfo is not None and abs(datetime.datetime.now(datetime.timezone.utc) - began).days == 0
+    text = "<!-- results:reproduce-timing -->\nold\n<!-- /results:reproduce-timing -->\n"
+    quoted = render.render_readme(text, out_dir, checkout=ROOT).splitlines()[1]
+    total = results_json["timings"]["total_s"]
+    assert quoted.startswith(f"It takes {total:.0f} s for the run shown here")
+    made = results_json["date"][:16].replace("T", " ")
+    assert quoted.endswith(f"; run made {made}, commit {results_json['commit'][:7]}.")
+    older = out_dir.parent / (out_dir.name + "-older")
+    shutil.copytree(out_dir, older)
+    (older / "results.json").write_text(json.dumps({**results_json, "source": "0" * 40}))
+    note = render.render_readme(text, older, checkout=ROOT).splitlines()[1]
+    assert note.startswith("Absolute times left out: `jaxforce/` has changed since this record was made")

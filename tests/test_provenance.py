@@ -112,3 +112,15 @@ def test_a_worker_runs_in_a_fresh_process_and_its_failure_is_reported(tmp_path):
     with pytest.raises(harness.WorkerError) as e:
         harness.spawn(script, {"fail": True, "pid": 0}, env, 60, python=sys.executable)
     assert e.value.returncode == 1
+
+
+def test_reproduce_stamps_its_run_with_the_checkouts_provenance_or_the_date_alone(repo, tmp_path):
+    from jaxforce.experiments import outputs
+
+    (repo / "jaxforce" / "__init__.py").write_text("")  # uncommitted: the tree as it runs
+    s = outputs.run_stamp(repo)
+    assert s["commit"] == _git(repo, "rev-parse", "HEAD") and s["dirty"] and provenance.is_current(s, repo)
+    assert list(s) == ["date", "commit", "commit_date", "source", "dirty"] and s["date"].endswith("+00:00")
+    (tmp_path / "copy" / "jaxforce").mkdir(parents=True)  # an installed copy: no checkout around it
+    (tmp_path / "copy" / "jaxforce" / "__init__.py").write_text("")
+    assert list(outputs.run_stamp(tmp_path / "copy")) == ["date"]

@@ -30,7 +30,7 @@ from jaxforce.experiments import store
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_UNITS = ("grid-standard", "grid-paper", "evaluation")
 STUDY_UNITS = ("study-robust", "study-switch", "study-mismatch")
-VOLATILE = ("timings", "environment", "total_s")  # wall times and load averages: never equal
+VOLATILE = ("timings", "environment", "total_s", "date")  # wall times, load averages, start: never equal
 
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:

@@ -70,16 +70,22 @@ def reports(results_dir: Path = RESULTS_DIR) -> dict[Path, str]:
     return out
 
 
-def render_readme(text: str, results_dir: Path = RESULTS_DIR) -> str:
+def render_readme(text: str, results_dir: Path = RESULTS_DIR, checkout: Path | None = None) -> str:
     """Returns the README ``text`` with its results blocks rendered from ``results_dir``.
 
-    The run's times (``reproduce-timing``) are quoted only while results.json is of today's
-    ``jaxforce/`` (``provenance.is_current``; a results.json that names no commit never is):
+    The run's times (``reproduce-timing``) are quoted, with the run's date and commit, only while
+    results.json is of the ``jaxforce/`` of ``checkout`` (default: the one that holds
+    ``results_dir``; ``provenance.is_current``; a results.json that names no commit never is):
     after a change of the code the block says the run is older instead, so rendering again
     keeps the README true without rerunning the reproduction."""
-    blocks = report.readme_blocks(*load_results(results_dir))
+    paper, ext = load_results(results_dir)
+    blocks = report.readme_blocks(paper, ext)
     raw = json.loads((results_dir / outputs.PAPER_JSON).read_text(encoding="utf-8"))
-    if not provenance.is_current(raw, results_dir):
+    if provenance.is_current(raw, checkout or results_dir):
+        blocks["reproduce-timing"] = (
+            f"It takes {report.timing_sentence(paper)}; run {provenance.describe(raw)}.\n"
+        )
+    else:
         command = "jaxforce reproduce --extended --out docs/results"
         blocks["reproduce-timing"] = provenance.stale_note(raw, command) + "\n"
     return replace_blocks(text, blocks)
