@@ -183,10 +183,11 @@ def heading(record: dict, what: str) -> str:
 
 
 @contextlib.contextmanager
-def cases(out: str | Path, script: str, argv: list[str]) -> Iterator[Callable[[str, Callable[[], Any]], Any]]:
-    """Holds the record's lock (``.jaxforce.lock-RECORD``) and yields ``case(name, measure)``, which returns
-    ``measure()``'s JSON-ready result and keeps it as a unit of work (``jaxforce.experiments.store``)
-    in ``.jaxforce-units-RECORD`` next to the record ``out``. A run of ``benchmarks/SCRIPT ARGV``
+def cases(out: str | Path, script: str, argv: list[str]) -> Iterator[Callable[..., Any]]:
+    """Holds the record's lock (``.jaxforce.lock-RECORD``) and yields ``case(name, measure, keep)``, which
+    returns ``measure()``'s JSON-ready result and keeps it as a unit of work (``jaxforce.experiments.store``)
+    in ``.jaxforce-units-RECORD`` next to the record ``out`` (unless ``keep(result)`` is false: a
+    failed worker, say, that a resumed run should try again). A run of ``benchmarks/SCRIPT ARGV``
     that was interrupted (Ctrl-C: exit 130 and one line; a killed job) and is started again with
     the same command, script, jaxforce source, JAX and XLA_FLAGS loads the cases it finished
     instead of measuring them again. When the block ends normally (the record written) the units
@@ -204,13 +205,14 @@ def cases(out: str | Path, script: str, argv: list[str]) -> Iterator[Callable[[s
         elif store.kept(units):
             print(f"resuming: {len(store.kept(units))} finished case(s) in {units}/", file=sys.stderr)
 
-        def case(name: str, measure: Callable[[], Any]) -> Any:
+        def case(name: str, measure: Callable[[], Any], keep: Callable[[Any], bool] = lambda _: True) -> Any:
             unit = re.sub(r"[^A-Za-z0-9._-]", "_", name)
             found = store.load_unit(units, unit)
             if found is not None:
                 return found[1]
             result = json.loads(json.dumps(measure(), default=json_default))
-            store.save_unit(units, unit, {}, result)
+            if keep(result):
+                store.save_unit(units, unit, {}, result)
             return result
 
         try:

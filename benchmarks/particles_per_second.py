@@ -73,6 +73,7 @@ import argparse
 import datetime
 import functools
 import hashlib
+import itertools
 import json
 import os
 import socket
@@ -694,7 +695,7 @@ def _xla_flags(args) -> str:
     return flags
 
 
-def _spawn(spec, args, python=None):
+def spawn_worker(spec, args, python=None):
     """Runs one worker in a fresh process (``harness.spawn``; XLA_FLAGS from ``_xla_flags``, the
     caller's environment otherwise); returns its JSON result (or {"error": ...})."""
     env = dict(os.environ, XLA_FLAGS=_xla_flags(args))
@@ -1197,146 +1198,167 @@ def main(argv=None) -> int:
     common = {"steps": args.steps, "k_env": args.k_env, "device": args.device}
     common["cpu_devices"] = args.cpu_devices
     if args.device != "cpu":  # fail fast, before minutes of measurements
-        info = _spawn(dict(common, kind="info", dtype="float32"), args)
+        info = spawn_worker(dict(common, kind="info", dtype="float32"), args)
         if "device_missing" in info:
             print(f"error: {info['device_missing']}", file=sys.stderr)
             return 2
         if "error" in info:
             print(f"error: {info['error']}", file=sys.stderr)
             return 1
-    load_start = loadavg()
-    res: dict = {"vmap": []}
-
-    def repeats_for(n):
-        return args.large_repeats if (args.large_repeats and n >= args.large_size) else args.repeats
-
-    def vmap_spec(dtype, n, **kw):
-        spec = dict(common, kind="vmap", dtype=dtype, size=n, repeats=repeats_for(n), cost=not args.no_cost)
-        return dict(spec, **kw)
-
-    for dtype in args.dtypes:  # each dtype's loop right after its vmap runs: similar machine load
-        for n in args.sizes:
-            res["vmap"].append(_spawn(vmap_spec(dtype, n), args))
-        if not args.no_loop:
-            out = _spawn(
-                dict(
-                    common,
-                    kind="loop",
-                    dtype=dtype,
-                    sizes=args.loop_sizes,
-                    repeats=args.repeats,
-                    cap_s=args.cap,
-                ),
-                args,
-            )
-            res.setdefault("loop", []).extend(out.get("records", [out]))
-    if args.one_device_sizes and args.device == "cpu":
-        res["one_device"] = [
-            _spawn(vmap_spec("float32", n, cpu_devices=1, cost=False), args) for n in args.one_device_sizes
-        ]
-    if not args.no_stages:
-        res["stages"] = {
-            d: _spawn(
-                dict(
-                    common,
-                    kind="stages",
-                    dtype=d,
-                    size=args.stage_size,
-                    repeats=args.stage_repeats,
-                    min_s=args.stage_min_s,
-                    peak_elements=args.peak_elements,
-                ),
-                args,
-            )
-            for d in args.dtypes
-        }
-    np_common = dict(common, steps=args.numpy_steps, repeats=args.repeats, cap_s=args.cap)
-    if not args.no_numpy:
-        for mode, key, sizes in (
-            ("single", "numpy", args.numpy_sizes),
-            ("batched", "numpy_batched", args.numpy_batched_sizes),
-            ("soa", "numpy_soa", args.numpy_soa_sizes),
-        ):
-            out = _spawn(dict(np_common, kind="numpy", mode=mode, sizes=sizes), args)
-            res[key] = out.get("records", [out])
-    if not args.no_pinocchio:
-        out = _spawn(
-            dict(np_common, kind="pinocchio", sizes=args.pinocchio_sizes), args, python=args.pinocchio_python
-        )
-        res["pinocchio"] = out.get("records", [out])
-        res["pinocchio_info"] = {k: v for k, v in out.items() if k != "records"}
-    if args.extra_horizons:
-        res["horizon"] = [
-            _spawn(vmap_spec("float32", args.horizon_size, steps=s, cost=False), args)
-            for s in args.extra_horizons
-        ]
-    if not args.no_tune:
-        res["tune"] = {
-            d: _spawn(
-                dict(
-                    common,
-                    kind="tune",
-                    dtype=d,
-                    steps=args.tune_steps,
-                    n_particles=10,
-                    iters=15,
-                    variant=args.tune_variant,
-                    k_envs=list(SWEEP_K_ENVS),
-                    repeats=args.tune_repeats,
-                ),
-                args,
-            )
-            for d in args.tune_dtypes
-        }
-
-    info = _first_env(res) or _spawn(dict(common, kind="info", dtype="float32"), args)
     host = socket.gethostname()
-    result = harness.new_record("particles_per_second.py", list(argv), SCHEMA)
-    result.update(
-        host=host,
-        date=started.isoformat(timespec="seconds"),
-        wall_s=(datetime.datetime.now() - started).total_seconds(),
-        loadavg_start=load_start,
-    )
-    result.update(
-        {
-            "machine": {
-                **harness.machine(),
-                "numpy": np.__version__,
-                "loadavg_start": load_start,
-                "loadavg_end": loadavg(),
-                "xla_flags": _xla_flags(args),
-                **info,
-            },
-            "config": {
-                "sizes": args.sizes,
-                "steps": args.steps,
-                "dtypes": args.dtypes,
-                "dt": DT,
-                "k_env": args.k_env,
-                "repeats": args.repeats,
-                "large_size": args.large_size,
-                "large_repeats": args.large_repeats,
-                "cap_s": args.cap,
-                "device": args.device,
-                "xla_emitters": args.xla_emitters,
-                "xla_fusion": args.xla_fusion,
-                "tune_variant": args.tune_variant,
-                "tune_steps": args.tune_steps,
-                "numpy_steps": args.numpy_steps,
-                "cpu_devices": args.cpu_devices,
-                "stage_size": args.stage_size,
-                "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
-            },
-            "results": res,
-        }
-    )
-    result["floors"] = _floors(res, args.steps)
-    result["gpu_model"] = _gpu_models(res)
     suffix = "-gpu" if args.device == "gpu" else ""
-    _print_table(result)
-    harness.write_record(result, Path(args.out) / f"{host}-{started.date().isoformat()}{suffix}.json", "")
+    # Each worker is a unit of work that an interrupted run resumes from (harness.cases: the same
+    # command, script and jaxforce source); a worker that failed is not kept, so it runs again.
+    with harness.cases(
+        Path(args.out) / f"{host}{suffix}.json", "particles_per_second.py", list(argv)
+    ) as case:
+        count = itertools.count()
+
+        def spawn(spec, args, python=None):
+            digest = hashlib.sha256(json.dumps([spec, python], sort_keys=True).encode()).hexdigest()[:12]
+            name = f"{next(count):03d}-{spec.get('kind', 'worker')}-{digest}"
+            return case(name, lambda: spawn_worker(spec, args, python), keep=_succeeded)
+
+        load_start = loadavg()
+        res: dict = {"vmap": []}
+
+        def repeats_for(n):
+            return args.large_repeats if (args.large_repeats and n >= args.large_size) else args.repeats
+
+        def vmap_spec(dtype, n, **kw):
+            spec = dict(
+                common, kind="vmap", dtype=dtype, size=n, repeats=repeats_for(n), cost=not args.no_cost
+            )
+            return dict(spec, **kw)
+
+        for dtype in args.dtypes:  # each dtype's loop right after its vmap runs: similar machine load
+            for n in args.sizes:
+                res["vmap"].append(spawn(vmap_spec(dtype, n), args))
+            if not args.no_loop:
+                out = spawn(
+                    dict(
+                        common,
+                        kind="loop",
+                        dtype=dtype,
+                        sizes=args.loop_sizes,
+                        repeats=args.repeats,
+                        cap_s=args.cap,
+                    ),
+                    args,
+                )
+                res.setdefault("loop", []).extend(out.get("records", [out]))
+        if args.one_device_sizes and args.device == "cpu":
+            res["one_device"] = [
+                spawn(vmap_spec("float32", n, cpu_devices=1, cost=False), args) for n in args.one_device_sizes
+            ]
+        if not args.no_stages:
+            res["stages"] = {
+                d: spawn(
+                    dict(
+                        common,
+                        kind="stages",
+                        dtype=d,
+                        size=args.stage_size,
+                        repeats=args.stage_repeats,
+                        min_s=args.stage_min_s,
+                        peak_elements=args.peak_elements,
+                    ),
+                    args,
+                )
+                for d in args.dtypes
+            }
+        np_common = dict(common, steps=args.numpy_steps, repeats=args.repeats, cap_s=args.cap)
+        if not args.no_numpy:
+            for mode, key, sizes in (
+                ("single", "numpy", args.numpy_sizes),
+                ("batched", "numpy_batched", args.numpy_batched_sizes),
+                ("soa", "numpy_soa", args.numpy_soa_sizes),
+            ):
+                out = spawn(dict(np_common, kind="numpy", mode=mode, sizes=sizes), args)
+                res[key] = out.get("records", [out])
+        if not args.no_pinocchio:
+            out = spawn(
+                dict(np_common, kind="pinocchio", sizes=args.pinocchio_sizes),
+                args,
+                python=args.pinocchio_python,
+            )
+            res["pinocchio"] = out.get("records", [out])
+            res["pinocchio_info"] = {k: v for k, v in out.items() if k != "records"}
+        if args.extra_horizons:
+            res["horizon"] = [
+                spawn(vmap_spec("float32", args.horizon_size, steps=s, cost=False), args)
+                for s in args.extra_horizons
+            ]
+        if not args.no_tune:
+            res["tune"] = {
+                d: spawn(
+                    dict(
+                        common,
+                        kind="tune",
+                        dtype=d,
+                        steps=args.tune_steps,
+                        n_particles=10,
+                        iters=15,
+                        variant=args.tune_variant,
+                        k_envs=list(SWEEP_K_ENVS),
+                        repeats=args.tune_repeats,
+                    ),
+                    args,
+                )
+                for d in args.tune_dtypes
+            }
+
+        info = _first_env(res) or spawn(dict(common, kind="info", dtype="float32"), args)
+        result = harness.new_record("particles_per_second.py", list(argv), SCHEMA)
+        result.update(
+            host=host,
+            date=started.isoformat(timespec="seconds"),
+            wall_s=(datetime.datetime.now() - started).total_seconds(),
+            loadavg_start=load_start,
+        )
+        result.update(
+            {
+                "machine": {
+                    **harness.machine(),
+                    "numpy": np.__version__,
+                    "loadavg_start": load_start,
+                    "loadavg_end": loadavg(),
+                    "xla_flags": _xla_flags(args),
+                    **info,
+                },
+                "config": {
+                    "sizes": args.sizes,
+                    "steps": args.steps,
+                    "dtypes": args.dtypes,
+                    "dt": DT,
+                    "k_env": args.k_env,
+                    "repeats": args.repeats,
+                    "large_size": args.large_size,
+                    "large_repeats": args.large_repeats,
+                    "cap_s": args.cap,
+                    "device": args.device,
+                    "xla_emitters": args.xla_emitters,
+                    "xla_fusion": args.xla_fusion,
+                    "tune_variant": args.tune_variant,
+                    "tune_steps": args.tune_steps,
+                    "numpy_steps": args.numpy_steps,
+                    "cpu_devices": args.cpu_devices,
+                    "stage_size": args.stage_size,
+                    "particles": "log-uniform in [0.1, 1000]^3, seed 0, row 0 = (1, 60, 10)",
+                },
+                "results": res,
+            }
+        )
+        result["floors"] = _floors(res, args.steps)
+        result["gpu_model"] = _gpu_models(res)
+        _print_table(result)
+        harness.write_record(result, Path(args.out) / f"{host}-{started.date().isoformat()}{suffix}.json", "")
     return 1 if _errors(res) else 0
+
+
+def _succeeded(result) -> bool:
+    """Returns whether a worker's result holds no error (only those are kept for a resumed run)."""
+    return not _errors(result) and "device_missing" not in result
 
 
 def _first_env(tree):

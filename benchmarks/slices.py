@@ -167,23 +167,25 @@ def main(argv: list[str] | None = None) -> int:
         devices=args.devices,
         runs=[],
     )
-    for round_ in range(args.rounds):
-        for dtype in args.dtypes:
-            for chunk in chunks:
-                spec = {
-                    "dtype": dtype,
-                    "chunk": chunk,
-                    "round": round_,
-                    "n": args.particles,
-                    "steps": args.steps,
-                    "repeats": args.repeats,
-                    "devices": args.devices,
-                }
-                row = _run(spec, args)
-                record["runs"].append(row)
-                rate = f"{row['median_rate']:,.0f}/s" if row["ok"] else f"failed: {row['error']}"
-                print(f"round {round_} {dtype} chunk {chunk or 'unsliced'}: {rate}", flush=True)
-    harness.write_record(record, args.out, markdown(record))
+    # Each run is a unit of work that an interrupted benchmark resumes from (harness.cases).
+    with harness.cases(args.out, "slices.py", argv) as case:
+        for round_ in range(args.rounds):
+            for dtype in args.dtypes:
+                for chunk in chunks:
+                    spec = {
+                        "dtype": dtype,
+                        "chunk": chunk,
+                        "round": round_,
+                        "n": args.particles,
+                        "steps": args.steps,
+                        "repeats": args.repeats,
+                        "devices": args.devices,
+                    }
+                    row = case(f"{round_}-{dtype}-{chunk}", lambda spec=spec: _run(spec, args))
+                    record["runs"].append(row)
+                    rate = f"{row['median_rate']:,.0f}/s" if row["ok"] else f"failed: {row['error']}"
+                    print(f"round {round_} {dtype} chunk {chunk or 'unsliced'}: {rate}", flush=True)
+        harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -11,7 +11,7 @@ generations, so the x axis — closed-loop evaluations — is an equal budget fo
   parameters (CMA-ES from the box centre, σ₀ = 1 decade), candidates clipped to the box;
 - ``pycma``: the ``cma`` package's ``CMAEvolutionStrategy`` (σ₀ = 1 decade, its box bounds).
 
-All runs — methods × seeds × stiffnesses — advance in lockstep: each generation, every run's
+At each stiffness all runs — methods × seeds — advance in lockstep: each generation, every run's
 candidates go through ONE jitted ``jax.vmap`` of the closed loop (the JAX optimisers' own
 ask/tell steps are ``jax.vmap``-ed over runs). evosax and cma are the ``[peers]`` extra
 (``pip install -e ".[peers]"``); a method whose package is missing is skipped and listed as such.
@@ -19,6 +19,9 @@ ask/tell steps are ``jax.vmap``-ed over runs). evosax and cma are the ``[peers]`
 The record (``--out``, default ``benchmarks/results/tuners/tuners.json``) holds every run's
 best-so-far curve; ``markdown`` and ``figure`` render the table and the figure of
 ``benchmarks/RESULTS.md`` from it, against the best known ISE (``tests/data/best_ise.json``).
+
+An interrupted run (Ctrl-C: exit 130; a killed job) resumes from the stiffnesses it finished when
+started again with the same command (``harness.cases``).
 
     nice -n 19 python benchmarks/tuners.py                       # the record (minutes)
     python benchmarks/tuners.py --tiny --out /tmp/tuners.json    # a smoke test (the test)
@@ -34,7 +37,9 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
 
@@ -47,7 +52,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxforce as jf  # noqa: E402
+from benchmarks import harness  # noqa: E402
 from jaxforce import pso  # noqa: E402
+from jaxforce.experiments import store  # noqa: E402
 from jaxforce.tune import LOWER, UPPER, swarm_ise  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "tuners" / "tuners.json"
@@ -246,9 +253,30 @@ def make(method: str, pop: int, generations: int):
 
 
 def run(
-    methods: list[str], k_envs: list[float], seeds: int, pop: int, generations: int, duration: float
+    methods: list[str],
+    k_envs: list[float],
+    seeds: int,
+    pop: int,
+    generations: int,
+    duration: float,
+    case: Callable[[str, Callable[[], Any]], Any] | None = None,
 ) -> dict:
-    """Returns {method: {k_env: (seeds, generations) best-so-far ISE}} with all runs in lockstep."""
+    """Returns {method: {k_env: (seeds, generations) best-so-far ISE}}: per k_env, every method's
+    runs in lockstep (``run_k_env``), each k_env a unit of work of ``case`` (``harness.cases``)
+    when given. Every run (method, k_env, seed) has its own key, so the split changes no value."""
+    case = case or (lambda name, measure: measure())
+    out: dict = {m: {} for m in methods}
+    for k in k_envs:
+        one = case(f"k_env-{k:g}", lambda k=k: run_k_env(methods, k, seeds, pop, generations, duration))
+        for m in methods:
+            out[m][f"{k:g}"] = one[m]
+    return out
+
+
+def run_k_env(methods: list[str], k: float, seeds: int, pop: int, generations: int, duration: float) -> dict:
+    """Returns {method: (seeds, generations) best-so-far ISE} at k_env = ``k``, all runs of all
+    methods in lockstep: one evaluation of the closed loop per generation."""
+    k_envs = [k]
     task = jf.Task(duration=duration)
     evaluate = jax.jit(swarm_ise)
     runs = [(k, s) for k in k_envs for s in range(seeds)]
@@ -281,11 +309,8 @@ def run(
             best[m][:, g] = np.minimum(
                 prev, np.min(np.where(np.isfinite(fitness[m]), fitness[m], np.inf), axis=1)
             )
-        print(f"generation {g + 1}/{generations}", file=sys.stderr, flush=True)
-    return {
-        m: {f"{k:g}": best[m][[j for j, (kk, _) in enumerate(runs) if kk == k]].tolist() for k in k_envs}
-        for m in methods
-    }
+        print(f"k_env {k:g}: generation {g + 1}/{generations}", file=sys.stderr, flush=True)
+    return {m: best[m].tolist() for m in methods}
 
 
 def curves(record: dict, best_known: dict[str, float]) -> dict:
@@ -416,12 +441,16 @@ def main(argv: list[str] | None = None) -> int:
         "population": args.population,
         "generations": args.generations,
         "duration": args.duration,
-        "curves": run(methods, args.k_envs, args.seeds, args.population, args.generations, args.duration),
     }
-    record["wall_s"] = round(time.perf_counter() - t0, 1)
-    record["loadavg"] = [load0, list(os.getloadavg())]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    # Each k_env is a unit of work that an interrupted run resumes from (harness.cases).
+    with harness.cases(args.out, "tuners.py", list(argv if argv is not None else sys.argv[1:])) as case:
+        record["curves"] = run(
+            methods, args.k_envs, args.seeds, args.population, args.generations, args.duration, case
+        )
+        record["wall_s"] = round(time.perf_counter() - t0, 1)
+        record["loadavg"] = [load0, list(os.getloadavg())]
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        store.write_atomic(args.out, json.dumps(record, indent=1) + "\n")
     figure(record, best_known_of(), args.out.with_suffix(".png"))
     print(f"wrote {args.out} and its figure ({record['wall_s']} s)", file=sys.stderr)
     return 0

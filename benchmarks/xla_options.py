@@ -217,12 +217,14 @@ def main(argv: list[str] | None = None) -> int:
         devices=args.devices,
         runs=[],
     )
-    for option in sequence(options):
-        row = _run(option, args)
-        record["runs"].append(row)
-        rate = f"{row['median_rate']:,.0f} particle-steps/s" if row["ok"] else f"failed: {row['error']}"
-        print(f"{option or '(default)':55s} {rate}", flush=True)
-    harness.write_record(record, args.out, markdown(record))
+    # Each run is a unit of work that an interrupted benchmark resumes from (harness.cases).
+    with harness.cases(args.out, "xla_options.py", argv) as case:
+        for i, option in enumerate(sequence(options)):
+            row = case(f"{i:03d}-{option or 'default'}", lambda option=option: _run(option, args))
+            record["runs"].append(row)
+            rate = f"{row['median_rate']:,.0f} particle-steps/s" if row["ok"] else f"failed: {row['error']}"
+            print(f"{option or '(default)':55s} {rate}", flush=True)
+        harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -267,14 +267,22 @@ def test_results_json_names_the_commit_and_code_it_ran_and_the_readme_quotes_its
     assert results_json["source"] == provenance.source_tree(ROOT)  # the tree of jaxforce/ as it ran
     began = datetime.datetime.fromisoformat(results_json["date"])
     assert began.tzinfo is not None and abs(datetime.datetime.now(datetime.timezone.utc) - began).days == 0
-    text = "<!-- results:reproduce-timing -->\nold\n<!-- /results:reproduce-timing -->\n"
-    quoted = render.render_readme(text, out_dir, checkout=ROOT).splitlines()[1]
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+
+    def timing_block(rendered):
+        lines = rendered.splitlines()
+        return lines[lines.index("<!-- results:reproduce-timing -->") + 1]
+
+    current = out_dir.parent / (out_dir.name + "-with-studies")  # the README renders the studies too
+    shutil.copytree(out_dir, current)
+    shutil.copy(ROOT / "docs" / "results" / "extended.json", current)
+    quoted = timing_block(render.render_readme(text, current, checkout=ROOT))
     total = results_json["timings"]["total_s"]
     assert quoted.startswith(f"It takes {total:.0f} s for the run shown here")
     made = results_json["date"][:16].replace("T", " ")
     assert quoted.endswith(f"; run made {made}, commit {results_json['commit'][:7]}.")
     older = out_dir.parent / (out_dir.name + "-older")
-    shutil.copytree(out_dir, older)
+    shutil.copytree(current, older)
     (older / "results.json").write_text(json.dumps({**results_json, "source": "0" * 40}))
-    note = render.render_readme(text, older, checkout=ROOT).splitlines()[1]
+    note = timing_block(render.render_readme(text, older, checkout=ROOT))
     assert note.startswith("Absolute times left out: `jaxforce/` has changed since this record was made")

@@ -299,3 +299,75 @@ def test_the_arms_study_resumes_per_arm(tmp_path, monkeypatch, capsys):
     record = json.loads((tmp_path / arms.JSON_NAME).read_text())
     assert list(record["arms"]) == ["ur5", "panda"] and record["arms"]["ur5"]["ise"] == 1.5
     _assert_complete(tmp_path, temporaries_allowed=False)
+
+
+def _interrupted_then_resumed(main, argv, monkeypatch, module, name, fake, capsys):
+    """Runs ``main(argv)`` with ``module.name`` replaced by ``fake`` (which records its calls),
+    interrupted (Ctrl-C) at the second measured case, then again; returns both passes' calls."""
+    calls, passes = [], []
+
+    def measured(*args, **kwargs):
+        calls.append(args[0])
+        if len(passes) == 0 and len(calls) == 2:
+            raise KeyboardInterrupt
+        return fake(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, measured)
+    with pytest.raises(SystemExit) as exited:
+        main(argv)
+    assert exited.value.code == 130 and "kept 1 finished case(s)" in capsys.readouterr().err.splitlines()[-1]
+    passes.append(list(calls))
+    calls.clear()
+    main(argv)
+    passes.append(list(calls))
+    return passes
+
+
+def _row(option_or_spec, args=None):
+    base = option_or_spec if isinstance(option_or_spec, dict) else {"option": option_or_spec}
+    return {**base, "ok": True, "median_rate": 2.0, "compile_s": 1.0, "ise_sha1": "aa", "n_failed": 0}
+
+
+def test_the_xla_options_and_slices_benchmarks_resume_per_run(tmp_path, monkeypatch, capsys):
+    from benchmarks import slices, xla_options
+
+    out = tmp_path / "xla.json"
+    argv = ["--options", "xla_a=1", "--out", str(out)]
+    resumed = _interrupted_then_resumed
+    first, second = resumed(xla_options.main, argv, monkeypatch, xla_options, "_run", _row, capsys)
+    assert first == ["", "--xla_a=1"] and second == ["--xla_a=1", ""]  # the finished default run kept
+    assert [r["option"] for r in json.loads(out.read_text())["runs"]] == ["", "--xla_a=1", ""]
+
+    out = tmp_path / "slices.json"
+    argv = ["--chunks", "0", "--dtypes", "float32", "--rounds", "2", "--out", str(out)]
+    first, second = resumed(slices.main, argv, monkeypatch, slices, "_run", _row, capsys)
+    assert [s["round"] for s in first] == [0, 1] and [s["round"] for s in second] == [1]
+    assert [r["round"] for r in json.loads(out.read_text())["runs"]] == [0, 1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["slices.json", "xla.json"]  # no units left
+
+
+def test_the_throughput_and_tuner_benchmarks_resume_per_worker_and_stiffness(tmp_path, monkeypatch, capsys):
+    from benchmarks import particles_per_second as pps
+    from benchmarks import tuners
+
+    def worker(spec, args, python=None):  # a worker's reply, without its measurement
+        return {"env": {"jax": "0", "device": "cpu"}, "kind": spec["kind"], "size": spec.get("size")}
+
+    argv = ["--sizes", "8", "16", "--dtypes", "float32", "--no-loop", "--no-stages", "--no-numpy"]
+    argv += ["--no-pinocchio", "--no-tune", "--one-device-sizes", "--out", str(tmp_path / "pps")]
+    resumed = _interrupted_then_resumed
+    first, second = resumed(pps.main, argv, monkeypatch, pps, "spawn_worker", worker, capsys)
+    assert [s["size"] for s in first] == [8, 16] and second[0] == first[1] and first[0] not in second
+    (record,) = (tmp_path / "pps").glob("*.json")
+    assert [r["size"] for r in json.loads(record.read_text())["results"]["vmap"]] == [8, 16]
+
+    def curves(methods, k, seeds, pop, generations, duration):
+        return {m: [[k] * generations] * seeds for m in methods}
+
+    out = tmp_path / "tuners" / "tuners.json"
+    argv = ["--methods", "random", "--k-envs", "500", "5000", "--seeds", "1", "--out", str(out)]
+    monkeypatch.setattr(tuners, "figure", lambda *a: None)
+    first, second = resumed(tuners.main, argv, monkeypatch, tuners, "run_k_env", curves, capsys)
+    assert first == [["random"]] * 2 and len(second) == 1  # 500 N/m kept, 5000 N/m measured again
+    want = {"random": {"500": [[500.0] * 20], "5000": [[5000.0] * 20]}}
+    assert json.loads(out.read_text())["curves"] == want
