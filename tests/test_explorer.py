@@ -8,7 +8,7 @@ import pytest
 
 import jaxforce as jf
 from jaxforce import experiments as E
-from jaxforce.experiments.explorer import SEQUENTIAL_BYTES, Explorer, _response, sliders
+from jaxforce.experiments.explorer import Explorer, _response, chunk_steps, sliders
 
 TASK = jf.Task(duration=E.QUICK["duration"])  # the notebooks' reduced horizon: compiled once for both
 
@@ -24,7 +24,7 @@ def _assert_draws(explorer, params, k_env, f_d):
 def test_update_draws_the_simulated_force_without_compiling_again():
     explorer = Explorer(TASK, (1.0, 60.0, 10.0))
     _assert_draws(explorer, (1.0, 60.0, 10.0), 500.0, 30.0)
-    assert TASK.n_steps % (SEQUENTIAL_BYTES // 4) != 0  # whole chunks and a rest: both paths drawn
+    assert chunk_steps(TASK.n_steps, 4) == 125  # 4 chunks of 125 float32 steps (500 bytes per record)
     compiled = _response._cache_size()
     m = explorer.update(2.0, 30.0, 5.0, 2000.0, 20.0)
     assert _response._cache_size() == compiled
@@ -44,3 +44,8 @@ def test_sliders_move_the_explorer():
     by_name["f_d"].value = 25.0
     assert (explorer.k_env, explorer.f_desired) == (1000.0, 25.0)
     _assert_draws(explorer, (1.0, 60.0, 10.0), 1000.0, 25.0)
+
+
+def test_a_chunk_is_the_largest_divisor_of_the_steps_that_fits_512_bytes():
+    assert [chunk_steps(n, 4) for n in (2000, 500, 300, 128, 7, 257)] == [125, 125, 100, 128, 7, 1]
+    assert [chunk_steps(n, 8) for n in (2000, 300, 64, 97)] == [50, 60, 64, 1]

@@ -36,8 +36,17 @@ F_DESIRED_RANGE = (5.0, 60.0)  # N
 # records into (n_steps,) buffers misses that and schedules every kernel of every step on its
 # thread pool: ``jf.simulate``'s 2,000 steps take about three times ``jf.ise``'s CPU time and more
 # in wall time (``loop.scan_steps``). ``_response`` therefore scans chunks of steps whose records
-# stay under it, inside a scan over the chunks.
+# stay under it, inside a scan over the chunks: the chunk is the largest divisor of the horizon's
+# steps that fits (one copy of the step in the program; a horizon of a prime number of steps
+# gets chunks of one step, as slow as ``simulate``).
 SEQUENTIAL_BYTES = 512
+
+
+def chunk_steps(n_steps: int, itemsize: int) -> int:
+    """Returns the steps per chunk of ``_response``: the largest divisor of ``n_steps`` whose
+    records of ``itemsize`` bytes fit in ``SEQUENTIAL_BYTES``."""
+    limit = max(1, SEQUENTIAL_BYTES // itemsize)
+    return max(d for d in range(1, min(n_steps, limit) + 1) if n_steps % d == 0)
 
 
 class Response(NamedTuple):
@@ -68,16 +77,11 @@ def _response(params: jax.Array, task: Task) -> Response:
     params, task = in_run_dtype(params, task)
     consts = loop.prepare(params, task)
     carry = (loop.batched_like(loop.init(params, task, consts), params), jnp.zeros((), params.dtype))
-    chunk = max(1, SEQUENTIAL_BYTES // params.dtype.itemsize)
-    whole, rest = divmod(task.n_steps, chunk)
-    parts = []
-    if whole:
-        carry, recs = jax.lax.scan(lambda c, _: _records(task, consts, c, chunk), carry, None, length=whole)
-        parts.append(tuple(r.reshape(-1) for r in recs))
-    if rest:
-        carry, recs = _records(task, consts, carry, rest)
-        parts.append(recs)
-    t, x, f, f_ref = (jnp.concatenate(r) for r in zip(*parts))
+    chunk = chunk_steps(task.n_steps, params.dtype.itemsize)
+    carry, recs = jax.lax.scan(
+        lambda c, _: _records(task, consts, c, chunk), carry, None, length=task.n_steps // chunk
+    )
+    t, x, f, f_ref = (r.reshape(-1) for r in recs)
     return Response(t, x, f, f_ref, jnp.asarray(task.f_desired, f.dtype), carry[0].failed)
 
 
