@@ -55,6 +55,9 @@ next size would take longer than ``--cap`` seconds judging from the rate already
 their repeats are cut to what fits the cap (the number used is recorded).
 
 ``--markdown RECORD.json`` prints a record as the Markdown tables of ``benchmarks/RESULTS.md``.
+Each worker is a unit of work: an interrupted run (Ctrl-C: exit 130; a killed job) started again
+with the same command resumes from the workers that finished (``harness.cases``; a failed worker
+runs again).
 
 Examples::
 

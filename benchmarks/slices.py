@@ -6,7 +6,9 @@ multi-output fusion as the ``jaxforce`` command runs it), ISE only, each device'
 at most ``chunk`` at a time. ``--chunks`` lists the slice sizes; ``0`` is no slicing (one slice
 as large as a device's part). Every size runs in a fresh process, all sizes one after another
 in each of ``--rounds`` rounds, per dtype, so each ratio is against the unsliced run of its own
-round (the machine's speed drifts within minutes on a shared box).
+round (the machine's speed drifts within minutes on a shared box). An interrupted run (Ctrl-C:
+exit 130; a killed job) resumes from the runs it finished when started again with the same
+command (``harness.cases``).
 
 ``summary`` turns a record into rows: per dtype and slice, the median over rounds of the rate,
 the ratio to the unsliced run of the same round (median, and the lowest and highest over the

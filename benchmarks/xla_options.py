@@ -5,9 +5,10 @@ The program is the benchmark's (``particles_per_second``): one PSO swarm evaluat
 Every option runs in its own process with ``XLA_FLAGS`` set to it alone (XLA reads its options
 when the backend starts); the default (``XLA_FLAGS`` unset) runs before the first option and
 after every option, so each option is compared with the default's runs on either side of it (the
-machine's speed drifts within minutes on a shared box). Each run records its compile time, the
-median and best of ``--repeats`` steady calls, and a hash of the ISE bits with the number of
-failed particles (an option that changes the arithmetic changes the hash).
+machine's speed drifts within minutes on a shared box; an interrupted run resumes from the runs
+it finished when started again with the same command, ``harness.cases``). Each run records its
+compile time, the median and best of ``--repeats`` steady calls, and a hash of the ISE bits with
+the number of failed particles (an option that changes the arithmetic changes the hash).
 
 ``summary`` turns a record into rows: the option's median rate over the mean of the two default
 runs beside it, and a verdict that counts a ratio as a change only when it lies outside the
