@@ -6,7 +6,9 @@ multi-output fusion as the ``jaxforce`` command runs it), ISE only, each device'
 at most ``chunk`` at a time. ``--chunks`` lists the slice sizes; ``0`` is no slicing (one slice
 as large as a device's part). Every size runs in a fresh process, all sizes one after another
 in each of ``--rounds`` rounds, per dtype, so each ratio is against the unsliced run of its own
-round (the machine's speed drifts within minutes on a shared box).
+round (the machine's speed drifts within minutes on a shared box). An interrupted run (Ctrl-C:
+exit 130; a killed job) resumes from the runs it finished when started again with the same
+command (``harness.cases``).
 
 ``summary`` turns a record into rows: per dtype and slice, the median over rounds of the rate,
 the ratio to the unsliced run of the same round (median, and the lowest and highest over the
@@ -167,23 +169,25 @@ def main(argv: list[str] | None = None) -> int:
         devices=args.devices,
         runs=[],
     )
-    for round_ in range(args.rounds):
-        for dtype in args.dtypes:
-            for chunk in chunks:
-                spec = {
-                    "dtype": dtype,
-                    "chunk": chunk,
-                    "round": round_,
-                    "n": args.particles,
-                    "steps": args.steps,
-                    "repeats": args.repeats,
-                    "devices": args.devices,
-                }
-                row = _run(spec, args)
-                record["runs"].append(row)
-                rate = f"{row['median_rate']:,.0f}/s" if row["ok"] else f"failed: {row['error']}"
-                print(f"round {round_} {dtype} chunk {chunk or 'unsliced'}: {rate}", flush=True)
-    harness.write_record(record, args.out, markdown(record))
+    # Each run is a unit of work that an interrupted benchmark resumes from (harness.cases).
+    with harness.cases(args.out, "slices.py", argv) as case:
+        for round_ in range(args.rounds):
+            for dtype in args.dtypes:
+                for chunk in chunks:
+                    spec = {
+                        "dtype": dtype,
+                        "chunk": chunk,
+                        "round": round_,
+                        "n": args.particles,
+                        "steps": args.steps,
+                        "repeats": args.repeats,
+                        "devices": args.devices,
+                    }
+                    row = case(f"{round_}-{dtype}-{chunk}", lambda spec=spec: _run(spec, args))
+                    record["runs"].append(row)
+                    rate = f"{row['median_rate']:,.0f}/s" if row["ok"] else f"failed: {row['error']}"
+                    print(f"round {round_} {dtype} chunk {chunk or 'unsliced'}: {rate}", flush=True)
+        harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -5,9 +5,10 @@ The program is the benchmark's (``particles_per_second``): one PSO swarm evaluat
 Every option runs in its own process with ``XLA_FLAGS`` set to it alone (XLA reads its options
 when the backend starts); the default (``XLA_FLAGS`` unset) runs before the first option and
 after every option, so each option is compared with the default's runs on either side of it (the
-machine's speed drifts within minutes on a shared box). Each run records its compile time, the
-median and best of ``--repeats`` steady calls, and a hash of the ISE bits with the number of
-failed particles (an option that changes the arithmetic changes the hash).
+machine's speed drifts within minutes on a shared box; an interrupted run resumes from the runs
+it finished when started again with the same command, ``harness.cases``). Each run records its
+compile time, the median and best of ``--repeats`` steady calls, and a hash of the ISE bits with
+the number of failed particles (an option that changes the arithmetic changes the hash).
 
 ``summary`` turns a record into rows: the option's median rate over the mean of the two default
 runs beside it, and a verdict that counts a ratio as a change only when it lies outside the
@@ -217,12 +218,14 @@ def main(argv: list[str] | None = None) -> int:
         devices=args.devices,
         runs=[],
     )
-    for option in sequence(options):
-        row = _run(option, args)
-        record["runs"].append(row)
-        rate = f"{row['median_rate']:,.0f} particle-steps/s" if row["ok"] else f"failed: {row['error']}"
-        print(f"{option or '(default)':55s} {rate}", flush=True)
-    harness.write_record(record, args.out, markdown(record))
+    # Each run is a unit of work that an interrupted benchmark resumes from (harness.cases).
+    with harness.cases(args.out, "xla_options.py", argv) as case:
+        for i, option in enumerate(sequence(options)):
+            row = case(f"{i:03d}-{option or 'default'}", lambda option=option: _run(option, args))
+            record["runs"].append(row)
+            rate = f"{row['median_rate']:,.0f} particle-steps/s" if row["ok"] else f"failed: {row['error']}"
+            print(f"{option or '(default)':55s} {rate}", flush=True)
+        harness.write_record(record, args.out, markdown(record))
     return 0
 
 

@@ -60,10 +60,23 @@ def rtb_reference():
 @pytest.fixture(scope="session")
 def quick_reproduction():
     """The reproduction at ``--quick`` size (``Config.quick()``), computed once per test process;
-    test_experiments and test_claims share it, and with it their compiled shapes."""
+    test_experiments and test_claims share it, and with it their compiled shapes.
+
+    Its programs are traced into the store that ``jaxforce reproduce`` run in a subprocess with
+    this environment reads (``experiments.programs``, next to the persistent compilation cache),
+    and their executables written to that cache, so the resume tests' subprocesses load them
+    instead of tracing and compiling them again (a stored program gives the same results, bit for
+    bit: test_resume compares them)."""
     from jaxforce import experiments as E
 
-    return E.run(E.Config.quick())
+    store, least = E.CACHE.store, jax.config.jax_persistent_cache_min_compile_time_secs
+    E.CACHE.store = Path(os.environ["JAX_COMPILATION_CACHE_DIR"]) / "jaxforce-programs"
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    try:
+        return E.run(E.Config.quick())
+    finally:
+        E.CACHE.store = store
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", least)
 
 
 @pytest.fixture(scope="session")
@@ -118,8 +131,10 @@ XDIST_GROUPS = {
 
 # The slow tier (``--slow``): tests whose claim needs the closed loop compiled again in fresh
 # processes -- under XLA's default settings, on several devices or jax.distributed processes, by
-# the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- each a minute
-# or more of CPU on a 2-core machine, nothing shared with the rest of the suite.
+# the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- or programs
+# that no other test compiles (the studies, the Panda's derivative), each a minute or more of CPU
+# on a 2-core machine, nothing shared with the rest of the suite. The README's examples marked
+# ``<!-- slow: why -->`` join it (``test_doc_blocks.py``).
 SLOW_TIER = {  # file: {test: what it compiles again}
     "test_admittance.py": {
         "test_the_paper_filter_is_the_normal_axis_alone": "the normal-only Admittance's loop"
@@ -166,6 +181,11 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_surfaces.py": {
         "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
     },
+    "test_arms.py": {"test_gradient_through_the_panda_loop_is_finite": "the Panda's loop derivative"},
+    "test_studies.py": {"test_reproduce_extended_quick_writes_tables_and_figures": "the studies' 8 loops"},
+    "test_resume.py": {
+        "test_reproduce_extended_killed_part_way_resumes_to_the_same_bits": "the studies' loops, 3 runs"
+    },
 }
 
 
@@ -188,5 +208,7 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(group))
         if why is not None:
             item.add_marker(pytest.mark.slow)
-        if not slow and item.get_closest_marker("slow"):
-            item.add_marker(pytest.mark.skip(reason=f"slow tier ({why or 'marked slow'}): run with --slow"))
+        marked = item.get_closest_marker("slow")
+        if not slow and marked:
+            why = why or marked.kwargs.get("reason") or "marked slow"
+            item.add_marker(pytest.mark.skip(reason=f"slow tier ({why}): run with --slow"))
