@@ -57,8 +57,11 @@ def test_plant_mismatch_changes_the_plant_only(x64):
     assert np.max(np.abs(heavy.q[-1] - nominal.q[-1])) > 1e-4
     # a plant identical to the robot is the plant=None loop, to rounding (float64: the controller's
     # tables are compiled-in constants with cos(π/2) folded to 0, the plant's are traced leaves)
-    for a, b in zip(same, nominal):
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    for name, a, b in zip(jf.Trajectory._fields, same, nominal):
+        if b is None:  # a record of an option this task leaves off (the 6-D admittance's)
+            assert a is None, name
+            continue
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6, err_msg=name)
 
 
 def test_post_switch_ise_sums_only_after_the_switch():
