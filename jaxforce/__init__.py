@@ -9,6 +9,7 @@ from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.export import export
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
+from jaxforce.pareto import ParetoFront, hypervolume, pareto_front
 from jaxforce.robot import (
     Robot,
     from_dh,
@@ -28,6 +29,7 @@ from jaxforce.urdf import from_urdf
 __all__ = [
     "Adapter",
     "Entry",
+    "ParetoFront",
     "Robot",
     "Sensor",
     "Space",
@@ -48,6 +50,7 @@ __all__ = [
     "from_roboticstoolbox",
     "from_urdf",
     "gravity_torque",
+    "hypervolume",
     "ik",
     "integrators",
     "ise",
@@ -56,6 +59,7 @@ __all__ = [
     "mass_matrix",
     "metrics",
     "panda",
+    "pareto_front",
     "pose_error",
     "pso",
     "puma560",

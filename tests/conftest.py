@@ -151,6 +151,11 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
     },
     "test_fusion_helper_benchmark.py": {"test_a_worker_reports_its_first_call_rate_and_bits": "a worker"},
+    "test_pareto.py": {
+        "test_closed_loop_front_is_non_dominated_and_reproduces": "the closed loop's swarm of swarms (~60 s)"
+    },
+    "test_pareto_study.py": {"test_tiny_mode_writes_a_record_that_renders": "the study's front and reference"},
+    "test_gradients_study.py": {"test_tiny_mode_writes_a_record_that_renders": "every tuner of the benchmark"},
 }
 
 
