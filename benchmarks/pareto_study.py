@@ -1,8 +1,9 @@
 """The ISE vs peak-force Pareto front at 5000 N/m with the approach speed in the space, its
 hypervolume against a dense reference front, and where the objective study's answers lie.
 
-Space: m, b, k in [0.1, 1000] (log) and ``ramp_slope`` in [0.1, 2] m/s (linear), on
-``jf.Task(k_env=5000)`` (T = 2 s, the objective study's task). Two records:
+Space: m, b, k in [0.1, 1000] (log) and ``ramp_slope`` in [0.4, 2] m/s (linear), on
+``jf.Task(k_env=5000, duration=1.0)`` (the objective study's task at half its horizon: contact at
+~0.13 s, the impact and the settling inside it, for half the cost). Two records:
 
 - the reference (``--reference``): one long ``jf.pareto_front`` run (many weights, large swarms,
   a large probe), its non-dominated points, written once to
@@ -47,9 +48,12 @@ REFERENCE_NAME, STUDY_NAME, FIGURE_NAME = "reference_front.json", "pareto.json",
 OBJECTIVES_JSON = ROOT / "docs" / "results" / "objectives.json"
 OBJECTIVES = ("ise", "peak_force")
 K_ENV = 5000.0
-RAMP = (0.1, 2.0)  # m/s: above the slope whose ramp reaches x_goal at T (0.05 m/s)
+# m/s. The force error counts from contact, so a slower approach scores a shorter error window
+# (and a ramp that reaches x_goal only at T scores ISE 0): the lower bound keeps contact before
+# 0.25 s (x_goal is 0.1 m from the start), inside the first quarter of T = 1 s.
+RAMP = (0.4, 2.0)
 TINY_RAMP = (0.5, 2.0)  # T = 0.4 s: above 0.25 m/s
-REFERENCE = {"n_weights": 32, "n_particles": 24, "iters": 16, "n_probe": 512}
+REFERENCE = {"n_weights": 24, "n_particles": 16, "iters": 12, "n_probe": 256}
 TINY_REFERENCE = {"n_weights": 4, "n_particles": 4, "iters": 3, "n_probe": 16}
 TINY_FRONT = {"n_weights": 3, "n_particles": 4, "iters": 2, "n_probe": 8}
 
@@ -95,9 +99,11 @@ def front(seed: int, sizes: dict, duration: float) -> dict:
 
 
 def hv_reference(points: np.ndarray) -> list[float]:
-    """Returns the hypervolume reference point: the front's nadir plus 10 % of its range."""
+    """Returns the hypervolume reference point: the front's nadir plus 10 % of its range (of the
+    nadir itself where the front is one point)."""
     lo, hi = points.min(axis=0), points.max(axis=0)
-    return (hi + 0.1 * np.maximum(hi - lo, 1e-9)).tolist()
+    span = np.where(hi > lo, hi - lo, np.abs(hi))
+    return (hi + 0.1 * span).tolist()
 
 
 def reference_run(out: Path, argv: list[str], tiny: bool, duration: float) -> dict:
@@ -245,8 +251,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reference", action="store_true", help="compute the reference front (once)")
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--duration", type=float, default=2.0, help="horizon T, s")
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=1.0, help="horizon T, s")
     ap.add_argument("--tiny", action="store_true", help="tiny swarms, T = 0.4 s, 2 seeds: a smoke test")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)

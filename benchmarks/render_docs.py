@@ -27,7 +27,10 @@
   benchmarks/results/joint_model/joint_model_ab.json (``python benchmarks/joint_model_ab.py``) and
   ``<!-- joint:flops -->`` from joint_model_flops.json (its ``--programs swarm`` run);
   ``<!-- fusion:table -->`` (and the README's ``<!-- fusion:summary -->``) from
-  benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``).
+  benchmarks/results/fusion/fusion_helper.json (``python benchmarks/fusion_helper.py``);
+  ``<!-- pareto:table -->`` from benchmarks/results/pareto/ (``python benchmarks/pareto_study.py
+  --reference``, then ``python benchmarks/pareto_study.py``); ``<!-- highdim:table -->`` from
+  benchmarks/results/tuners/highdim.json (``python benchmarks/tuners_highdim.py``).
 
 Every rendered table starts with its record's date and commit, and quotes the record's seconds
 and rates only while the record measured today's ``jaxforce/`` (``harness.current``: the git tree
@@ -57,10 +60,12 @@ from benchmarks import (  # noqa: E402
     harness,
     joint_model_ab,
     objective_study,
+    pareto_study,
     particles_per_second,
     slices,
     tune_study,
     tuners,
+    tuners_highdim,
     xla_options,
 )
 from jaxforce.experiments import arms  # noqa: E402
@@ -92,6 +97,8 @@ SLICES_JSON = Path("benchmarks") / "results" / "slices" / "slices.json"
 FUSION_JSON = Path("benchmarks") / "results" / "fusion" / "fusion_helper.json"
 JOINT_AB_JSON = Path("benchmarks") / "results" / "joint_model" / "joint_model_ab.json"
 JOINT_FLOPS_JSON = JOINT_AB_JSON.with_name("joint_model_flops.json")
+PARETO_DIR = Path("benchmarks") / "results" / "pareto"
+HIGHDIM_JSON = TUNERS_DIR / "highdim.json"
 
 
 def _json(path: Path) -> dict:
@@ -179,7 +186,15 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     joint = {"table": joint_model_ab.markdown(_json(root / JOINT_AB_JSON))}
     joint["flops"] = joint_model_ab.flops_markdown(_json(root / JOINT_FLOPS_JSON))
     new = replace_blocks(new, joint, tag="joint")
-    out[results_md] = (text, replace_blocks(new, results_tuning, tag="tuners"))
+    new = replace_blocks(new, results_tuning, tag="tuners")
+    pareto_ref = _json(root / PARETO_DIR / pareto_study.REFERENCE_NAME)
+    pareto_table = pareto_study.markdown(_json(root / PARETO_DIR / pareto_study.STUDY_NAME), pareto_ref)
+    new = replace_blocks(new, {"table": pareto_table}, tag="pareto")
+    highdim = _json(root / HIGHDIM_JSON)
+    new = replace_blocks(
+        new, {"table": tuners_highdim.markdown(highdim, harness.current(highdim, root))}, tag="highdim"
+    )
+    out[results_md] = (text, new)
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)
     return out

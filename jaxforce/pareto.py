@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import operator
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -39,7 +40,7 @@ from jaxforce.task import Task, check_dtype
 
 RHO = 1e-3  # augmentation of the Chebyshev term: keeps weakly dominated points out
 WEIGHT_FLOOR = 1e-3  # a zero weight would leave that objective free: every weight is at least this
-N_WEIGHTS, N_PARTICLES, ITERS, N_PROBE = 16, 16, 8, 64  # pareto_front's defaults
+N_WEIGHTS, N_PARTICLES, ITERS, N_PROBE = 12, 12, 6, 64  # pareto_front's defaults
 
 
 class FrontSearch(NamedTuple):
@@ -222,7 +223,7 @@ class _LoopObjectives:
         m = objectives_module.run_metrics(params, t)
         cols = []
         for name in self.names:
-            fn = objectives_module.OBJECTIVES.get(name) or (lambda r, n=name: getattr(r, n))
+            fn = objectives_module.OBJECTIVES.get(name) or operator.attrgetter(name)
             cols.append(objectives_module.value(m, fn))
         return jnp.stack(cols)
 

@@ -154,8 +154,8 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_pareto.py": {
         "test_closed_loop_front_is_non_dominated_and_reproduces": "the closed loop's swarm of swarms (~60 s)"
     },
-    "test_pareto_study.py": {"test_tiny_mode_writes_a_record_that_renders": "the study's front and reference"},
-    "test_gradients_study.py": {"test_tiny_mode_writes_a_record_that_renders": "every tuner of the benchmark"},
+    "test_pareto_study.py": {"test_tiny_mode_writes_a_record_that_renders": "the study and its reference"},
+    "test_tuners_highdim.py": {"test_tiny_mode_writes_a_record_that_renders": "every tuner of the benchmark"},
 }
 
 

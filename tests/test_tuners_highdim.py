@@ -1,0 +1,55 @@
+"""The 10-D tuner benchmark: its rendered table agrees with its record (medians recomputed from
+the stored per-seed bests), and the script runs in its tiny mode (slow tier)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import harness, tuners_highdim
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORD = ROOT / "benchmarks" / "results" / "tuners" / "highdim.json"
+
+
+def test_rendered_table_matches_the_record():
+    record = json.loads(RECORD.read_text())
+    block = (ROOT / "benchmarks" / "RESULTS.md").read_text().split("<!-- highdim:table -->")[1]
+    block = block.split("<!-- /highdim:table -->")[0]
+    best_known = min(min(r["best"]) for r in record["runs"].values())
+    assert f"Best known ISE {best_known:.4g} N² s" in block
+    for m, r in record["runs"].items():
+        ratio = np.asarray(r["best"]) / best_known
+        assert len(ratio) == record["seeds"]
+        row = [line for line in block.splitlines() if line.startswith(f"| {m} |")]
+        assert len(row) == 1
+        assert (
+            f"{np.median(ratio):.3f} [{np.percentile(ratio, 25):.3f}, {np.percentile(ratio, 75):.3f}]"
+            in row[0]
+        )
+        assert f"{int(np.sum(ratio <= 1.01))}/{record['seeds']}" in row[0]
+        # equal cost: every method's budget within one gradient step (c) of the record's budget
+        assert (
+            abs(r["budget_used"] - record["budget"])
+            <= record["calibration"]["ratio"] + tuners_highdim.CMA_POP
+        )
+    assert (f"{record['runs']['pso']['run_cpu_s']:.0f}" in block) == harness.current(record, ROOT)
+
+
+def test_tiny_mode_writes_a_record_that_renders(tmp_path):
+    out = tmp_path / "highdim.json"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "tuners_highdim.py"), "--tiny", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    record = json.loads(out.read_text())
+    assert record["tiny"] and record["reduced"] and out.with_suffix(".png").exists()
+    assert set(record["runs"]) >= {"pso", "pso+refine", "multistart-adam"}
+    assert all(len(r["best"]) == 2 and np.all(np.isfinite(r["best"])) for r in record["runs"].values())
+    assert "forward-equivalent" in tuners_highdim.markdown(record)
