@@ -39,8 +39,15 @@ class Trajectory(NamedTuple):
     k_hat: jax.Array  # (n,) adapter's stiffness estimate (nominal k_env without an adapter), N/m
     f_desired: jax.Array  # () f_d, N
     x_wall: jax.Array  # () wall offset along its normal, m
-    wall_normal: jax.Array  # (3,) wall unit normal
+    wall_normal: jax.Array  # (3,) wall unit normal (curved surface: its normal below the start)
     failed: jax.Array  # () bool, the run blew up or left the workspace
+    phase: Any = None  # (n,) int32: 0 approach, 1 settle, 2 sliding, 3 path finished (loop.phase)
+    f_t: Any = None  # (n,) friction force magnitude on the tool, N (0 without friction)
+    ref: Any = None  # (n, 3) reference surface point (the held point without a path), m
+    normal: Any = None  # (n, 3) contact normal at the tool point (into the part)
+    frame: Any = None  # (n, 3, 3) rows t1, t2, n: the task frame (6-D admittance only)
+    offset: Any = None  # (n, 6) admittance offsets along / about x, y, z, rx, ry, rz, m and rad (6-D only)
+    wrench: Any = None  # (n, 6) measured wrench in the task frame, N and N m (6-D only)
 
 
 def _cast(tree, dtype):
@@ -186,6 +193,26 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
     final, rec = rollout(params, task)
     q, qd, tool, tau = (jnp.stack(v, axis=-1) for v in (rec.q, rec.qd, rec.tool, rec.tau))
     f = rec.f
+    cast = _cast(task, f.dtype)
+    phase = loop.phase(cast, loop.surface_consts(cast) if loop.sliding(task) else None, rec.t)
+    if rec.ref is None:  # the wall's code: the held point on the plane, its normal, no friction
+        n, start = jnp.asarray(cast.wall.normal), jnp.asarray(cast.start)
+        held = start + (cast.x_wall - jnp.dot(n, start)) * n
+        f_t = jnp.zeros_like(f)
+        ref, normal = (jnp.broadcast_to(v, f.shape + (3,)) for v in (held, n))
+    else:
+        f_t = rec.f_t
+        ref, normal = (
+            jnp.stack([jnp.broadcast_to(c, f.shape) for c in v], axis=-1) for v in (rec.ref, rec.normal)
+        )
+    frame = offset = wrench = None
+    if rec.offset is not None:
+        offset, wrench = (
+            jnp.stack([jnp.broadcast_to(c, f.shape) for c in v], axis=-1) for v in (rec.offset, rec.wrench)
+        )
+        frame = jnp.stack(
+            [jnp.stack([jnp.broadcast_to(c, f.shape) for c in a], axis=-1) for a in rec.frame], axis=-2
+        )
     return Trajectory(
         rec.t,
         q,
@@ -203,6 +230,13 @@ def _simulate(params: jax.Array, task: Task) -> Trajectory:
         jnp.asarray(task.x_wall, f.dtype),
         jnp.asarray(task.wall.normal, f.dtype),
         final.failed,
+        phase,
+        f_t,
+        ref,
+        normal,
+        frame,
+        offset,
+        wrench,
     )
 
 

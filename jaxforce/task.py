@@ -12,6 +12,10 @@ x_r(t), the commanded x_c, the goal ``x_goal`` and the wall offset are all measu
 the tool's tangential position (its start point's) and orientation are held. For the paper's
 wall, n = +x and x is the base-frame x.
 
+Beyond the wall (``surfaces``, ``paths``): ``surface`` (a Sphere, Cylinder or SignedDistance; a
+Plane is stored as the Wall, and on a curved surface the Wall is derived as the tangent plane
+below the start), ``friction``, ``path``, ``settle``, ``orientation`` and ``force_limit``.
+
 The flat names of the paper's parameters work on construction, on reading and in ``replace``:
 ``Task(k_env=1000.0)``, ``task.x_wall``, ``task.replace(k_env=k, switch_time=1.0)``.
 
@@ -220,14 +224,17 @@ class Wall:
 @_pytree
 @dataclasses.dataclass(frozen=True, eq=False)
 class Sensor:
-    """The force sensor the controller reads: Gaussian noise and a delay (the plant sees the truth)."""
+    """The force sensor the controller reads: Gaussian noise and a delay (the plant sees the truth),
+    then the controller's low-pass on the reading (ros2_control admittance_controller's
+    ``ft_sensor.filter_coefficient``: y_k = α u_k + (1 − α) y_{k−1}, y_{−1} = 0; None: off)."""
 
     noise_std: Any = 0.0  # () noise standard deviation, N
     noise_key: Any = None  # a jax.random.key (required when noise_std > 0); one draw for every particle
     delay: int = static(0)  # delay in control steps, [0, 100]
+    filter_coefficient: Any = None  # () α in [0, 1] of the low-pass (1: no filtering; None: off)
 
     def __post_init__(self) -> None:
-        _normalise(self, ("noise_std",))
+        _normalise(self, ("noise_std", "filter_coefficient"))
         self._check()
 
     def _check(self, traced: bool = False) -> None:
@@ -237,6 +244,14 @@ class Sensor:
         d = self.delay
         if not isinstance(d, int) or isinstance(d, bool) or not 0 <= d <= 100:
             _fail("sensor_delay", "an integer number of steps in [0, 100]", d)
+        a = self.filter_coefficient
+        if a is not None:
+            allowed = "None or a number in [0, 1] (1: no filtering)"
+            if _shape(a) != () or _not_numbers(a):
+                _fail("filter_coefficient", allowed, a)
+            require(
+                (_values(a) >= 0) & (_values(a) <= 1), f"Task.filter_coefficient must be {allowed}", a, traced
+            )
 
 
 @_pytree
@@ -301,6 +316,83 @@ class Adapter:
         _check_number("retune_ratio", self.retune_ratio, 1.0, False, "a finite number >= 1", traced)
 
 
+# The task frame's axes, in admittance_controller's order: x = t1 (the direction of travel), y =
+# t2 = n × t1, z = n (the contact normal, into the part), then rotations about them.
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+NORMAL_AXIS = 2  # z: the paper's filter, whose (m, b, k) are the params of ``jf.ise``
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class Admittance:
+    """The 6-D admittance of the outer loop: per axis of the task frame (x = t1, y = t2, z = n;
+    rx, ry, rz about them) M ẍ + D ẋ + K x = w_d − w, each discretised exactly (zero-order hold).
+
+    The normal axis z is the paper's filter: its numbers are the impedance params (m, b, k) of
+    ``jf.ise(params, task)``, which replace ``mass[2]``, ``damping[2]``, ``stiffness[2]`` (those
+    entries are checked like the others and otherwise not used). ``selected_axes`` (static) as
+    admittance_controller's: an unselected axis reads no force and stays at its reference; z
+    must be selected (the force reference acts along it). See docs/model.md, "6-D admittance".
+    """
+
+    mass: Any = None  # (6,) M, kg on x, y, z; kg m² on rx, ry, rz; > 0
+    damping: Any = None  # (6,) D, N s/m; N m s/rad; >= 0
+    stiffness: Any = None  # (6,) K, N/m; N m/rad; >= 0
+    selected_axes: tuple = static((True, True, True, False, False, False))
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "damping", "stiffness"):
+            object.__setattr__(self, name, _as_floats(getattr(self, name)))
+        sel = self.selected_axes
+        if isinstance(sel, (list, np.ndarray)):
+            object.__setattr__(self, "selected_axes", tuple(bool(x) for x in np.asarray(sel).tolist()))
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        _check_vector(
+            "admittance.mass", self.mass, (6,), True, "6 finite numbers > 0 (kg; kg m² on rx, ry, rz)", traced
+        )
+        for name, unit in (("damping", "N s/m; N m s/rad"), ("stiffness", "N/m; N m/rad")):
+            v, allowed = getattr(self, name), f"6 finite numbers >= 0 ({unit} on rx, ry, rz)"
+            _check_vector(f"admittance.{name}", v, (6,), False, allowed, traced)
+            require(_xp(v).all(_values(v) >= 0), f"Task.admittance.{name} must be {allowed}", v, traced)
+        sel = self.selected_axes
+        allowed = f"6 bools (True or False) for the axes {AXES}"
+        if (
+            not isinstance(sel, tuple)
+            or len(sel) != 6
+            or not all(isinstance(x, (bool, np.bool_)) for x in sel)
+        ):
+            _fail("admittance.selected_axes", allowed, sel)
+        if not sel[NORMAL_AXIS]:
+            _fail(
+                "admittance.selected_axes",
+                f"{allowed} with z (index {NORMAL_AXIS}, the contact normal) True: the force "
+                "reference acts along it",
+                sel,
+            )
+
+
+@_pytree
+@dataclasses.dataclass(frozen=True, eq=False)
+class ForcePI:
+    """A force PI on the normal filter's input: u = k_p e + I, I ← clip(I + k_i e dt, −limit,
+    limit), e = f_r − f_measured (N). k_p = 1, k_i = 0 is the paper's filter input e."""
+
+    k_p: Any = 1.0  # () proportional gain (dimensionless), >= 0
+    k_i: Any = 0.0  # () integral gain, 1/s, >= 0
+    limit: Any = None  # () anti-windup clamp on |I|, the integral's contribution, N (None: f_d)
+
+    def __post_init__(self) -> None:
+        _normalise(self, ("k_p", "k_i", "limit"))
+        self._check()
+
+    def _check(self, traced: bool = False) -> None:
+        _check_number("k_p", self.k_p, 0.0, False, "a finite number >= 0", traced)
+        _check_number("k_i", self.k_i, 0.0, False, "a finite number >= 0 (1/s)", traced)
+        _check_number("pi_limit", self.limit, 0.0, True, "None or a finite number > 0 (N)", traced)
+
+
 # Flat names of sub-config fields: flat name -> (sub-config field, its field).
 FLAT = {
     "k_env": ("wall", "k_env"),
@@ -316,8 +408,19 @@ FLAT = {
     "schedule": ("adapter", "schedule"),
     "rls_forgetting": ("adapter", "forgetting"),
     "retune_ratio": ("adapter", "retune_ratio"),
+    "filter_coefficient": ("sensor", "filter_coefficient"),
+    "k_p": ("force_pi", "k_p"),
+    "k_i": ("force_pi", "k_i"),
+    "pi_limit": ("force_pi", "limit"),
 }
-_SUBCONFIGS = {"wall": Wall, "sensor": Sensor, "switch": Switch, "adapter": Adapter}
+_SUBCONFIGS = {
+    "wall": Wall,
+    "sensor": Sensor,
+    "switch": Switch,
+    "adapter": Adapter,
+    "force_pi": ForcePI,
+    "admittance": Admittance,
+}
 
 # Per-robot defaults (by ``Robot.name``): start point (m, base frame), wall normal and the joint
 # gains K1 (1/s²), K2 (1/s) of eq. (13)–(15). Unless given, the wall lies ``WALL_GAP`` beyond the
@@ -394,6 +497,16 @@ class Task:
         constants, so zeros and ones fold; a new robot compiles anew). plant: the simulated arm
         (None = same as ``robot``; a pytree leaf, so plants can be vmapped).
       sensor, switch, adapter: optional ``Sensor``, ``Switch``, ``Adapter`` (None = off).
+      surface: the contact geometry (``surfaces``; None = the Wall's plane; a ``Plane`` is stored
+        in the Wall). On a curved surface the Wall is the tangent plane at c0, the surface point
+        nearest the start: wall_normal = the normal there, x_wall = its offset (derived).
+      friction: ``surfaces.Friction`` on the tool (the plant's only). path: ``paths.Line``,
+        ``Arc`` or ``Waypoints``, started ``settle`` s after the ramp reached x_goal (None:
+        ``SETTLE`` = 0.5 s; None keeps the paper's Task free of a leaf its step does not use).
+      orientation: "held" (fk(q_nominal)'s, default) or "normal" (static): turned with the
+        local normal along the path. force_limit: the sliding metrics' limit (N; None: 1.5 f_d).
+      admittance: ``Admittance``, the 6-D admittance in the task frame (None: the one-axis filter
+        along the normal). force_pi: ``ForcePI`` on the normal filter's input (None: off).
     The controller sees the measured force (noisy, delayed); the ISE and the plant use the true one.
     """
 
@@ -418,6 +531,14 @@ class Task:
     sensor: Sensor | None = None
     switch: Switch | None = None
     adapter: Adapter | None = None
+    surface: Any = None  # a surfaces.Sphere, Cylinder or SignedDistance (None: the Wall's plane)
+    friction: Any = None  # a surfaces.Friction (None: frictionless)
+    path: Any = None  # a paths.Line, Arc or Waypoints (None: press and hold)
+    settle: Any = None  # () s from the ramp's end to the path's start (None: SETTLE)
+    orientation: str = static("held")  # "held" or "normal" (tool turned with the local normal)
+    force_limit: Any = None  # () N: the sliding metrics' force limit (None: 1.5 f_d)
+    admittance: Admittance | None = None  # the 6-D admittance (None: the paper's one-axis filter)
+    force_pi: ForcePI | None = None  # a PI on the normal filter's input (None: off)
     _given: ClassVar[_Given]  # set per instance: the derived fields its user set (see replace)
 
     def __init__(self, **kwargs: Any) -> None:
@@ -429,6 +550,7 @@ class Task:
         robot = puma560() if robot is None else robot
         if not isinstance(robot, Robot):
             _fail("robot", "a Robot (e.g. puma560())", type(robot).__name__)
+        kwargs = _plane_into_wall(kwargs)
         given = dict(kwargs)
         if isinstance(kwargs.get("wall"), Wall):  # a Wall object gives the normal and the offset
             given.setdefault("wall_normal", kwargs["wall"].normal)
@@ -436,6 +558,8 @@ class Task:
         defaults = {**robot_defaults(robot, given), **given}
         normal, start = defaults["wall_normal"], defaults["start"]
         x_wall = given.get("x_wall")
+        if kwargs.get("surface") is not None:  # curved: the Wall is the tangent plane at c0
+            normal, x_wall = _tangent_wall(kwargs, robot, start)
         if x_wall is None and _shape(normal) == (3,) and _shape(start) == (3,):
             x_wall = _wall_beyond(normal, start)
         values = {f.name: f.default for f in dataclasses.fields(Task)}
@@ -464,6 +588,17 @@ class Task:
         """Number of control steps, round(duration / dt)."""
         return int(round(self.duration / self.dt))
 
+    @property
+    def geometry(self) -> Any:
+        """The contact surface: ``surface``, or the Wall's plane as a ``surfaces.Plane``."""
+        from jaxforce.surfaces import Plane
+
+        return (
+            self.surface
+            if self.surface is not None
+            else _raw(Plane, normal=self.wall.normal, offset=self.x_wall)
+        )
+
     # Flat read access to the sub-configs (their "off" values when a sub-config is None).
     k_env = property(lambda self: self.wall.k_env, doc="Wall stiffness, N/m.")
     b_env = property(lambda self: self.wall.b_env, doc="Wall damping in contact, N s/m.")
@@ -478,6 +613,10 @@ class Task:
     schedule = property(lambda self: self.adapter.schedule if self.adapter else None)
     rls_forgetting = property(lambda self: self.adapter.forgetting if self.adapter else Adapter.forgetting)
     retune_ratio = property(lambda self: self.adapter.retune_ratio if self.adapter else Adapter.retune_ratio)
+    filter_coefficient = property(lambda self: self.sensor.filter_coefficient if self.sensor else None)
+    k_p = property(lambda self: self.force_pi.k_p if self.force_pi else None)
+    k_i = property(lambda self: self.force_pi.k_i if self.force_pi else None)
+    pi_limit = property(lambda self: self.force_pi.limit if self.force_pi else None)
 
     def replace(self, **changes: Any) -> Task:
         """Returns a copy with ``changes`` (fields or flat names) applied: what ``Task(...)``
@@ -501,9 +640,76 @@ class Task:
             if name not in given and name not in changed and changed & set(DEPENDS[name]):
                 kwargs.pop(name, None)
                 changed.add(name)
+        if changes.get("surface", self.surface) is not None:
+            # a curved surface derives its tangent plane (and x_goal on it) from the start
+            kwargs.pop("wall_normal", None)
+            kwargs.pop("x_wall", None)
+            if "x_goal" not in given and "x_goal" not in changes:
+                kwargs.pop("x_goal", None)
+        elif self.surface is not None and "x_goal" not in given and "x_goal" not in changes:
+            kwargs.pop("x_goal", None)
         new = Task(**{**kwargs, **changes})
         object.__setattr__(new, "_given", _Given(given | (set(DERIVED) & _named(changes))))
         return new
+
+
+def _raw(cls: Any, **fields: Any) -> Any:
+    """Returns an instance of a pytree dataclass with ``fields`` set, unchecked (leaves may be traced)."""
+    x = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(x, name, value)
+    return x
+
+
+def _plane_into_wall(kwargs: dict) -> dict:
+    """Returns ``kwargs`` with a ``surface=Plane(n, o)`` moved into the Wall's flat names (refused
+    next to wall_normal or x_wall, which would give the plane twice)."""
+    from jaxforce.surfaces import Plane, Surface
+
+    surface = kwargs.get("surface")
+    if surface is None:
+        return kwargs
+    if not isinstance(surface, Surface):
+        _fail(
+            "surface",
+            "None or a jaxforce Plane, Sphere, Cylinder or SignedDistance",
+            type(surface).__name__,
+        )
+    clash = sorted({"wall_normal", "x_wall", "wall"} & {k for k, v in kwargs.items() if v is not None})
+    if clash:
+        _fail(
+            "surface",
+            f"given without {' or '.join(clash)} (the surface is the contact geometry; on a curved "
+            "surface the Wall is derived as the tangent plane below the start, and a Plane is the Wall)",
+            type(surface).__name__,
+        )
+    if isinstance(surface, Plane):
+        return {**kwargs, "surface": None, "wall_normal": surface.normal, "x_wall": surface.offset}
+    return kwargs
+
+
+def _tangent_wall(kwargs: dict, robot: Robot, start: Any) -> tuple[Any, Any]:
+    """Returns (wall normal, x_wall) of a curved surface: its tangent plane at c0, the surface point
+    nearest ``start`` (concrete only; refuses a start inside the part)."""
+    from jaxforce.surfaces import tangent_plane
+
+    surface = kwargs["surface"]
+    if _shape(start) != (3,) or _not_numbers(start) or not is_concrete(start):
+        return TABLE_NORMAL, None  # the start's own checks refuse it, or a traced start
+    leaves = jax.tree.leaves(surface)
+    if not all(is_concrete(x) for x in leaves):
+        return TABLE_NORMAL, None
+    with np.errstate(all="ignore"):
+        n0, x_wall, sd = tangent_plane(surface, start)
+    if not (np.all(np.isfinite(n0)) and math.isfinite(x_wall) and sd > 0):
+        shown = tuple(float(c) for c in np.asarray(start, dtype=float))
+        _fail(
+            "start",
+            f"a point outside the part of Task.surface (signed distance > 0; here {sd:.4g} m: "
+            "the tool starts in front of the surface and approaches along its normal)",
+            shown,
+        )
+    return tuple(float(c) for c in n0), x_wall
 
 
 def _named(kwargs: dict) -> set:
@@ -528,7 +734,17 @@ DEPENDS = {
 
 
 # The scalar number fields of a Task (its sub-configs normalise their own).
-_SCALARS = ("ramp_slope", "x_goal", "f_desired", "ref_time_constant", "ik_damping", "ik_gain", "posture_gain")
+_SCALARS = (
+    "ramp_slope",
+    "x_goal",
+    "f_desired",
+    "ref_time_constant",
+    "ik_damping",
+    "ik_gain",
+    "posture_gain",
+    "settle",
+    "force_limit",
+)
 
 
 def _wall_beyond(normal: Any, start: Any) -> Any:
@@ -582,7 +798,7 @@ def _is_off(sub: str, candidate: Any) -> bool:
     if sub == "switch":
         return candidate.k_env_after is None and candidate.x_wall_after is None
     if sub == "sensor":
-        return candidate.noise_key is None and candidate.delay == 0
+        return candidate.noise_key is None and candidate.delay == 0 and candidate.filter_coefficient is None
     return False
 
 
@@ -645,6 +861,115 @@ def _validate(task: Task, traced: bool = False) -> None:
         _fail("start", f"a point inside the arm's reach ({_reach_text(task.robot)})", tuple(task.start))
     _check_start_ik(task)
     _check_geometry(task, traced)
+    _check_sliding(task, traced)
+
+
+# A path's points (Line.end, the waypoints, points along an arc) may lie this far off the surface
+# (they are projected onto it); farther means they were meant for another surface.
+PATH_TOLERANCE = 1e-3  # m
+SETTLE = 0.5  # s: the default settle time between the approach and the path
+ORIENTATIONS = ("held", "normal")
+
+
+def _check_sliding(task: Task, traced: bool) -> None:
+    """Checks the surface, friction and path fields: types, numbers, a start outside the part,
+    and path points on the surface (within ``PATH_TOLERANCE``) and within the arm's reach."""
+    from jaxforce.paths import Path
+    from jaxforce.surfaces import Friction, Surface
+
+    if task.surface is not None and not isinstance(task.surface, Surface):
+        _fail(
+            "surface",
+            "None or a jaxforce Plane, Sphere, Cylinder or SignedDistance",
+            type(task.surface).__name__,
+        )
+    if task.friction is not None and not isinstance(task.friction, Friction):
+        _fail("friction", "None or a jaxforce Friction(mu, v_s, viscous)", type(task.friction).__name__)
+    if task.friction is not None and traced:
+        task.friction._check(traced)
+    if task.path is not None and not isinstance(task.path, Path):
+        _fail("path", "None or a jaxforce Line, Arc or Waypoints", type(task.path).__name__)
+    if task.orientation not in ORIENTATIONS:
+        _fail("orientation", f"one of {ORIENTATIONS}", task.orientation)
+    _check_number("settle", task.settle, 0.0, False, "None or a finite number >= 0 (s)", traced)
+    _check_number("force_limit", task.force_limit, 0.0, True, "None or a finite number > 0 (N)", traced)
+    if task.surface is not None and task.x_wall_after is not None:
+        _fail(
+            "x_wall_after",
+            "None on a curved surface (a Switch moves the plane; k_env_after changes the material)",
+            task.x_wall_after,
+        )
+    if task.path is None or not all(
+        is_concrete(x) for x in jax.tree.leaves((task.path, task.geometry, task.start))
+    ):
+        return
+    surface = task.geometry
+    start = np.asarray(task.start, dtype=float)
+    c0 = np.asarray(start, dtype=float) + (
+        float(task.x_wall) - float(np.asarray(task.wall.normal) @ start)
+    ) * np.asarray(task.wall.normal, dtype=float)
+    pts = task.path.sample(c0)
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    if not length > 1e-6:
+        _fail(
+            "path", "a path of length > 1 µm from c0, the surface point below the start", tuple(c0.tolist())
+        )
+    given = _given_points(task.path, pts)
+    off = [abs(_sd(surface, p)) for p in given]
+    worst = int(np.argmax(off))
+    if not off[worst] <= PATH_TOLERANCE:
+        _fail(
+            "path",
+            f"points on Task.surface (within {PATH_TOLERANCE:g} m; they are projected onto it): "
+            f"the point ({', '.join(f'{c:.4g}' for c in given[worst])}) is {off[worst]:.3g} m off it",
+            type(task.path).__name__,
+        )
+    projected = [p - _sd(surface, p) * _grad_sd(surface, p) for p in pts]
+    for p in projected:
+        if not _reachable(task.robot, p):
+            _fail(
+                "path",
+                f"a path within the arm's reach ({_reach_text(task.robot)}): its point "
+                f"({', '.join(f'{c:.3g}' for c in p)}) is out of reach",
+                type(task.path).__name__,
+            )
+    end = projected[-1]
+    miss = start_miss(task.robot, end)
+    if not miss <= START_TOLERANCE:
+        _fail(
+            "path",
+            f"a path whose end the arm reaches with its nominal tool orientation (IK from q_nominal "
+            f"ends {miss:.3g} m from ({', '.join(f'{c:.4g}' for c in end)}))",
+            type(task.path).__name__,
+        )
+
+
+def _given_points(path: Any, pts: np.ndarray) -> list:
+    """Returns the points a path's user gave, which must lie on the surface: a line's end, the
+    waypoints, the samples of an arc (whole circle arcs are in the surface or not at all)."""
+    from jaxforce.paths import Line, Waypoints
+
+    if isinstance(path, Line):
+        return [np.asarray(path.end, dtype=float)]
+    if isinstance(path, Waypoints):
+        return list(np.asarray(path.points, dtype=float))
+    return list(pts)
+
+
+def _sd(surface: Any, p: np.ndarray) -> float:
+    return float(surface._contact(tuple(_point_args(surface, p)))[0])
+
+
+def _grad_sd(surface: Any, p: np.ndarray) -> np.ndarray:
+    return -np.asarray([float(c) for c in surface._contact(tuple(_point_args(surface, p)))[1]])
+
+
+def _point_args(surface: Any, p: np.ndarray) -> list:
+    from jaxforce.surfaces import SignedDistance
+
+    if isinstance(surface, SignedDistance):
+        return [jnp.asarray(float(c)) for c in p]
+    return [float(c) for c in p]
 
 
 def _check_start_ik(task: Task) -> None:
@@ -760,7 +1085,8 @@ def _named_numbers(task: Task):
             if value is not None:
                 for sf in dataclasses.fields(type(value)):
                     if not sf.metadata.get("static"):
-                        yield _FLAT_NAMES[(f.name, sf.name)], getattr(value, sf.name)
+                        name = _FLAT_NAMES.get((f.name, sf.name), f"{f.name}.{sf.name}")
+                        yield name, getattr(value, sf.name)
         elif value is not None:
             yield f.name, value
 

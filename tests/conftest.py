@@ -112,6 +112,7 @@ XDIST_GROUPS = {
     "test_loop_regression.py": "short",
     "test_notebooks.py": "notebooks",
     "test_explorer.py": "notebooks",  # the notebooks' reduced horizon, compiled once
+    "test_surfaces.py": "surfaces",  # its module fixtures' sliding programs, compiled once
 }
 
 
@@ -157,6 +158,9 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     },
     "test_pareto_study.py": {"test_tiny_mode_writes_a_record_that_renders": "the study and its reference"},
     "test_tuners_highdim.py": {"test_tiny_mode_writes_a_record_that_renders": "every tuner of the benchmark"},
+    "test_surfaces.py": {
+        "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
+    },
 }
 
 
