@@ -1,7 +1,7 @@
 """The ISE vs peak-force Pareto front at 5000 N/m with the approach speed in the space, its
 hypervolume against a dense reference front, and where the objective study's answers lie.
 
-Space: m, b, k in [0.1, 1000] (log) and ``ramp_slope`` in [0.4, 2] m/s (linear), on
+Space: m, b, k in [0.1, 1000] (log) and ``ramp_slope`` in [0.8, 2] m/s (linear), on
 ``jf.Task(k_env=5000, duration=1.0)`` (the objective study's task at half its horizon: contact at
 ~0.13 s, the impact and the settling inside it, for half the cost). Two records:
 
@@ -49,11 +49,12 @@ OBJECTIVES_JSON = ROOT / "docs" / "results" / "objectives.json"
 OBJECTIVES = ("ise", "peak_force")
 K_ENV = 5000.0
 # m/s. The force error counts from contact, so a slower approach scores a shorter error window
-# (and a ramp that reaches x_goal only at T scores ISE 0): the lower bound keeps contact before
-# 0.25 s (x_goal is 0.1 m from the start), inside the first quarter of T = 1 s.
-RAMP = (0.4, 2.0)
+# and a lower impact: both objectives favour the slowest approach allowed. The lower bound is the
+# task's own approach speed (the objective study's): the front then asks what a faster approach
+# (a shorter cycle) and other gains cost in ISE and peak force, from the objective study's speed up.
+RAMP = (0.8, 2.0)
 TINY_RAMP = (0.5, 2.0)  # T = 0.4 s: above 0.25 m/s
-REFERENCE = {"n_weights": 24, "n_particles": 16, "iters": 12, "n_probe": 256}
+REFERENCE = {"n_weights": 48, "n_particles": 24, "iters": 20, "n_probe": 1024}
 TINY_REFERENCE = {"n_weights": 4, "n_particles": 4, "iters": 3, "n_probe": 16}
 TINY_FRONT = {"n_weights": 3, "n_particles": 4, "iters": 2, "n_probe": 8}
 
@@ -193,8 +194,8 @@ def markdown(record: dict, ref: dict) -> str:
     lines.append("")
     lines.append(
         f"Median hypervolume ratio {np.median(ratios):.4f} (min {min(ratios):.4f}) over "
-        f"{len(ratios)} seeds; reference point (ISE, peak) = ({record['hv_reference_point'][0]:.4g} N² s, "
-        f"{record['hv_reference_point'][1]:.4g} N)."
+        f"{len(ratios)} seeds; reference point (ISE, peak) = "
+        f"({record['hv_reference_point'][0]:.4g} N² s, {record['hv_reference_point'][1]:.4g} N)."
     )
     lines.append("")
     lines.append(
@@ -219,24 +220,24 @@ def figure(record: dict, ref: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7.0, 4.8))
     rp = np.asarray(ref["front"]["points"])
-    ax.plot(rp[:, 1], rp[:, 0], ".", color="0.6", ms=4, label=f"reference front ({len(rp)} points)")
-    f0 = np.asarray(record["fronts"][0]["points"])
-    ax.plot(
-        f0[:, 1],
-        f0[:, 0],
-        "o-",
-        ms=4,
-        label=f"pareto_front defaults, seed 0 ({record['fronts'][0]['evaluations']} runs)",
+    slope = np.asarray(ref["front"]["values"]["ramp_slope"])
+    sc = ax.scatter(
+        rp[:, 1], rp[:, 0], c=slope, s=14, cmap="viridis", label=f"reference front ({len(rp)} points)"
     )
+    fig.colorbar(sc, ax=ax, label="ramp_slope (m/s)")
+    f0 = np.asarray(record["fronts"][0]["points"])
+    label = f"pareto_front defaults, seed 0 ({record['fronts'][0]['evaluations']} runs)"
+    ax.plot(f0[:, 1], f0[:, 0], "x-", color="C3", ms=6, lw=0.8, label=label)
     for a, marker in zip(record["answers"], ("s", "^")):
-        ax.plot(a["point"][1], a["point"][0], marker, ms=9, label=f"{a['label']} (ramp 0.8 m/s)")
+        p = a["point"]
+        ax.plot(p[1], p[0], marker, ms=9, mfc="none", mew=1.5, label=f"{a['label']} (ramp 0.8 m/s)")
     ax.set(
         xlabel="peak contact force (N)",
         ylabel="ISE (N² s)",
         yscale="log",
-        title=f"k_env = {record['k_env']:g} N/m, space m, b, k, ramp_slope",
+        title=f"k_env = {record['k_env']:g} N/m, T = {record['duration']:g} s: space m, b, k, ramp_slope",
     )
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)

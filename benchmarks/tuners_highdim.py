@@ -326,7 +326,7 @@ def figure(record: dict, path: Path) -> Path:
     return path
 
 
-FULL = ["--seeds", "10", "--budget", "1600", "--starts", "16"]
+FULL = ["--seeds", "10", "--budget", "1600", "--starts", "8", "--duration", "1.0"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -335,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--budget", type=int, default=1600, help="forward-equivalent evaluations per run")
-    ap.add_argument("--starts", type=int, default=16, help="multi-start Adam: starts per run")
+    ap.add_argument("--starts", type=int, default=8, help="multi-start Adam: starts per run")
     ap.add_argument("--duration", type=float, default=1.0, help="horizon T, s")
     ap.add_argument("--tiny", action="store_true", help="2 seeds, budget 80, T = 0.4 s: a smoke test")
     ap.add_argument("--out", type=Path, default=OUT)
@@ -361,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
         budget=args.budget,
         starts=args.starts,
         tiny=args.tiny,
-        reduced=[args.seeds, args.budget, args.starts] != [10, 1600, 16] or args.tiny,
+        reduced=[args.seeds, args.budget, args.starts, args.duration] != [10, 1600, 8, 1.0] or args.tiny,
+        xla_flags=os.environ.get("XLA_FLAGS"),
         full_command="python benchmarks/tuners_highdim.py " + " ".join(FULL),
     )
     with harness.cases(args.out, "tuners_highdim.py", argv) as case:

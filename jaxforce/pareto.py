@@ -40,7 +40,7 @@ from jaxforce.task import Task, check_dtype
 
 RHO = 1e-3  # augmentation of the Chebyshev term: keeps weakly dominated points out
 WEIGHT_FLOOR = 1e-3  # a zero weight would leave that objective free: every weight is at least this
-N_WEIGHTS, N_PARTICLES, ITERS, N_PROBE = 12, 12, 6, 64  # pareto_front's defaults
+N_WEIGHTS, N_PARTICLES, ITERS, N_PROBE = 16, 16, 8, 64  # pareto_front's defaults
 
 
 class FrontSearch(NamedTuple):
