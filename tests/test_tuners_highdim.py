@@ -30,12 +30,17 @@ def test_rendered_table_matches_the_record():
             in row[0]
         )
         assert f"{int(np.sum(ratio <= 1.01))}/{record['seeds']}" in row[0]
-        # equal cost: every method's budget within one gradient step (c) of the record's budget
-        assert (
-            abs(r["budget_used"] - record["budget"])
-            <= record["calibration"]["ratio"] + tuners_highdim.CMA_POP
-        )
-    assert (f"{record['runs']['pso']['run_cpu_s']:.0f}" in block) == harness.current(record, ROOT)
+        # equal cost: no method spends more than one gradient step (c) over the budget, nor
+        # leaves more than one step of each of its candidates (CMA's population, Adam's starts)
+        c = record["calibration"]["ratio"]
+        slack = max(c * record["starts"], tuners_highdim.CMA_POP)
+        assert record["budget"] - slack <= r["budget_used"] <= record["budget"] + c
+    # the CPU seconds appear only while the record measured today's jaxforce/; the ratios always
+    pso_cpu = record["runs"]["pso"]["run_cpu_s"]
+    for m, r in record["runs"].items():
+        row = next(line for line in block.splitlines() if line.startswith(f"| {m} |"))
+        assert f"| {r['run_cpu_s'] / pso_cpu:.2f} |" in row
+        assert (f"| {r['run_cpu_s']:.0f} |" in row) == harness.current(record, ROOT)
 
 
 def test_tiny_mode_writes_a_record_that_renders(tmp_path):
