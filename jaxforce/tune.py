@@ -331,6 +331,10 @@ def tune(
     ``jax.numpy``; a failed run or a NaN/inf value scores +inf. ``fitness`` and ``pso_fitness``
     are values of that objective.
 
+    Any number of entries keeps the PSO and ``refine_steps=0``: in ten dimensions PSO alone was
+    the best core tuner at an equal cost, ahead of PSO + refinement and multi-start Adam
+    (``benchmarks/tuners_highdim.py``, docs/tuning.md); give a larger space more ``iters``.
+
     ``space``: a ``jf.Space`` naming what is searched (impedance entries, joint-gain scales, any
     numeric Task leaf), with bounds and a log or linear scale per entry, instead of ``lower``,
     ``upper`` and ``log_space``; the result is then a ``SpaceResult`` whose ``params`` are the
