@@ -66,6 +66,11 @@ def test_front_search_finds_the_known_front():
     )
     f = np.asarray(r.f)[np.asarray(r.front)]
     np.testing.assert_allclose(f[:, 1], (2 - np.sqrt(f[:, 0])) ** 2, atol=1e-4)  # on the front's curve
+    # the returned set is non-dominated, and every candidate left out is dominated by one in it
+    for i in range(len(f)):
+        assert not np.any(np.all(f <= f[i], axis=1) & np.any(f < f[i], axis=1))
+    for g in np.asarray(r.f)[~np.asarray(r.front)]:
+        assert np.any(np.all(f <= g, axis=1) & np.any(f < g, axis=1)) or not np.all(np.isfinite(g))
     # each swarm's best is the minimiser of its augmented Chebyshev scalarisation, which a dense
     # NumPy grid of the same formula (with the search's z and s) locates independently
     grid = np.linspace(-3, 3, 600_001)
