@@ -9,6 +9,7 @@ from jaxforce.checking import checked, validate
 from jaxforce.dynamics import coriolis_torque, forward_dynamics, gravity_torque, mass_matrix, rnea
 from jaxforce.export import export
 from jaxforce.kinematics import fk, fk_links, ik, jacobian, pose_error
+from jaxforce.pareto import ParetoFront, hypervolume, pareto_front
 from jaxforce.paths import Arc, Line, Waypoints
 from jaxforce.robot import (
     Robot,
@@ -36,6 +37,7 @@ __all__ = [
     "ForcePI",
     "Friction",
     "Line",
+    "ParetoFront",
     "Plane",
     "Robot",
     "Sensor",
@@ -60,6 +62,7 @@ __all__ = [
     "from_roboticstoolbox",
     "from_urdf",
     "gravity_torque",
+    "hypervolume",
     "ik",
     "integrators",
     "ise",
@@ -68,6 +71,7 @@ __all__ = [
     "mass_matrix",
     "metrics",
     "panda",
+    "pareto_front",
     "paths",
     "pose_error",
     "pso",

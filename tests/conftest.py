@@ -178,6 +178,11 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     "test_sliding_cli.py": {
         "test_tune_json_of_a_sliding_task_minimises_the_sliding_objective": "a sliding loop, tuned"
     },
+    "test_pareto.py": {
+        "test_closed_loop_front_is_non_dominated_and_reproduces": "the closed loop's swarm of swarms (~60 s)"
+    },
+    "test_pareto_study.py": {"test_tiny_mode_writes_a_record_that_renders": "the study and its reference"},
+    "test_tuners_highdim.py": {"test_tiny_mode_writes_a_record_that_renders": "every tuner of the benchmark"},
     "test_surfaces.py": {
         "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
     },
