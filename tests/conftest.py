@@ -137,7 +137,10 @@ XDIST_GROUPS = {
 # ``<!-- slow: why -->`` join it (``test_doc_blocks.py``).
 SLOW_TIER = {  # file: {test: what it compiles again}
     "test_admittance.py": {
-        "test_the_paper_filter_is_the_normal_axis_alone": "the normal-only Admittance's loop"
+        "test_the_paper_filter_is_the_normal_axis_alone": "the normal-only Admittance's loop",
+        "test_a_tune_over_an_eleven_dimensional_space_returns_values_in_bounds_scored_as_resolved": (
+            "an eleven-dimensional space's swarm"
+        ),
     },
     "test_fusion.py": {"test_multi_output_fusion_gives_the_default_fusions_ise_in_float64": "default fusion"},
     "test_grad_default_emitters.py": {
@@ -165,7 +168,13 @@ SLOW_TIER = {  # file: {test: what it compiles again}
             "a dense grid and a constrained tune"
         ),
     },
-    "test_benchmarks.py": {"test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers"},
+    "test_benchmarks.py": {
+        "test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers",
+        "test_batched_numpy_variants_match_the_per_particle_reference": "the NumPy peers' batched loops",
+    },
+    "test_claims.py": {"test_robust_worst_case_is_below_the_fixed_worst_case": "the robust study's swarms"},
+    "test_pso.py": {"test_two_host_devices_split_any_swarm_and_match_one_device_bit_for_bit": "2 devices"},
+    "test_tuners.py": {"test_tiny_benchmark_runs_every_optimiser_through_one_evaluator": "the peers"},
     "test_xla_options.py": {"test_worker_measures_the_swarm_evaluation_in_a_fresh_process": "a worker"},
     "test_fusion_helper.py": {
         "test_a_process_without_the_option_gets_the_commands_executable_bit_for_bit": "no option, 2 devices"
@@ -187,7 +196,10 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
     },
     "test_arms.py": {"test_gradient_through_the_panda_loop_is_finite": "the Panda's loop derivative"},
-    "test_studies.py": {"test_reproduce_extended_quick_writes_tables_and_figures": "the studies' 8 loops"},
+    "test_studies.py": {
+        "test_reproduce_extended_quick_writes_tables_and_figures": "the studies' 8 loops",
+        "test_plant_mismatch_changes_the_plant_only": "three plants' loops in float64",
+    },
     "test_resume.py": {
         "test_reproduce_extended_killed_part_way_resumes_to_the_same_bits": "the studies' loops, 3 runs"
     },

@@ -46,9 +46,9 @@ def test_the_collector_finds_the_blocks_and_their_markers():
     assert len(ids) >= 10 and any(i.startswith("README.md:") for i in ids)
     assert [p.values[1] for p in BLOCKS if p.values[1]] == ["it needs four hosts"]
     slow = [p for p in BLOCKS if p.marks]
-    assert sorted(p.id.split(":")[0] for p in slow) == ["README.md"] * 4 + ["docs/tuning.md"]
+    assert sorted(p.id.split(":")[0] for p in slow) == ["README.md"] * 4 + ["docs/tuning.md"] * 2
     reasons = [m.kwargs["reason"] for p in slow for m in p.marks if m.name == "slow"]
-    assert len(reasons) == 5 and all(r.startswith("a fresh process") for r in reasons)
+    assert len(reasons) == 6 and all(r.startswith("a fresh process") for r in reasons)
 
 
 @pytest.mark.parametrize("code, skip", BLOCKS)
