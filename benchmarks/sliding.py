@@ -16,7 +16,7 @@ particles (``particles_per_second.particles``: log-uniform in the PSO box, seed 
 Every case runs in a fresh process, all cases one after another in each of ``--rounds`` rounds
 (A B C A B C ...), so each ratio is against the paper case of its own round (the machine's speed
 drifts within minutes on a shared box). Both wall time (median of ``--repeats`` steady calls) and
-the process's CPU seconds are recorded, with the load average. The issue's target: a sliding
+the process's CPU seconds are recorded, with the load average. The target: a sliding
 task at >= 0.7x the paper case's particle-steps/s.
 
 Examples::
