@@ -34,7 +34,8 @@
   jaxforce.experiments.sliding --out docs/results``);
   ``<!-- pareto:table -->`` from benchmarks/results/pareto/ (``python benchmarks/pareto_study.py
   --reference``, then ``python benchmarks/pareto_study.py``); ``<!-- highdim:table -->`` from
-  benchmarks/results/tuners/highdim.json (``python benchmarks/tuners_highdim.py``).
+  benchmarks/results/tuners/highdim.json (``python benchmarks/tuners_highdim.py``) and
+  ``<!-- highdim:sliding -->`` from highdim_sliding.json (its ``--task sliding`` run).
 
 Every rendered table starts with its record's date and commit, and quotes the record's seconds
 and rates only while the record measured today's ``jaxforce/`` (``harness.current``: the git tree
@@ -106,6 +107,7 @@ JOINT_FLOPS_JSON = JOINT_AB_JSON.with_name("joint_model_flops.json")
 SLIDING_BENCH_JSON = Path("benchmarks") / "results" / "sliding" / "sliding.json"
 PARETO_DIR = Path("benchmarks") / "results" / "pareto"
 HIGHDIM_JSON = TUNERS_DIR / "highdim.json"
+HIGHDIM_SLIDING_JSON = TUNERS_DIR / "highdim_sliding.json"
 
 
 def _json(path: Path) -> dict:
@@ -204,10 +206,14 @@ def rendered(root: Path = ROOT) -> dict[Path, tuple[str, str]]:
     pareto_ref = _json(root / PARETO_DIR / pareto_study.REFERENCE_NAME)
     pareto_table = pareto_study.markdown(_json(root / PARETO_DIR / pareto_study.STUDY_NAME), pareto_ref)
     new = replace_blocks(new, {"table": pareto_table}, tag="pareto")
-    highdim = _json(root / HIGHDIM_JSON)
-    new = replace_blocks(
-        new, {"table": tuners_highdim.markdown(highdim, harness.current(highdim, root))}, tag="highdim"
-    )
+    highdim = {
+        name: tuners_highdim.markdown(record, harness.current(record, root))
+        for name, record in (
+            ("table", _json(root / HIGHDIM_JSON)),
+            ("sliding", _json(root / HIGHDIM_SLIDING_JSON)),
+        )
+    }
+    new = replace_blocks(new, highdim, tag="highdim")
     out[results_md] = (text, new)
     for path, new in reports(root / "docs" / "results").items():
         out[path] = (path.read_text(encoding="utf-8"), new)

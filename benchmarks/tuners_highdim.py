@@ -1,11 +1,18 @@
-"""Tuners in ten dimensions at an equal cost: PSO alone, PSO + gradient refinement, vmapped
-multi-start Adam and evosax CMA-ES, 10 seeds each, on a stiff wall.
+"""Tuners in ten or more dimensions at an equal cost: PSO alone, PSO + gradient refinement,
+vmapped multi-start Adam and evosax CMA-ES, 10 seeds each, on a stiff wall or a sliding task.
 
 Task: ``jf.Task(k_env=5000, duration=T)`` (T = 1 s: contact at ~0.17 s, the impact and the
 settling inside it). Space (``SPACE``, 10 entries): the impedance m, b, k; the approach speed
 ``ramp_slope``; the reference filter's ``ref_time_constant``; where the ramp stops, ``x_goal``;
 the joint gains' ``K1_scale`` and ``K2_scale``; the IK's ``ik_gain`` and ``ik_damping``.
 Objective: the ISE of eq. (23).
+
+``--task sliding`` (``SLIDING_SPACE``, 12 entries; record ``highdim_sliding.json``): the paper's
+wall with friction µ = 0.3 (v_s = 5 mm/s), a 50 mm line at 0.1 m/s after a 0.2 s settle, T = 1.2
+s, and the 6-D admittance on x, y, z (x along the travel); the space is the translational axes'
+admittance — m, b, k on the normal (z), mass, damping and stiffness on x and y (tangential masses
+from 4 kg: lighter ones chatter against the friction, docs/model.md) — plus ``ramp_slope`` and
+the ``K1_scale`` and ``K2_scale`` of the joint gains. Objective ``"sliding"``.
 
 Equal cost. Wall time is unreliable on a shared machine, so every method gets the same budget
 of *forward-equivalent evaluations*, B: one closed loop counts 1, one gradient step (a forward-
@@ -54,6 +61,8 @@ import numpy as np  # noqa: E402
 from benchmarks import harness  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "tuners" / "highdim.json"
+OUT_SLIDING = OUT.with_name("highdim_sliding.json")
+TASKS = ("wall", "sliding")
 METHODS = ("pso", "pso+refine", "multistart-adam", "cmaes")
 PEERS = {"cmaes": "evosax"}
 K_ENV = 5000.0
@@ -71,6 +80,16 @@ SPACE = (
     ("ik_damping", 1e-4, 0.1, "log"),
 )
 TINY_SPACE = SPACE[:3] + (("ramp_slope", 0.5, 2.0, "linear"),) + SPACE[4:]  # T = 0.4 s
+SLIDING_SPACE = (
+    SPACE[:3]
+    + tuple(
+        (f"{field}_{axis}", low, high, "log")
+        for axis in ("x", "y")
+        for field, low, high in (("mass", 4.0, 100.0), ("damping", 1.0, 1000.0), ("stiffness", 1.0, 1000.0))
+    )
+    + (SPACE[3], SPACE[6], SPACE[7])
+)
+SLIDING_DURATION = 1.2  # s: approach 0.125 s, settle 0.2 s, the line 0.6 s, and holding
 PSO_PARTICLES, CMA_POP, LEARNING_RATE = 20, 12, 0.05
 
 
@@ -83,25 +102,45 @@ def cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def make_space(tiny: bool):
+def space_entries(tiny: bool, kind: str = "wall") -> tuple:
+    """Returns the (name, lower, upper, scale) entries searched on the ``kind`` of task."""
+    return SLIDING_SPACE if kind == "sliding" else TINY_SPACE if tiny else SPACE
+
+
+def make_space(tiny: bool, kind: str = "wall"):
     import jaxforce as jf
 
-    return jf.Space(*(jf.Entry(*e) for e in (TINY_SPACE if tiny else SPACE)))
+    return jf.Space(*(jf.Entry(*e) for e in space_entries(tiny, kind)))
 
 
-def problem(tiny: bool, duration: float):
+def make_task(kind: str, duration: float):
+    """Returns the benchmark's Task: the stiff wall, or the sliding task with the 6-D admittance."""
+    import jaxforce as jf
+
+    if kind == "wall":
+        return jf.Task(k_env=K_ENV, duration=duration)
+    return jf.Task(
+        friction=jf.Friction(mu=0.3, v_s=0.005),
+        path=jf.Line(end=(0.6, -0.1001, 0.0), speed=0.1, accel=1.0),
+        admittance=jf.Admittance(mass=(10.0,) * 6, damping=(200.0,) * 6, stiffness=(0.0,) * 6),
+        settle=0.2,
+        duration=duration,
+    )
+
+
+def problem(tiny: bool, duration: float, kind: str = "wall"):
     """Returns (task, space, swarm fitness of search-box points (n, d) -> (n,), one fitness of
     values (d,) -> (), its args, value bounds)."""
     import jax.numpy as jnp
 
-    import jaxforce as jf
     from jaxforce import objectives
     from jaxforce.tune import space_fitness_fns
 
-    task = jf.Task(k_env=K_ENV, duration=duration)
-    sp = make_space(tiny)
+    task = make_task(kind, duration)
+    sp = make_space(tiny, kind)
     sp.check(task)
-    swarm, one = space_fitness_fns(objectives.ise, sp.structure)
+    objective = objectives.ise if kind == "wall" else objectives.OBJECTIVES["sliding"]
+    swarm, one = space_fitness_fns(objective, sp.structure)
     dtype = jnp.float32
     base, lower, upper = sp.base_params(dtype), jnp.asarray(sp.lower, dtype), jnp.asarray(sp.upper, dtype)
     return task, sp, swarm, one, base, lower, upper
@@ -118,7 +157,7 @@ def timed(fn, *args):
     return jax.tree.map(np.asarray, out), c1 - c0, time.perf_counter() - t1, cpu_s() - c1
 
 
-def calibration(tiny: bool, duration: float, n: int = 16, repeats: int = 3) -> dict:
+def calibration(tiny: bool, duration: float, kind: str = "wall", n: int = 16, repeats: int = 3) -> dict:
     """Returns c: CPU s of a vmapped gradient step (jacfwd of the ISE in all d directions) over
     CPU s of a vmapped closed loop, each on ``n`` points, medians of interleaved repeats."""
     import jax
@@ -126,7 +165,7 @@ def calibration(tiny: bool, duration: float, n: int = 16, repeats: int = 3) -> d
 
     from jaxforce import space as space_module
 
-    task, sp, swarm, one, base, lower, upper = problem(tiny, duration)
+    task, sp, swarm, one, base, lower, upper = problem(tiny, duration, kind)
     lo, hi = sp.search_box(jnp.float32)
     u = jax.random.uniform(jax.random.key(0), (n, len(sp.names)), jnp.float32, lo, hi)
     values = space_module.to_values(u, sp.structure, lower, upper)
@@ -145,7 +184,14 @@ def calibration(tiny: bool, duration: float, n: int = 16, repeats: int = 3) -> d
 
 
 def run_method(
-    method: str, seeds: int, budget: int, c: float, starts: int, tiny: bool, duration: float
+    method: str,
+    seeds: int,
+    budget: int,
+    c: float,
+    starts: int,
+    tiny: bool,
+    duration: float,
+    kind: str = "wall",
 ) -> dict:
     """Returns every seed's best ISE and values for ``method`` at ``budget`` forward-equivalent
     evaluations (``c`` per gradient step), with its compile, run wall and run CPU seconds."""
@@ -156,7 +202,7 @@ def run_method(
     from jaxforce import refine
     from jaxforce import space as space_module
 
-    task, sp, swarm, one, base, lower, upper = problem(tiny, duration)
+    task, sp, swarm, one, base, lower, upper = problem(tiny, duration, kind)
     keys = jax.vmap(jax.random.key)(jnp.arange(seeds) + 100)
     d = len(sp.names)
     grad_steps = lambda b: max(1, int(b // c))  # noqa: E731
@@ -262,11 +308,15 @@ def markdown(record: dict, current: bool = True) -> str:
     measured today's ``jaxforce/``), the budgets and ratios always."""
     s = summary(record)
     n = record["seeds"]
+    sliding = record.get("task") == "sliding"
+    what = 'objective "sliding"' if sliding else "ISE"
     lines = [
-        harness.heading(record, f"10-D tuners at {record['budget']} forward-equivalent evaluations"),
+        harness.heading(
+            record, f"{len(record['space'])}-D tuners at {record['budget']} forward-equivalent evaluations"
+        ),
         "",
-        "| method | configuration | best ISE / best known: median [IQR] (min–max) | within 1 % | run CPU s "
-        "(all seeds) | CPU / pso's | budget used |",
+        f"| method | configuration | best {what} / best known: median [IQR] (min–max) | within 1 % "
+        "| run CPU s (all seeds) | CPU / pso's | budget used |",
         "|---|---|---|---:|---:|---:|---:|",
     ]
     if not current:
@@ -287,10 +337,17 @@ def markdown(record: dict, current: bool = True) -> str:
     cal = record["calibration"]
     lines.append("")
     lines.append(
-        f"Best known ISE {s['best_known']:.4g} N² s (the lowest of every run above); {n} seeds; "
+        f"Best known {what} {s['best_known']:.4g} N² s (the lowest of every run above); {n} seeds; "
         f"a gradient step counted as c = {cal['ratio']:.2f} closed loops (CPU-second ratio measured "
-        f"first, {cal['points']} points); T = {record['duration']:g} s, k_env = {record['k_env']:g} N/m. "
-        f"Load average {record['loadavg_start']} at the start."
+        f"first, {cal['points']} points); T = {record['duration']:g} s, "
+        + (
+            "the sliding task (friction µ = 0.3, a 50 mm line, the 6-D admittance; the space: "
+            + ", ".join(e[0] for e in record["space"])
+            + "). "
+            if sliding
+            else f"k_env = {record['k_env']:g} N/m. "
+        )
+        + f"Load average {record['loadavg_start']} at the start."
     )
     if record.get("reduced"):
         lines.append("")
@@ -316,7 +373,8 @@ def figure(record: dict, path: Path) -> Path:
     ax.set(
         yscale="log",
         ylabel="best ISE / best known",
-        title=f"10-D space, budget {record['budget']} (median: bar)",
+        title=f"{len(record['space'])}-D space, {record.get('task', 'wall')} task, budget {record['budget']} "
+        "(median: bar)",
     )
     ax.grid(alpha=0.3, which="both", axis="y")
     fig.tight_layout()
@@ -338,14 +396,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--starts", type=int, default=8, help="multi-start Adam: starts per run")
     ap.add_argument("--duration", type=float, default=1.0, help="horizon T, s")
     ap.add_argument("--tiny", action="store_true", help="2 seeds, budget 80, T = 0.4 s: a smoke test")
-    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--task", choices=TASKS, default="wall", help="the stiff wall or the sliding task")
+    ap.add_argument("--out", type=Path, default=None, help="default: highdim.json, highdim_sliding.json")
     args = ap.parse_args(argv)
     for name in ("seeds", "budget", "starts"):
         if getattr(args, name) < 1:
             print(f"tuners_highdim: --{name} must be >= 1", file=sys.stderr)
             return 2
+    if args.out is None:
+        args.out = OUT_SLIDING if args.task == "sliding" else OUT
+    if args.task == "sliding" and "--duration" not in argv:
+        args.duration = SLIDING_DURATION
     if args.tiny:
-        args.seeds, args.budget, args.starts, args.duration = 2, 80, 2, 0.4
+        args.seeds, args.budget, args.starts = 2, 80, 2
+        args.duration = 0.4 if args.task == "wall" else args.duration
     methods = [m for m in args.methods if available(m)]
     for m in args.methods:
         if m not in methods:
@@ -355,24 +419,28 @@ def main(argv: list[str] | None = None) -> int:
         argv,
         k_env=K_ENV,
         duration=args.duration,
-        space=[list(e) for e in (TINY_SPACE if args.tiny else SPACE)],
+        task=args.task,
+        space=[list(e) for e in space_entries(args.tiny, args.task)],
         methods=list(args.methods),
         seeds=args.seeds,
         budget=args.budget,
         starts=args.starts,
         tiny=args.tiny,
-        reduced=[args.seeds, args.budget, args.starts, args.duration] != [10, 1600, 8, 1.0] or args.tiny,
+        reduced=[args.seeds, args.budget, args.starts] != [10, 1600, 8] or args.tiny,
         xla_flags=os.environ.get("XLA_FLAGS"),
-        full_command="python benchmarks/tuners_highdim.py " + " ".join(FULL),
+        full_command="python benchmarks/tuners_highdim.py "
+        + " ".join(FULL if args.task == "wall" else FULL[:-2] + ["--task", "sliding"]),
     )
     with harness.cases(args.out, "tuners_highdim.py", argv) as case:
-        record["calibration"] = case("calibration", lambda: calibration(args.tiny, args.duration))
+        record["calibration"] = case("calibration", lambda: calibration(args.tiny, args.duration, args.task))
         c = record["calibration"]["ratio"]
         record["runs"] = {}
         for m in methods:
             record["runs"][m] = case(
                 m,
-                lambda m=m: run_method(m, args.seeds, args.budget, c, args.starts, args.tiny, args.duration),
+                lambda m=m: run_method(
+                    m, args.seeds, args.budget, c, args.starts, args.tiny, args.duration, args.task
+                ),
             )
             print(f"{m}: done", file=sys.stderr, flush=True)
     harness.write_record(record, args.out, markdown(record))

@@ -1,5 +1,6 @@
-"""The 10-D tuner benchmark: its rendered table agrees with its record (medians recomputed from
-the stored per-seed bests), and the script runs in its tiny mode (slow tier)."""
+"""The high-dimensional tuner benchmark: its rendered tables (the stiff wall's 10-D space, the
+sliding task's 12-D one) agree with their records (medians recomputed from the stored per-seed
+bests), and the script runs in its tiny mode (slow tier)."""
 
 import json
 import subprocess
@@ -7,19 +8,25 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from benchmarks import harness, tuners_highdim
 
 ROOT = Path(__file__).resolve().parents[1]
-RECORD = ROOT / "benchmarks" / "results" / "tuners" / "highdim.json"
+RECORDS = ROOT / "benchmarks" / "results" / "tuners"
 
 
-def test_rendered_table_matches_the_record():
-    record = json.loads(RECORD.read_text())
-    block = (ROOT / "benchmarks" / "RESULTS.md").read_text().split("<!-- highdim:table -->")[1]
-    block = block.split("<!-- /highdim:table -->")[0]
+@pytest.mark.parametrize(
+    "name, block_name, what",
+    [("highdim.json", "table", "ISE"), ("highdim_sliding.json", "sliding", 'objective "sliding"')],
+)
+def test_rendered_table_matches_the_record(name, block_name, what):
+    record = json.loads((RECORDS / name).read_text())
+    block = (ROOT / "benchmarks" / "RESULTS.md").read_text().split(f"<!-- highdim:{block_name} -->")[1]
+    block = block.split(f"<!-- /highdim:{block_name} -->")[0]
     best_known = min(min(r["best"]) for r in record["runs"].values())
-    assert f"Best known ISE {best_known:.4g} N² s" in block
+    assert f"Best known {what} {best_known:.4g} N² s" in block
+    assert f"{len(record['space'])}-D tuners" in block
     for m, r in record["runs"].items():
         ratio = np.asarray(r["best"]) / best_known
         assert len(ratio) == record["seeds"]
