@@ -608,25 +608,15 @@ def batched_like(tree: Any, like: jax.Array) -> Any:
     return jax.tree.map(tie, tree)
 
 
-def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
-    if consts.surface is not None:
-        return _surface_step(task, consts, s, k)
-    t = k * task.dt
-    frames = link_frames(task.robot, s.q)
-    plant_frames = frames if task.plant is None else link_frames(task.plant, s.q)
-    sensed = sense(task, consts, s, plant_frames, k, t)
-    out = outer(task, consts, s, sensed, t)
-    q_des, qd_des, tau = inner(task, consts, s, frames, out.x_cmd, sensed.f_meas)
-    q, qd = plant(task, consts, s, tau, t, plant_frames, sensed.f)
-    adm = None
-    tangent = A.vsub(A.vsub(sensed.p, A.vscale(sensed.x, consts.normal)), consts.p_tangent)
-    away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | (
-        jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS
-    )
+def _next_state(
+    s: LoopState, q: tuple, qd: tuple, q_des: tuple, qd_des: tuple, out: Outer, sensed: Sensed, away, adm
+) -> LoopState:
+    """Returns the carry after a step: the stages' outputs, failed once the run left the workspace
+    (``away``) or any state is non-finite."""
     finite = jnp.isfinite(out.ise)
     for v in q + qd:
         finite = finite & jnp.isfinite(v)
-    new = LoopState(
+    return LoopState(
         q,
         qd,
         q_des,
@@ -642,6 +632,24 @@ def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopS
         out.pi,
         adm,
     )
+
+
+def _step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tuple[LoopState, Record]:
+    if consts.surface is not None:
+        return _surface_step(task, consts, s, k)
+    t = k * task.dt
+    frames = link_frames(task.robot, s.q)
+    plant_frames = frames if task.plant is None else link_frames(task.plant, s.q)
+    sensed = sense(task, consts, s, plant_frames, k, t)
+    out = outer(task, consts, s, sensed, t)
+    q_des, qd_des, tau = inner(task, consts, s, frames, out.x_cmd, sensed.f_meas)
+    q, qd = plant(task, consts, s, tau, t, plant_frames, sensed.f)
+    adm = None
+    tangent = A.vsub(A.vsub(sensed.p, A.vscale(sensed.x, consts.normal)), consts.p_tangent)
+    away = (jnp.abs(sensed.x - task.x_wall) > WORKSPACE_RADIUS) | (
+        jnp.sqrt(A.dot(tangent, tangent)) > WORKSPACE_RADIUS
+    )
+    new = _next_state(s, q, qd, q_des, qd_des, out, sensed, away, adm)
     k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
     return new, Record(
         t, s.q, s.qd, sensed.p, sensed.x, out.x_ref, out.x_cmd, sensed.f, out.f_ref, tau, sensed.f_meas, k_hat
@@ -677,25 +685,7 @@ def _surface_step(task: Task, consts: Consts, s: LoopState, k: jax.Array) -> tup
     e = A.vsub(sensed.p, c_ref)
     e_t = A.vsub(e, A.vscale(A.dot(e, n_ref), n_ref))
     away = (jnp.abs(contact.depth) > WORKSPACE_RADIUS) | (jnp.sqrt(A.dot(e_t, e_t)) > WORKSPACE_RADIUS)
-    finite = jnp.isfinite(out.ise)
-    for v in q + qd:
-        finite = finite & jnp.isfinite(v)
-    new = LoopState(
-        q,
-        qd,
-        q_des,
-        qd_des,
-        out.dx,
-        out.f_ref,
-        out.on,
-        out.ise,
-        s.failed | away | ~finite,
-        sensed.f_past,
-        out.adapter,
-        sensed.f_filt,
-        out.pi,
-        adm,
-    )
+    new = _next_state(s, q, qd, q_des, qd_des, out, sensed, away, adm)
     k_hat = out.adapter.k_hat if out.adapter is not None else jnp.asarray(task.k_env, t.dtype)
     x_wall = task.x_wall
     return new, Record(
