@@ -196,6 +196,11 @@ SLOW_TIER = {  # file: {test: what it compiles again}
         "test_the_sliding_objectives_gradient_matches_central_differences": "the sliding step's JVP, ~15 s"
     },
     "test_arms.py": {"test_gradient_through_the_panda_loop_is_finite": "the Panda's loop derivative"},
+    "test_dynamics.py": {
+        "test_rnea_of_the_other_arms_equals_euler_lagrange": (
+            "two arms' Lagrangian derivatives, op by op (~10 s each); the toolbox checks their rnea"
+        )
+    },
     "test_studies.py": {
         "test_reproduce_extended_quick_writes_tables_and_figures": "the studies' 8 loops",
         "test_plant_mismatch_changes_the_plant_only": "three plants' loops in float64",

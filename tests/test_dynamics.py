@@ -82,9 +82,18 @@ def _lagrangian(robot, q, qd):
     return kinetic - potential
 
 
-@pytest.mark.parametrize("name", ROBOTS)
-def test_rnea_equals_euler_lagrange(x64, name):
-    robot = ROBOTS[name]()
+def test_rnea_equals_euler_lagrange(x64):
+    _check_rnea_against_euler_lagrange(ROBOTS["puma560"]())
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_rnea_of_the_other_arms_equals_euler_lagrange(x64, name):
+    # the slow tier: the toolbox's rnea and mass matrix of both arms are checked above at the same
+    # tolerance; this is the second, derivation-independent truth
+    _check_rnea_against_euler_lagrange(ROBOTS[name]())
+
+
+def _check_rnea_against_euler_lagrange(robot):
     rng = np.random.default_rng(1)
     Q, QD, QDD = (jnp.asarray(rng.uniform(-2, 2, (2, robot.n))) for _ in range(3))
 

@@ -126,10 +126,20 @@ def test_forward_mode_derivative_matches_central_differences(x64):
     np.testing.assert_allclose(float(slope), fd, rtol=1e-4)
 
 
+# Rows of (m, b, k) and k_env, float32: four params outside the range and GOOD at 500 N/m, then
+# GOOD at three stiffnesses. The two tests below share its shapes, so each of these programs (with
+# and without the range rule) compiles once.
+ROWS = (
+    jnp.array([[0.1, 13.0, -0.8], [0.0, 13.0, 0.8], [0.1, -1.0, 0.8], [0.1, jnp.nan, 0.8]] + [GOOD] * 4),
+    jnp.array([500.0] * 5 + [250.0, 500.0, 1000.0]),
+)
+_ise_rows = jax.jit(jax.vmap(lambda p, k: jf.ise(p, SHORT.replace(k_env=k))))
+_raw_ise_rows = jax.jit(jax.vmap(lambda p, k: _ise(p, SHORT.replace(k_env=k))))  # no range rule
+
+
 def test_vmap_over_stiffness():
-    k_envs = jnp.array([250.0, 500.0, 1000.0])
-    out = jax.jit(jax.vmap(lambda k: jf.ise(GOOD, SHORT.replace(k_env=k))))(k_envs)
-    for k, v in zip(k_envs, out):
+    out = _ise_rows(*ROWS)[5:]
+    for k, v in zip(ROWS[1][5:], out):
         np.testing.assert_allclose(v, jf.ise(GOOD, SHORT.replace(k_env=float(k))), rtol=1e-4)
 
 
@@ -195,11 +205,8 @@ def test_params_shape_is_checked():
 
 
 def test_traced_params_outside_the_range_score_inf_as_documented():
-    bad = jnp.array([[0.1, 13.0, -0.8], [0.0, 13.0, 0.8], [0.1, -1.0, 0.8], [0.1, jnp.nan, 0.8]])
-    good = jnp.asarray(GOOD, jnp.float32)
-    batch = jnp.concatenate([bad, good[None]])
-    traced = jax.jit(jax.vmap(lambda p: jf.ise(p, SHORT)))(batch)
+    traced = _ise_rows(*ROWS)
     assert np.all(np.isinf(np.asarray(traced[:4])))
-    raw = jax.jit(jax.vmap(lambda p: _ise(p, SHORT)))(batch)  # the same runs without the range rule
+    raw = _raw_ise_rows(*ROWS)  # the same runs without the range rule
     assert float(traced[4]) == float(raw[4]) and np.isfinite(float(raw[4]))  # in range: the same bits
     assert not np.all(np.isinf(np.asarray(raw[:4])))  # what the rule changes: a negative k ran finite
