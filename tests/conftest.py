@@ -126,6 +126,11 @@ XDIST_GROUPS = {
     "test_notebooks.py": "notebooks",
     "test_explorer.py": "notebooks",  # the notebooks' reduced horizon, compiled once
     "test_surfaces.py": "surfaces",  # its module fixtures' sliding programs, compiled once
+    # module fixtures of their own: one worker each, so each fixture runs once per run
+    "test_adapt.py": "adapt",
+    "test_admittance.py": "admittance",
+    "test_arms.py": "arms",
+    "test_pareto.py": "pareto",
 }
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxforce as jf
-from jaxforce.tune import swarm_ise
+from jaxforce.tune import LOWER, UPPER, swarm_ise
 
 
 def test_tune_beats_the_median_of_random_gains():
@@ -44,8 +44,12 @@ def test_sweep_is_one_vmapped_call_matching_single_tunes():
 
 def test_sweep_takes_bounds_as_arrays():
     task, k_envs = jf.Task(duration=0.5), jnp.array([500.0, 2000.0])
-    lo, hi = (0.1, 0.5, 0.1), (100.0, 500.0, 100.0)
+    # tune's own bounds, given: the same XLA program as the default sweep of the test above (bounds
+    # are compiled in), which the persistent compilation cache then serves
+    lo, hi = LOWER, UPPER
     as_tuples = jf.tune_sweep(task, k_envs, jax.random.key(0), 6, 3, lower=lo, upper=hi)
+    default = jf.tune_sweep(task, k_envs, jax.random.key(0), 6, 3)
+    np.testing.assert_array_equal(np.asarray(as_tuples.params), np.asarray(default.params))
     # was "non-hashable static argument"; the same program as the tuples' (one compile), the same bits
     as_arrays = jf.tune_sweep(task, k_envs, jax.random.key(0), 6, 3, lower=np.array(lo), upper=jnp.array(hi))
     np.testing.assert_array_equal(np.asarray(as_arrays.params), np.asarray(as_tuples.params))
