@@ -226,8 +226,15 @@ def pytest_addoption(parser):
     )
 
 
+# The longest groups first (about 2 minutes of CPU each in the default run), so that the two
+# workers end on short tests rather than one of them starting a long group last.
+FIRST_GROUPS = ("short", "tune", "reproduction")
+
+
 def pytest_collection_modifyitems(config, items):
     slow = config.getoption("--slow")
+    rank = {g: i for i, g in enumerate(FIRST_GROUPS)}
+    items.sort(key=lambda item: rank.get(XDIST_GROUPS.get(item.path.name), len(FIRST_GROUPS)))
     for item in items:
         why = SLOW_TIER.get(item.path.name, {}).get(item.originalname)
         group = XDIST_GROUPS.get(item.path.name)
