@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import datetime
 import hashlib
+import importlib.metadata
 import json
 import os
 import platform
@@ -61,7 +62,8 @@ def _proc_field(path: str, prefix: str) -> str | None:
 
 
 def machine() -> dict[str, Any]:
-    """Returns the machine a record was made on: CPUs, CPU model, memory, OS and Python."""
+    """Returns the machine a record was made on: CPUs, CPU model, memory, OS, Python and the
+    versions of the packages that decide speed (None where one is not installed)."""
     mem = _proc_field("/proc/meminfo", "MemTotal:")
     return {
         "cpu_count": os.cpu_count(),
@@ -69,7 +71,19 @@ def machine() -> dict[str, Any]:
         "mem_total_mib": None if mem is None else int(mem.split()[0]) / 1024.0,
         "platform": platform.platform(),
         "python": platform.python_version(),
+        "packages": {name: _version(name) for name in PACKAGES},
     }
+
+
+# ml_dtypes: 0.7.0 spends 1.3 s of CPU in its import (0.6.0: 10 ms), in every process that imports JAX
+PACKAGES = ("jax", "jaxlib", "numpy", "ml_dtypes")
+
+
+def _version(name: str) -> str | None:
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return None
 
 
 def clean_env(xla_flags: str | None = None) -> dict[str, str]:
