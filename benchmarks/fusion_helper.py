@@ -245,7 +245,8 @@ def markdown(record: dict, current: bool = True) -> str:
 
 def readme_block(record: dict) -> str:
     """Returns the README's sentence of a record: per size, the ``library`` and ``default`` runs'
-    rate and first call as multiples of the ``command``'s (medians of the rounds)."""
+    rate and first call as multiples of the ``command``'s (medians of the rounds; the library's
+    rate with its lowest and highest round)."""
     rows = {(r["n"], r["config"]): r for r in summary(record)}
     parts = []
     for n in record["sizes"]:
@@ -260,7 +261,8 @@ def readme_block(record: dict) -> str:
             )
         parts.append(
             f"at {n:,} particles a plain import ran the swarm at {lib['rate_ratio'][0]:.2f}x the "
-            f"command's rate with a first call of {lib['first_call_ratio'][0]:.2f}x the command's{cpu} "
+            f"command's rate ({lib['rate_ratio'][1]:.2f}x to {lib['rate_ratio'][2]:.2f}x over the rounds) "
+            f"with a first call of {lib['first_call_ratio'][0]:.2f}x the command's{cpu} "
             f"(XLA's default fusion: {dflt['rate_ratio'][0]:.2f}x and {dflt['first_call_ratio'][0]:.2f}x)"
         )
     return (

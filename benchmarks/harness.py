@@ -75,7 +75,7 @@ def machine() -> dict[str, Any]:
     }
 
 
-# ml_dtypes: 0.7.0 spends 1.3 s of CPU in its import (0.6.0: 10 ms), in every process that imports JAX
+# ml_dtypes: 0.7.0 is slow to import (0.6.0 is not), in every process that imports JAX
 PACKAGES = ("jax", "jaxlib", "numpy", "ml_dtypes")
 
 

@@ -60,8 +60,9 @@ def test_ratios_are_against_the_command_run_of_the_same_round():
     assert "| 10 | library | 14.5 | 1.00x | 0.90x | 1.10x |" in fusion_helper.markdown(
         dict(record, host="h", date="d")
     )
-    assert "0.97x the command's rate with a first call of 1.00x the command's, 0.97x and 1.00x counted" in (
-        fusion_helper.readme_block(record)
+    assert (
+        "0.97x the command's rate (0.95x to 1.00x over the rounds) with a first call of 1.00x the "
+        "command's, 0.97x and 1.00x counted" in fusion_helper.readme_block(record)
     )
     new_fields = ("first_call_cpu_s", "rate_per_cpu_s")  # an older record has neither
     older = dict(record, runs=[{k: v for k, v in r.items() if k not in new_fields} for r in runs])
