@@ -19,8 +19,10 @@ rotated each round), so that each ratio compares runs minutes apart on a shared 
 records its first call, steady times, CPU seconds of the process and of its children (the
 helper), the load average, and the tuned fitness and parameters bit for bit. The CPU seconds
 of the first call (the caller's and the helper's) and the particle-steps per CPU second of the
-steady calls measure the same without the machine's other load, which a shared machine's wall
-clock does not.
+steady calls leave out the time other processes took from the cores, but not a slower core: the
+loop is memory-bound, and on a shared machine a neighbour's memory traffic makes each CPU second
+do less (the steady calls' CPU time stays about twice their wall time on two busy cores), so
+these columns drift with the machine as wall time does.
 
 ``summary`` turns a record into rows per size and configuration: median first call and rate
 over the rounds, and the ratio to the ``command`` run of the same round (median, lowest,
