@@ -92,13 +92,7 @@ def measure(spec: dict) -> dict:
         c0, t0 = cpu(), time.perf_counter()
         r = tune()
         first, first_cpu = time.perf_counter() - t0, cpu() - c0
-    times = []
-    c0 = cpu()
-    for _ in range(spec["repeats"]):
-        t0 = time.perf_counter()
-        tune()
-        times.append(time.perf_counter() - t0)
-    steady_cpu = cpu() - c0
+    times, steady_cpu = harness.timed_calls(tune, spec["repeats"], cpu)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     median = statistics.median(times)
     steps = n * (iters + 1) * spec["steps"]
@@ -287,10 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         harness.reply(measure(json.loads(args.worker)))
         return 0
-    for name in ("steps", "repeats", "rounds", "devices"):
-        if getattr(args, name) < 1:
-            print(f"fusion_helper: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
-            return 2
+    if harness.below_one(args, ("steps", "repeats", "rounds", "devices"), "fusion_helper"):
+        return 2
     if min(args.sizes) < 1:
         print(f"fusion_helper: --sizes must be >= 1, got {args.sizes}", file=sys.stderr)
         return 2

@@ -28,6 +28,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,29 @@ def clean_env(xla_flags: str | None = None) -> dict[str, str]:
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.setdefault("JAX_PLATFORMS", "cpu")
     return env
+
+
+def below_one(args: Any, names: tuple[str, ...], script: str) -> bool:
+    """Returns whether one of the integer options ``names`` of ``args`` is below 1, having printed
+    the one stderr line that names it (a script then exits with status 2)."""
+    for name in names:
+        if getattr(args, name) < 1:
+            print(f"{script}: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
+            return True
+    return False
+
+
+def timed_calls(
+    call: Callable[[], Any], repeats: int, cpu: Callable[[], float] = time.process_time
+) -> tuple[list[float], float]:
+    """Returns (wall seconds of each of ``repeats`` calls of ``call``, ``cpu`` seconds of them all)."""
+    times = []
+    c0 = cpu()
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return times, cpu() - c0
 
 
 def reply(result: Any) -> None:

@@ -150,10 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         harness.reply(measure(json.loads(args.worker)))
         return 0
-    for name in ("particles", "steps", "repeats", "rounds", "devices"):
-        if getattr(args, name) < 1:
-            print(f"slices: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
-            return 2
+    if harness.below_one(args, ("particles", "steps", "repeats", "rounds", "devices"), "slices"):
+        return 2
     if any(c < 0 for c in args.chunks):
         print(f"slices: --chunks must be >= 0, got {args.chunks}", file=sys.stderr)
         return 2

@@ -87,13 +87,7 @@ def measure(spec: dict) -> dict:
     compiled = evaluate.lower(positions, task).compile()
     compile_s = time.perf_counter() - t0
     out = np.asarray(compiled(positions, task).block_until_ready())
-    times = []
-    cpu0 = time.process_time()
-    for _ in range(spec["repeats"]):
-        t0 = time.perf_counter()
-        compiled(positions, task).block_until_ready()
-        times.append(time.perf_counter() - t0)
-    cpu_s = time.process_time() - cpu0
+    times, cpu_s = harness.timed_calls(lambda: compiled(positions, task).block_until_ready(), spec["repeats"])
     median_s = statistics.median(times)
     return {
         "compile_s": compile_s,
@@ -228,10 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         harness.reply(measure(json.loads(args.worker)))
         return 0
-    for name in ("particles", "steps", "repeats", "rounds", "devices"):
-        if getattr(args, name) < 1:
-            print(f"sliding: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
-            return 2
+    if harness.below_one(args, ("particles", "steps", "repeats", "rounds", "devices"), "sliding"):
+        return 2
     record = harness.new_record(
         "sliding.py",
         argv,

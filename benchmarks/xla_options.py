@@ -202,10 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         spec = json.loads(args.worker)
         harness.reply(measure(spec["n"], spec["steps"], spec["repeats"], spec["devices"]))
         return 0
-    for name in ("particles", "steps", "repeats", "devices"):
-        if getattr(args, name) < 1:
-            print(f"xla_options: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
-            return 2
+    if harness.below_one(args, ("particles", "steps", "repeats", "devices"), "xla_options"):
+        return 2
     given = args.options if args.options is not None else [o for o, _ in OPTIONS]
     options = ["--" + o.lstrip("-") for o in given]
     record = harness.new_record(
