@@ -175,6 +175,9 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     },
     "test_benchmarks.py": {
         "test_benchmark_tiny_mode_writes_a_valid_record": "the benchmark's workers",
+        "test_numpy_reference_matches_ise_on_the_papers_case": (
+            "the NumPy reference's 2 s loop in Python (~10 s); the 0.4 s comparisons run by default"
+        ),
         "test_batched_numpy_variants_match_the_per_particle_reference": "the NumPy peers' batched loops",
     },
     "test_claims.py": {"test_robust_worst_case_is_below_the_fixed_worst_case": "the robust study's swarms"},
@@ -202,9 +205,12 @@ SLOW_TIER = {  # file: {test: what it compiles again}
     },
     "test_arms.py": {"test_gradient_through_the_panda_loop_is_finite": "the Panda's loop derivative"},
     "test_dynamics.py": {
+        "test_rnea_equals_euler_lagrange": (
+            "the PUMA's Lagrangian derivatives, op by op (~15 s); the toolbox checks its rnea, M, G and C"
+        ),
         "test_rnea_of_the_other_arms_equals_euler_lagrange": (
             "two arms' Lagrangian derivatives, op by op (~10 s each); the toolbox checks their rnea"
-        )
+        ),
     },
     "test_studies.py": {
         "test_reproduce_extended_quick_writes_tables_and_figures": "the studies' 8 loops",

@@ -1,11 +1,14 @@
-"""Every fenced ```python block of README.md and docs/*.md runs as written, each in a fresh Python
-process (a block may configure JAX before it starts, as the README tells readers to), from an empty
-directory that links the checkout's ``tests/data`` (the README's paths, such as its vendored URDF
-files, are relative to the checkout, where a reader runs them). A block that cannot run here says
-so on the line above its fence, ``<!-- not run: why -->``, and is only parsed, then skipped with
-that reason; one that takes a minute or more of CPU says ``<!-- slow: why -->`` there and runs
-in the slow tier (``--slow``). The processes inherit the suite's XLA flags and persistent
-compilation cache (``conftest.py``)."""
+"""Every fenced ```python block of README.md and docs/*.md runs as written, from an empty directory
+that links the checkout's ``tests/data`` (the README's paths, such as its vendored URDF files, are
+relative to the checkout, where a reader runs them), with a namespace of its own. A block that
+configures JAX or the process before JAX starts (``jax.config.update``, ``os.environ``,
+``jax.distributed``), as the README tells readers to, runs in a fresh Python process; the others
+run in the test process, in float32 as a reader's fresh process does (and share the compiled
+programs of the suite, as a notebook does between its cells). A block that cannot run here says so
+on the line above its fence, ``<!-- not run: why -->``, and is only parsed, then skipped with that
+reason; one that takes a minute or more of CPU says ``<!-- slow: why -->`` there and runs in a
+fresh process in the slow tier (``--slow``). The processes inherit the suite's XLA flags and
+persistent compilation cache (``conftest.py``)."""
 
 import os
 import re
@@ -20,6 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FENCE = re.compile(r"^(?P<indent>[ ]*)```python[ ]*\n(?P<code>.*?)^(?P=indent)```[ ]*$", re.S | re.M)
 NOT_RUN = re.compile(r"<!--\s*not run:\s*(?P<why>.*?)\s*-->\s*$")
 SLOW = re.compile(r"<!--\s*slow:\s*(?P<why>.*?)\s*-->\s*$")
+# what a block can only do before JAX starts, so in a process of its own
+FRESH = re.compile(r"\bjax\.config\.update\b|\bos\.environ\b|\bjax\.distributed\b")
 
 
 def doc_blocks():
@@ -35,7 +40,8 @@ def doc_blocks():
             marks = [pytest.mark.slow(reason=slow.group("why"))] if slow else []
             code = textwrap.dedent(m.group("code"))
             where = f"{path.relative_to(ROOT)}:{line}"
-            yield pytest.param(code, skip and skip.group("why"), id=where, marks=marks)
+            fresh = bool(slow or FRESH.search(code))
+            yield pytest.param(code, skip and skip.group("why"), fresh, id=where, marks=marks)
 
 
 BLOCKS = list(doc_blocks())
@@ -45,19 +51,33 @@ def test_the_collector_finds_the_blocks_and_their_markers():
     ids = [p.id for p in BLOCKS]
     assert len(ids) >= 10 and any(i.startswith("README.md:") for i in ids)
     assert [p.values[1] for p in BLOCKS if p.values[1]] == ["it needs four hosts"]
+    # the README's set-up block (devices and XLA flags before JAX starts) runs in a process of its own
+    assert [p.values[2] for p in BLOCKS if p.id == "README.md:65"] == [True]
+    assert sum(not p.values[2] for p in BLOCKS) >= 5
     slow = [p for p in BLOCKS if p.marks]
     assert sorted(p.id.split(":")[0] for p in slow) == ["README.md"] * 4 + ["docs/tuning.md"] * 2
     reasons = [m.kwargs["reason"] for p in slow for m in p.marks if m.name == "slow"]
     assert len(reasons) == 6 and all(r.startswith("a fresh process") for r in reasons)
 
 
-@pytest.mark.parametrize("code, skip", BLOCKS)
-def test_doc_block_runs_as_written(code, skip, tmp_path):
+@pytest.mark.parametrize("code, skip, fresh", BLOCKS)
+def test_doc_block_runs_as_written(code, skip, fresh, tmp_path, monkeypatch):
     if skip:
         compile(code, "<doc block>", "exec")  # a block that cannot run here must still parse
         pytest.skip(skip)
     (tmp_path / "tests").mkdir()
     (tmp_path / "tests" / "data").symlink_to(ROOT / "tests" / "data", target_is_directory=True)
+    if not fresh:
+        import jax
+        import matplotlib.pyplot as plt
+
+        assert not jax.config.read("jax_enable_x64")
+        monkeypatch.chdir(tmp_path)
+        try:
+            exec(compile(code, "<doc block>", "exec"), {"__name__": "__main__"})
+        finally:
+            plt.close("all")
+        return
     proc = subprocess.run(
         [sys.executable, "-c", code],
         cwd=tmp_path,

@@ -148,7 +148,11 @@ def test_step_flags_a_tool_that_leaves_the_workspace(x64):
 @pytest.mark.parametrize(
     "options, rtol",
     [
-        (dict(integrator="rk4"), 0.03),
+        # the largest forward program (four dynamics evaluations a step): integrators.rk4 is
+        # checked on an oscillator above, its closed loop in the slow tier
+        pytest.param(
+            dict(integrator="rk4"), 0.03, marks=pytest.mark.slow(reason="the RK4 step's closed loop")
+        ),
         (dict(feedforward="full"), 4e-5),
         # without feedforward the servo lags by K2 q̇_d / K1: stiff joint gains keep that small
         (dict(feedforward="none", K1=(4e4,) * 6, K2=(400.0,) * 6), 4e-5),

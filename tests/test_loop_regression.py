@@ -18,6 +18,6 @@ DATA = json.loads((Path(__file__).parent / "data" / "loop_regression.json").read
 
 def test_paper_task_ise_matches_the_pinned_regression_values_in_float64(x64):
     params = jnp.array(DATA["params"], jnp.float64)
-    # one particle at a time: the program test_benchmarks compiles for the paper's case
+    # one particle at a time: the paper's case as jf.ise runs it
     ise = [float(jf.ise(p, jf.Task())) for p in params]
     np.testing.assert_allclose(ise, DATA["ise"]["paper"], rtol=1e-12)
