@@ -138,7 +138,10 @@ XDIST_GROUPS = {
 # processes -- under XLA's default settings, on several devices or jax.distributed processes, by
 # the benchmark scripts' workers, by the command twice, or by a notebook's kernel -- or programs
 # that no other test compiles (the studies, the Panda's derivative), each a minute or more of CPU
-# on a 2-core machine, nothing shared with the rest of the suite. The README's examples marked
+# on a 2-core machine, nothing shared with the rest of the suite -- and the long second checks of
+# what a cheaper default test covers (the Euler-Lagrange identities beside the toolbox's numbers,
+# the NumPy reference's 2 s loop beside its 0.4 s comparisons, the RK4 step's closed loop, marked
+# in test_loop.py, beside the oscillator test). The README's examples marked
 # ``<!-- slow: why -->`` join it (``test_doc_blocks.py``).
 SLOW_TIER = {  # file: {test: what it compiles again}
     "test_admittance.py": {
