@@ -52,7 +52,8 @@ def test_the_collector_finds_the_blocks_and_their_markers():
     assert len(ids) >= 10 and any(i.startswith("README.md:") for i in ids)
     assert [p.values[1] for p in BLOCKS if p.values[1]] == ["it needs four hosts"]
     # the README's set-up block (devices and XLA flags before JAX starts) runs in a process of its own
-    assert [p.values[2] for p in BLOCKS if p.id == "README.md:65"] == [True]
+    setup = [p for p in BLOCKS if p.id.startswith("README.md:") and "jax_num_cpu_devices" in p.values[0]]
+    assert [p.values[2] for p in setup] == [True]
     assert sum(not p.values[2] for p in BLOCKS) >= 5
     slow = [p for p in BLOCKS if p.marks]
     assert sorted(p.id.split(":")[0] for p in slow) == ["README.md"] * 4 + ["docs/tuning.md"] * 2
