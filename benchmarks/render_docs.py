@@ -139,15 +139,19 @@ def records(results_dir: Path = BENCH_RESULTS) -> list[tuple[Path, dict]]:
     return sorted(out, key=lambda pr: pr[1]["date"])
 
 
-def render_results_md(text: str, results_dir: Path = BENCH_RESULTS) -> str:
-    """Returns RESULTS.md ``text`` with its ``bench`` blocks rendered from ``results_dir``."""
+def render_results_md(text: str, results_dir: Path = BENCH_RESULTS, root: Path | None = None) -> str:
+    """Returns RESULTS.md ``text`` with its ``bench`` blocks rendered from ``results_dir``; ``root``
+    is the checkout whose ``jaxforce/`` decides whether the newest record is current (by default
+    the one that holds ``results_dir``, ``benchmarks/results``)."""
     recs = records(results_dir)
     if not recs:
         raise ValueError(f"no benchmark record in {results_dir}")
     path, newest = recs[-1]
     listing = "\n".join(f"- `benchmarks/results/{p.name}`: `{r['command']}`" for p, r in recs) + "\n"
     blocks = {
-        "record": particles_per_second._markdown(newest, harness.current(newest, results_dir.parents[1])),
+        "record": particles_per_second._markdown(
+            newest, harness.current(newest, results_dir.parents[1] if root is None else root)
+        ),
         "records": listing,
         "command": f"`{newest['command']}` (record `benchmarks/results/{path.name}`)\n",
     }

@@ -18,7 +18,8 @@ import pytest
 import jaxforce
 from benchmarks import numpy_reference, particles_per_second, render_docs, stages
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
 
 PAPER = (1.0, 60.0, 10.0)  # (m, b, k) of the paper's case
 
@@ -183,7 +184,7 @@ def _check_stages(record, tmp_path):
         "<!-- bench:records -->\n<!-- /bench:records -->\n<!-- bench:command -->\n<!-- /bench:command -->\n"
     )
     text += "<!-- bench:record -->\n<!-- /bench:record -->\n"
-    assert md in render_docs.render_results_md(text, tmp_path)
+    assert md in render_docs.render_results_md(text, tmp_path, ROOT)  # the record measured this checkout
 
 
 @pytest.mark.skipif(bool(jax.devices()[0].platform == "gpu"), reason="a GPU is present")

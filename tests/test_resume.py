@@ -229,6 +229,22 @@ def test_encode_decode_round_trip_keeps_every_bit():
     assert store.decode(dict, {"m/ise": f}, "m")["ise"] is f
 
 
+def test_a_trajectory_round_trips_with_its_optional_fields_none_or_set():
+    # Trajectory's optional fields are ``Any = None``: encode stores nothing for None, and decode
+    # must give None back (reproduce --extended loads the paper's trajectories from their unit)
+    from jaxforce.simulate import Trajectory
+
+    arrays = {f: np.full((3,), i, np.float32) for i, f in enumerate(Trajectory._fields)}
+    paper = Trajectory(**{**arrays, "frame": None, "offset": None, "wrench": None})
+    back = store.decode(Trajectory, store.encode(paper, "traj"), "traj")
+    assert (back.frame, back.offset, back.wrench) == (None, None, None)
+    for name in Trajectory._fields:
+        if getattr(paper, name) is not None:
+            assert getattr(back, name).tobytes() == getattr(paper, name).tobytes(), name
+    six_d = store.decode(Trajectory, store.encode(Trajectory(**arrays), "traj"), "traj")
+    assert all(getattr(six_d, f).tobytes() == a.tobytes() for f, a in arrays.items())
+
+
 def test_an_interrupted_write_leaves_the_old_file(tmp_path):
     path = store.write_atomic(tmp_path / "a.json", "{}\n")
 

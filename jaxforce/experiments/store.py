@@ -135,13 +135,17 @@ def encode(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:
 
 
 def decode(tp: Any, arrays: dict[str, np.ndarray], prefix: str = "") -> Any:
-    """Returns the value of type ``tp`` (a NamedTuple class, ``dict`` of arrays, an array type or
-    ``X | None``) that ``encode`` stored under ``prefix``."""
+    """Returns the value of type ``tp`` (a NamedTuple class, ``dict`` of arrays, an array type,
+    ``X | None`` or ``Any``) that ``encode`` stored under ``prefix``. ``encode`` stores nothing for
+    None, so a field typed ``X | None`` or ``Any`` with nothing under its prefix is None (the
+    optional fields of ``simulate.Trajectory``, for instance, are ``Any = None``)."""
     origin = typing.get_origin(tp)
+    inside = any(n == prefix or n.startswith((prefix + "/", prefix + "@")) for n in arrays)
     if origin in (Union, types.UnionType):
         options = [a for a in typing.get_args(tp) if a is not type(None)]
-        inside = any(n == prefix or n.startswith((prefix + "/", prefix + "@")) for n in arrays)
         return decode(options[0], arrays, prefix) if inside else None
+    if tp is Any and not inside:
+        return None
     if isinstance(tp, type) and issubclass(tp, tuple) and hasattr(tp, "_fields"):
         hints = typing.get_type_hints(tp)
         return tp(**{f: decode(hints[f], arrays, f"{prefix}/{f}" if prefix else f) for f in tp._fields})
