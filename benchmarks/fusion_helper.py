@@ -75,9 +75,18 @@ def measure(spec: dict) -> dict:
     import numpy as np
 
     import jaxforce
+    from jaxforce import fusion
 
     task = jaxforce.Task(duration=spec["steps"] * 1e-3)
     key = jax.random.key(0)
+    events: dict = {}  # JAX's trace, lower and compile seconds of the first call
+
+    def listen(event: str, duration: float, **_) -> None:
+        if first_call:
+            events[event] = events.get(event, 0.0) + duration
+
+    first_call = True
+    jax.monitoring.register_event_duration_secs_listener(listen)
     n, iters = spec["n"], 1
 
     def tune():
@@ -92,6 +101,8 @@ def measure(spec: dict) -> dict:
         c0, t0 = cpu(), time.perf_counter()
         r = tune()
         first, first_cpu = time.perf_counter() - t0, cpu() - c0
+    first_call = False
+    helper = fusion.timings()
     times, steady_cpu = harness.timed_calls(tune, spec["repeats"], cpu)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     median = statistics.median(times)
@@ -108,7 +119,34 @@ def measure(spec: dict) -> dict:
         "bits": np.asarray(r.fitness).tobytes().hex() + np.asarray(r.params).tobytes().hex(),
         "warnings": [str(w.message) for w in caught],
         "devices": len(jax.devices()),
+        "first_call_phases_s": phases(first, {k.rsplit("/", 1)[-1]: v for k, v in events.items()}, helper),
     }
+
+
+PHASES = ("trace_lower", "compile", "helper", "load", "rest")
+
+
+def phases(first: float, events: dict, helper: list[dict]) -> dict:
+    """Returns the first call's seconds by phase (``PHASES``): ``trace_lower`` and ``compile`` from
+    JAX's events (``jaxpr_trace_duration`` + ``jaxpr_to_mlir_module_duration``,
+    ``backend_compile_duration``), or, when the helper compiled (``helper``: its program's
+    ``jaxforce.fusion.timings()``), the export and the helper's compile; ``helper`` the helper's
+    other steps on the call's path (the part of its start-up that outlasted the export, lowering
+    again, serialising, the round trip: the wait less the compile); ``load`` the executable's load;
+    ``rest`` whatever else the call took (its run, ``tune``'s Python)."""
+    if helper:
+        h = helper[-1]
+        out = {
+            "trace_lower": h["export"],
+            "compile": h["helper_compile"],
+            "helper": h["wait"] - h["helper_compile"],
+            "load": h["load"],
+        }
+    else:
+        trace = events.get("jaxpr_trace_duration", 0.0) + events.get("jaxpr_to_mlir_module_duration", 0.0)
+        compile_ = events.get("backend_compile_duration", 0.0)
+        out = {"trace_lower": trace, "compile": compile_, "helper": 0.0, "load": 0.0}
+    return dict(out, rest=first - sum(out.values()))
 
 
 def _run(config: str, spec: dict, args) -> dict:
@@ -160,10 +198,23 @@ def summary(record: dict) -> list[dict]:
                         [{"x": _ratio(r, ref[r["round"]], "first_call_cpu_s")} for r in mine], "x"
                     ),
                     "same_bits": all(r["bits"] == ref[r["round"]]["bits"] for r in mine),
+                    "phases_ratio": _phases_ratio(mine, ref),
                     "warnings": sorted({w for r in mine for w in r["warnings"]}),
                 }
             )
     return rows
+
+
+def _phases_ratio(runs: list[dict], ref: dict) -> dict | None:
+    """Returns per phase (``PHASES``) the median over ``runs`` of its seconds as a multiple of the
+    first call of the ``REFERENCE`` run of the same round (``ref``: round -> run); None when a run
+    lacks them (an older record)."""
+    if any(r.get("first_call_phases_s") is None for r in runs):
+        return None
+    return {
+        k: statistics.median(r["first_call_phases_s"][k] / ref[r["round"]]["first_call_s"] for r in runs)
+        for k in PHASES
+    }
 
 
 def _ratio(run: dict, ref: dict, field: str) -> float | None:
@@ -236,6 +287,25 @@ def markdown(record: dict, current: bool = True) -> str:
             f"{_fmt(r['first_call_cpu_ratio'], '.2f', 'x')} | {_fmt(r['rate_per_cpu_ratio'], '.2f', 'x')} | "
             f"{'yes' if r['same_bits'] else 'no'} |"
         )
+    phased = [r for r in summary(record) if r["phases_ratio"] is not None]
+    if phased:
+        lines += [
+            "",
+            "Where the first call goes, each phase as a multiple of the `command` run's first call of the "
+            "same round (medians over the rounds, so a row's phases need not add up to its first call "
+            "exactly): trace and lower (with the helper: the export, while the helper starts), compile, "
+            "the helper's other steps on the call's path (the part of its start that outlasts the export, "
+            "lowering again, serialising, the round trip), the executable's load, and the rest (the run, "
+            "`tune`'s Python).",
+            "",
+            "| particles | configuration | trace and lower | compile | helper's other steps | load | rest "
+            "| sum |",
+            "|---:|---|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in phased:
+            ph = r["phases_ratio"]
+            cells = " | ".join(f"{ph[k]:.2f}x" for k in PHASES)
+            lines.append(f"| {r['n']:,} | {r['config']} | {cells} | {sum(ph.values()):.2f}x |")
     return "\n".join(lines) + "\n"
 
 

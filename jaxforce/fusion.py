@@ -29,8 +29,9 @@ program has no host callback, and ``JAXFORCE_FUSION_HELPER`` is not ``0`` (the o
 any failure (no helper, a timeout, a mismatched digest or version, an executable that fails its
 first run) the program is compiled in this process as ``jax.jit`` would, with a
 ``RuntimeWarning`` saying why. The helper compiles without a persistent compilation cache (an
-executable read back from one and serialised again lacks its kernels). Nothing here changes
-this process's configuration.
+executable read back from one and serialised again lacks its kernels). ``timings()`` says
+where each kept executable's compile went (export, the helper's start, lower, compile and
+serialize, the load). Nothing here changes this process's configuration.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ import os
 import pickle
 import subprocess
 import sys
+import time
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -63,6 +65,8 @@ _CONFIG = (
 
 # The helper: imports JAX with the caller's device count, then compiles one exported program.
 HELPER = r"""
+import time
+started = time.perf_counter()
 import hashlib, pickle, sys
 read = lambda: pickle.loads(sys.stdin.buffer.read(int(sys.stdin.buffer.readline())))
 setup = read()
@@ -76,13 +80,18 @@ jax.config.update("jax_enable_compilation_cache", False)
 from jax.experimental import serialize_executable
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 devices = jax.devices()
+imported = time.perf_counter()
 exported = read()
+received = time.perf_counter()
 if exported.nr_devices > 1:
     whole = NamedSharding(Mesh(np.asarray(devices[: exported.nr_devices]), ("devices",)), PartitionSpec())
     call = jax.jit(exported.call, in_shardings=whole, out_shardings=whole)
 else:
     call = jax.jit(exported.call)
-compiled = call.lower(*exported.in_avals).compile()
+lowered = call.lower(*exported.in_avals)
+lowered_at = time.perf_counter()
+compiled = lowered.compile()
+compiled_at = time.perf_counter()
 payload, in_tree, out_tree = serialize_executable.serialize(compiled)
 import os
 reply = {
@@ -91,6 +100,8 @@ reply = {
     "runtime": (jax.__version__, jaxlib.__version__, devices[0].platform, devices[0].device_kind,
                 len(devices)),
     "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    "seconds": {"import": imported - started, "lower": lowered_at - received,
+                "compile": compiled_at - lowered_at, "serialize": time.perf_counter() - compiled_at},
 }
 sys.stdout.buffer.write(pickle.dumps(reply, protocol=4))
 """
@@ -180,11 +191,21 @@ def _wrap(leaves: list, impls: list) -> list:
 
 
 class Program:
-    """An executable compiled by the helper, called like ``fn(*args, **static)``."""
+    """An executable compiled by the helper, called like ``fn(*args, **static)``; ``seconds``
+    says where its compile went (``compile_in_helper``)."""
 
-    def __init__(self, compiled: Any, in_tree: Any, in_keys: list, out_tree: Any, out_keys: list) -> None:
+    def __init__(
+        self,
+        compiled: Any,
+        in_tree: Any,
+        in_keys: list,
+        out_tree: Any,
+        out_keys: list,
+        seconds: dict | None = None,
+    ) -> None:
         self._compiled, self._in_tree, self._in_keys = compiled, in_tree, in_keys
         self._out_tree, self._out_keys = out_tree, out_keys
+        self.seconds = dict(seconds or {})
 
     def __call__(self, *args: Any) -> Any:
         leaves, tree = jax.tree.flatten(args)
@@ -244,13 +265,21 @@ def _start_helper() -> subprocess.Popen:
 
 def compile_in_helper(fn: Callable, args: tuple, static: dict, timeout: float = TIMEOUT_S) -> Program:
     """Returns ``fn(*args, **static)`` compiled by a helper process with ``MULTI_OUTPUT_FUSION``;
-    raises ``HelperError`` when it cannot be (the caller then compiles it itself)."""
+    raises ``HelperError`` when it cannot be (the caller then compiles it itself).
+
+    The program's ``seconds`` (wall clock): in this process ``export`` (trace and lower to
+    StableHLO, while the helper starts), ``wait`` (from sending the program to the reply) and
+    ``load`` (the executable loaded); in the helper ``import`` (Python's start not included),
+    ``lower``, ``compile`` and ``serialize``. The helper's import runs beside the export; what
+    outlasts it, its lower and serialize and the program's round trip lie within ``wait``."""
+    started = time.perf_counter()
     try:
         proc = _start_helper()  # it imports JAX while this process traces
     except (OSError, ValueError) as e:  # no interpreter to start, or it closed its input at once
         raise HelperError(f"the helper did not start ({type(e).__name__}: {e})") from None
     try:
         exported, out_tree, out_keys = _export(fn, args, static)
+        sent = time.perf_counter()
         try:
             message = _frame(exported)
         except Exception as e:  # an exported program that pickle cannot take
@@ -261,6 +290,7 @@ def compile_in_helper(fn: Callable, args: tuple, static: dict, timeout: float = 
             raise HelperError(f"the helper did not compile the program within {timeout:g} s") from None
         except OSError as e:  # it closed its input before reading the program
             raise HelperError(f"the helper stopped ({type(e).__name__}: {e})") from None
+        replied = time.perf_counter()
         if proc.returncode != 0:
             lines = stderr.decode(errors="replace").strip().splitlines()
             raise HelperError(f"the helper failed: {lines[-1] if lines else f'exit {proc.returncode}'}")
@@ -282,8 +312,10 @@ def compile_in_helper(fn: Callable, args: tuple, static: dict, timeout: float = 
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    seconds = {"export": sent - started, "wait": replied - sent, "load": time.perf_counter() - replied}
+    seconds.update({f"helper_{k}": float(v) for k, v in dict(reply.get("seconds", {})).items()})
     leaves, in_tree = jax.tree.flatten(args)
-    return Program(compiled, in_tree, _impls(leaves), out_tree, out_keys)
+    return Program(compiled, in_tree, _impls(leaves), out_tree, out_keys, seconds)
 
 
 def check_reply(reply: Any, module: bytes) -> None:
@@ -328,6 +360,12 @@ def call(fn: Callable, *args: Any, **static: Any) -> Any:
         _PROGRAMS.pop(next(iter(_PROGRAMS)))
     _PROGRAMS[key] = program
     return fn(*args, **static) if program is fn else out
+
+
+def timings() -> list[dict]:
+    """Returns the ``seconds`` of each executable from the helper that this process keeps, the
+    oldest first (``Program``; a program compiled here has none)."""
+    return [dict(p.seconds) for p in _PROGRAMS.values() if isinstance(p, Program)]
 
 
 def clear() -> None:

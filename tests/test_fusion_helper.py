@@ -15,6 +15,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import time
 import warnings
 from pathlib import Path
 
@@ -91,8 +92,18 @@ def test_the_helpers_executable_runs_like_jit_and_is_kept_per_program(without_th
     key, x = jax.random.key(3), jnp.arange(4.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
+        t0 = time.perf_counter()
         out = fusion.call(f, key, x)
+        wall = time.perf_counter() - t0
     ref = f(key, x)
+    # where the compile went: this process's export, wait and load add up to at most the call's
+    # wall clock, and the helper's lower, compile and serialize all lie within the wait
+    (seconds,) = fusion.timings()
+    mine, helpers = ("export", "wait", "load"), ("lower", "compile", "serialize")
+    assert set(seconds) == {*mine, "helper_import", *(f"helper_{k}" for k in helpers)}
+    assert all(v > 0 for v in seconds.values())
+    assert sum(seconds[k] for k in mine) <= wall
+    assert sum(seconds[f"helper_{k}"] for k in helpers) <= seconds["wait"]
     np.testing.assert_array_equal(out["y"], ref["y"])
     assert jnp.all(jax.random.key_data(out["key"]) == jax.random.key_data(ref["key"]))
     (program,) = fusion._PROGRAMS.values()

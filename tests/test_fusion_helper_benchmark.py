@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from benchmarks import fusion_helper
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,6 +69,41 @@ def test_ratios_are_against_the_command_run_of_the_same_round():
     new_fields = ("first_call_cpu_s", "rate_per_cpu_s")  # an older record has neither
     older = dict(record, runs=[{k: v for k, v in r.items() if k not in new_fields} for r in runs])
     assert "| 1.5 | – | – | yes |" in fusion_helper.markdown(dict(older, host="h", date="d"))
+    assert "Where the first call goes" not in fusion_helper.markdown(dict(older, host="h", date="d"))
+
+
+def test_the_first_calls_phases_are_multiples_of_the_command_runs_first_call():
+    def phased(run, **phases):
+        return dict(run, first_call_phases_s=dict(dict.fromkeys(fusion_helper.PHASES, 0.0), **phases))
+
+    runs = [
+        phased(_run("command", 10, 0, 10.0, 100.0), trace_lower=2.0, compile=7.0, rest=1.0),
+        phased(
+            _run("library", 10, 0, 12.0, 95.0), trace_lower=2.5, compile=7.0, helper=1.0, load=0.5, rest=1.0
+        ),
+        phased(_run("default", 10, 0, 20.0, 50.0), trace_lower=2.0, compile=17.0, rest=1.0),
+        phased(_run("command", 10, 1, 20.0, 50.0), trace_lower=4.0, compile=14.0, rest=2.0),
+        phased(_run("library", 10, 1, 22.0, 50.0), trace_lower=4.0, compile=14.0, helper=3.0, load=1.0),
+        phased(_run("default", 10, 1, 40.0, 25.0), trace_lower=4.0, compile=34.0, rest=2.0),
+    ]
+    record = {"runs": runs, "sizes": [10], "steps": 5, "devices": 2, "repeats": 1, "rounds": 2}
+    rows = {r["config"]: r for r in fusion_helper.summary(record)}
+    assert rows["command"]["phases_ratio"] == {
+        "trace_lower": 0.2,
+        "compile": 0.7,
+        "helper": 0,
+        "load": 0,
+        "rest": 0.1,
+    }
+    lib = rows["library"][
+        "phases_ratio"
+    ]  # round 0: 0.25, 0.7, 0.1, 0.05, 0.1; round 1: 0.2, 0.7, 0.15, 0.05, 0
+    assert lib == pytest.approx(
+        {"trace_lower": 0.225, "compile": 0.7, "helper": 0.125, "load": 0.05, "rest": 0.05}
+    )
+    text = fusion_helper.markdown(dict(record, host="h", date="d"), current=False)
+    assert "| 10 | library | 0.23x | 0.70x | 0.12x | 0.05x | 0.05x | 1.15x |" in text
+    assert "| 10 | default | 0.20x | 1.70x | 0.00x | 0.00x | 0.10x | 2.00x |" in text
 
 
 def test_a_worker_reports_its_first_call_rate_and_bits():
@@ -86,3 +123,8 @@ def test_a_worker_reports_its_first_call_rate_and_bits():
     assert len(out["bits"]) == 2 * 4 * 4  # float32 fitness and three params, hex
     assert out["warnings"] == []
     assert out["first_call_cpu_s"] > 0 and out["rate_per_cpu_s"] > 0
+    # this suite's XLA_FLAGS have the option: the worker compiles the swarm itself, and JAX's own
+    # trace, lower and compile seconds fit within the first call's wall clock
+    phases = out["first_call_phases_s"]
+    assert set(phases) == set(fusion_helper.PHASES) and phases["helper"] == phases["load"] == 0.0
+    assert phases["trace_lower"] > 0 and phases["compile"] > 0 and phases["rest"] >= 0
