@@ -325,10 +325,14 @@ def readme_block(record: dict) -> str:
                 f", {lib['rate_per_cpu_ratio']:.2f}x and {lib['first_call_cpu_ratio']:.2f}x counted in "
                 "CPU seconds"
             )
+        steps = ""
+        if lib["phases_ratio"] is not None:
+            ph = lib["phases_ratio"]
+            steps = f" (the helper's own steps and the load: {ph['helper'] + ph['load']:.2f}x)"
         parts.append(
             f"at {n:,} particles a plain import ran the swarm at {lib['rate_ratio'][0]:.2f}x the "
             f"command's rate ({lib['rate_ratio'][1]:.2f}x to {lib['rate_ratio'][2]:.2f}x over the rounds) "
-            f"with a first call of {lib['first_call_ratio'][0]:.2f}x the command's{cpu} "
+            f"with a first call of {lib['first_call_ratio'][0]:.2f}x the command's{steps}{cpu} "
             f"(XLA's default fusion: {dflt['rate_ratio'][0]:.2f}x and {dflt['first_call_ratio'][0]:.2f}x)"
         )
     return (

@@ -104,6 +104,9 @@ def test_the_first_calls_phases_are_multiples_of_the_command_runs_first_call():
     text = fusion_helper.markdown(dict(record, host="h", date="d"), current=False)
     assert "| 10 | library | 0.23x | 0.70x | 0.12x | 0.05x | 0.05x | 1.15x |" in text
     assert "| 10 | default | 0.20x | 1.70x | 0.00x | 0.00x | 0.10x | 2.00x |" in text
+    assert "a first call of 1.15x the command's (the helper's own steps and the load: 0.17x)" in (
+        fusion_helper.readme_block(record)
+    )
 
 
 def test_a_worker_reports_its_first_call_rate_and_bits():
