@@ -3,9 +3,13 @@
 The test run asks XLA CPU for its classic fusion emitters and for the multi-output fusion that
 the ``jaxforce`` command uses (``jaxforce.fusion.MULTI_OUTPUT_FUSION``): together they compile the
 closed loop in about a quarter of the time of XLA's defaults (benchmarks/RESULTS.md), and the
-suite compiles it dozens of times. Nothing needs them: ``test_grad_default_emitters.py`` checks
-differentiation with XLA's default settings in a process of its own, ``test_fusion.py`` that
-XLA's default fusion gives the same ISE, and the benchmarks measure the default emitters.
+suite compiles it dozens of times. It also has XLA emit each program as one LLVM module (the
+two pytest workers keep both cores busy, so splitting a module for parallel code generation
+only adds the set-up of each part) and skip LLVM's expensive passes: less compile CPU for the
+forward programs, and the same result bits on those measured with and without them. Nothing
+needs these options: ``test_grad_default_emitters.py`` checks differentiation with XLA's
+default settings in a process of its own, ``test_fusion.py`` that XLA's default fusion gives
+the same ISE, and the benchmarks measure the default emitters.
 Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers, grouped so
 that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``); the tests
@@ -21,6 +25,10 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     ).strip()
 if "xla_backend_extra_options" not in os.environ["XLA_FLAGS"]:
     os.environ["XLA_FLAGS"] += " --xla_backend_extra_options=xla_cpu_use_multi_output_fusion"
+if "xla_cpu_parallel_codegen_split_count" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += (
+        " --xla_cpu_parallel_codegen_split_count=1 --xla_llvm_disable_expensive_passes=true"
+    )
 # One persistent compilation cache for the run, shared by xdist workers and subprocesses; it
 # lives in the checkout's .pytest_cache, so a fresh clone starts empty.
 os.environ.setdefault(
