@@ -17,16 +17,18 @@ per call). The configurations (``CONFIGS``):
 Each round runs every size and, per size, every configuration one after another (their order
 rotated each round), so that each ratio compares runs minutes apart on a shared machine. A run
 records its first call, steady times, CPU seconds of the process and of its children (the
-helper), the load average, and the tuned fitness and parameters bit for bit. The CPU seconds
-of the first call (the caller's and the helper's) and the particle-steps per CPU second of the
-steady calls leave out the time other processes took from the cores, but not a slower core: the
+helper), the load average, the tuned fitness and parameters bit for bit, and where the first
+call went (``phases``: trace and lower, compile, the helper's other steps, load, the rest). The
+CPU seconds of the first call (the caller's and the helper's) and the particle-steps per CPU
+second of the steady calls leave out the time other processes took from the cores, but not a slower core: the
 loop is memory-bound, and on a shared machine a neighbour's memory traffic makes each CPU second
 do less (the steady calls' CPU time stays about twice their wall time on two busy cores), so
 these columns drift with the machine as wall time does.
 
 ``summary`` turns a record into rows per size and configuration: median first call and rate
 over the rounds, and the ratio to the ``command`` run of the same round (median, lowest,
-highest), and whether every run gave the ``command`` run's bits.
+highest), whether every run gave the ``command`` run's bits, and each phase of the first call
+as a multiple of the ``command`` run's first call.
 
 Examples::
 
@@ -276,7 +278,8 @@ def markdown(record: dict, current: bool = True) -> str:
         + ("---:|" if current else "")
         + "---:|---:|---|",
     ]
-    for r in summary(record):
+    rows = summary(record)
+    for r in rows:
         f, q = r["first_call_ratio"], r["rate_ratio"]
         a = f"{r['first_call_s']:.1f} | " if current else ""
         b = f"{r['median_rate']:,.0f} | " if current else ""
@@ -287,7 +290,7 @@ def markdown(record: dict, current: bool = True) -> str:
             f"{_fmt(r['first_call_cpu_ratio'], '.2f', 'x')} | {_fmt(r['rate_per_cpu_ratio'], '.2f', 'x')} | "
             f"{'yes' if r['same_bits'] else 'no'} |"
         )
-    phased = [r for r in summary(record) if r["phases_ratio"] is not None]
+    phased = [r for r in rows if r["phases_ratio"] is not None]
     if phased:
         lines += [
             "",

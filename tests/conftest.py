@@ -6,7 +6,7 @@ closed loop in about a quarter of the time of XLA's defaults (benchmarks/RESULTS
 suite compiles it dozens of times. It also has XLA emit each program as one LLVM module (the
 two pytest workers keep both cores busy, so splitting a module for parallel code generation
 only adds the set-up of each part) and skip LLVM's expensive passes: less compile CPU for the
-forward programs, and the same result bits on those measured with and without them. Nothing
+forward programs; neither changes the arithmetic (no fast-math: LLVM keeps IEEE results). Nothing
 needs these options: ``test_grad_default_emitters.py`` checks differentiation with XLA's
 default settings in a process of its own, ``test_fusion.py`` that XLA's default fusion gives
 the same ISE, and the benchmarks measure the default emitters.
