@@ -5,11 +5,16 @@ the ``jaxforce`` command uses (``jaxforce.fusion.MULTI_OUTPUT_FUSION``): togethe
 closed loop in about a quarter of the time of XLA's defaults (benchmarks/RESULTS.md), and the
 suite compiles it dozens of times. It also has XLA emit each program as one LLVM module (the
 two pytest workers keep both cores busy, so splitting a module for parallel code generation
-only adds the set-up of each part) and skip LLVM's expensive passes: less compile CPU for the
-forward programs; neither changes the arithmetic (no fast-math: LLVM keeps IEEE results). Nothing
-needs these options: ``test_grad_default_emitters.py`` checks differentiation with XLA's
-default settings in a process of its own, ``test_fusion.py`` that XLA's default fusion gives
-the same ISE, and the benchmarks measure the default emitters.
+only adds the set-up of each part), skip LLVM's expensive passes, and generate code without
+LLVM's optimiser (``--xla_backend_optimization_level=0``; XLA's own HLO passes, fusion
+included, still run): the suite's programs run briefly, so the time LLVM's optimiser spends
+(inlining, vectorising a swarm's loops) costs more than it saves. Unoptimised code makes the
+same IEEE operations, but the optimiser may fuse a multiply and an add into one rounding, so
+values can differ from an optimised build in the last bits: ``test_optimisation.py`` checks,
+in a fresh process at XLA's default code generation, that the swarm's closed-loop ISE agrees
+(float64 to 1e-11). Nothing needs these options: ``test_grad_default_emitters.py`` checks
+differentiation with XLA's default settings in a process of its own, ``test_fusion.py`` that
+XLA's default fusion gives the same ISE, and the benchmarks measure the default emitters.
 Set before JAX starts, so subprocesses (CLI, notebooks) inherit it.
 Compiles dominate the suite's time; the README runs it on two pytest-xdist workers, grouped so
 that test files sharing an expensive fixture run on one worker (``XDIST_GROUPS``); the tests
@@ -29,6 +34,8 @@ if "xla_cpu_parallel_codegen_split_count" not in os.environ["XLA_FLAGS"]:
     os.environ["XLA_FLAGS"] += (
         " --xla_cpu_parallel_codegen_split_count=1 --xla_llvm_disable_expensive_passes=true"
     )
+if "xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
 # One persistent compilation cache for the run, shared by xdist workers and subprocesses; it
 # lives in the checkout's .pytest_cache, so a fresh clone starts empty.
 os.environ.setdefault(
@@ -127,6 +134,7 @@ XDIST_GROUPS = {
     # test_simulate's SHORT horizon (float32 and float64) and the paper's float64 loop: on one
     # worker, one after the other, so that no two workers compile the same program at once
     "test_simulate.py": "short",
+    "test_optimisation.py": "short",  # test_simulate's swarm programs, compiled once
     "test_errors.py": "short",
     "test_objectives.py": "short",
     "test_benchmarks.py": "short",
