@@ -10,7 +10,7 @@ LLVM's optimiser (``--xla_backend_optimization_level=0``; XLA's own HLO passes, 
 included, still run): the suite's programs run briefly, so the time LLVM's optimiser spends
 (inlining, vectorising a swarm's loops) costs more than it saves. Unoptimised code makes the
 same IEEE operations, but the optimiser may fuse a multiply and an add into one rounding, so
-values can differ from an optimised build in the last bits: ``test_optimisation.py`` checks,
+values can differ from an optimised build by rounding: ``test_optimisation.py`` checks,
 in a fresh process at XLA's default code generation, that the swarm's closed-loop ISE agrees
 (float64 to 1e-11). Nothing needs these options: ``test_grad_default_emitters.py`` checks
 differentiation with XLA's default settings in a process of its own, ``test_fusion.py`` that

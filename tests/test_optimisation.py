@@ -1,10 +1,13 @@
 """The suite compiles without LLVM's optimiser (``conftest.py``); users' programs are optimised.
 Both make the same IEEE operations, except that the optimiser may fuse a multiply and an add into
-one rounding, so the closed loop's values may differ in the last bits, never more.
+one rounding: the closed loop's values may differ by rounding (which a stiff contact's steps
+amplify, as they amplify any), and by nothing else.
 
 A fresh process at XLA's default code generation (the suite's code-generation flags removed,
-its fusion options kept) computes the swarm's ISE of test_simulate's 61 particles, in float64
-and float32; this process computes the same programs unoptimised.
+its fusion options kept) computes the swarm's ISE of test_simulate's 61 particles in float64;
+this process computes the same program unoptimised. float64, because there the agreement is
+tight enough to show that only rounding differs (float32 programs make the same operations at
+half the width, and a rounding difference grows over a stiff contact's steps to about 1e-5).
 """
 
 import json
@@ -36,8 +39,7 @@ CASES = textwrap.dedent("""
     P = np.exp(np.random.default_rng(0).uniform(np.log(0.1), np.log(200.0), (64, 3)))[:61]
     SHORT = jf.Task(duration=0.4)
     def ises():
-        return {d: [float(v) for v in jax.jit(swarm_ise)(jnp.asarray(P, d), SHORT)]
-                for d in ("float64", "float32")}
+        return [float(v) for v in jax.jit(swarm_ise)(jnp.asarray(P), SHORT)]
 """)
 
 
@@ -64,13 +66,8 @@ def test_optimised_code_gives_the_unoptimised_swarms_ise(x64):
     optimised = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[7:])
     P = np.exp(np.random.default_rng(0).uniform(np.log(0.1), np.log(200.0), (64, 3)))[:61]
     f64 = np.asarray(jax.jit(swarm_ise)(jnp.asarray(P), SHORT))
-    f32 = np.asarray(jax.jit(swarm_ise)(jnp.asarray(P, jnp.float32), SHORT))
     finite = np.isfinite(f64)
     assert finite.sum() > 32  # most of the draw is a finite run, the rest scores +inf either way
-    np.testing.assert_array_equal(np.isfinite(optimised["float64"]), finite)
-    # measured: at most 6.3e-14 in float64 and 1.6e-5 in float32 (a chaotic rounding difference
-    # grows over the 400 steps of a stiff contact; test_simulate's float32-float64 gap is 9.2e-5)
-    np.testing.assert_allclose(np.asarray(optimised["float64"])[finite], f64[finite], rtol=1e-11)
-    ok = np.isfinite(f32)
-    np.testing.assert_array_equal(np.isfinite(optimised["float32"]), ok)
-    np.testing.assert_allclose(np.asarray(optimised["float32"])[ok], f32[ok], rtol=1e-4)
+    optimised = np.asarray(optimised)
+    np.testing.assert_array_equal(np.isfinite(optimised), finite)
+    np.testing.assert_allclose(optimised[finite], f64[finite], rtol=1e-11)  # measured: 6.3e-14
