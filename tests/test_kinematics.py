@@ -178,7 +178,10 @@ def test_ik_is_differentiable_and_float32_works():
     T = jf.fk(robot, q0 + 0.05)
     q, res = jax.jit(lambda T: jf.ik(robot, T, q0, iters=10))(T)
     assert q.dtype == jnp.float32 and float(res) < 1e-4
-    moved = lambda x: jf.ik(robot, jf.fk(robot, q0).at[0, 3].add(x), q0, iters=5)[0].sum()  # noqa: E731
+
+    def moved(x):  # the IK's answer as the target slides along x
+        return jf.ik(robot, jf.fk(robot, q0).at[0, 3].add(x), q0, iters=5)[0].sum()
+
     g = jax.jit(jax.grad(moved))(0.01)
     assert np.isfinite(float(g))
 
