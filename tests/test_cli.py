@@ -112,9 +112,9 @@ def run_cli(argv, env=None):
 QUICK_TUNE = ["--particles", "4", "--iters", "2", "--duration", "0.5"]
 
 
-def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
+def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path, capsys):
     plot = tmp_path / "response.png"
-    status, out, err = run_cli(
+    status, out, err = run_main(
         [
             "simulate",
             "--k-env",
@@ -130,7 +130,8 @@ def test_simulate_json_prints_the_metrics_and_writes_the_plot(tmp_path):
             "--json",
             "--plot",
             str(plot),
-        ]
+        ],
+        capsys,
     )
     assert status == 0, err
     data = json.loads(out)
