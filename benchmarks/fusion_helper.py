@@ -18,12 +18,13 @@ Each round runs every size and, per size, every configuration one after another 
 rotated each round), so that each ratio compares runs minutes apart on a shared machine. A run
 records its first call, steady times, CPU seconds of the process and of its children (the
 helper), the load average, the tuned fitness and parameters bit for bit, and where the first
-call went (``phases``: trace and lower, compile, the helper's other steps, load, the rest). The
-CPU seconds of the first call (the caller's and the helper's) and the particle-steps per CPU
-second of the steady calls leave out the time other processes took from the cores, but not a slower core: the
-loop is memory-bound, and on a shared machine a neighbour's memory traffic makes each CPU second
-do less (the steady calls' CPU time stays about twice their wall time on two busy cores), so
-these columns drift with the machine as wall time does.
+call went (``first_call_phases_s``: trace and lower, compile, the helper's other steps, load,
+the rest). The CPU seconds of the first call (the caller's and the helper's) and the
+particle-steps per CPU second of the steady calls leave out the time other processes took from
+the cores, but not a slower core: the loop is memory-bound, and on a shared machine a
+neighbour's memory traffic makes each CPU second do less (the steady calls' CPU time stays
+about twice their wall time on two busy cores), so these columns drift with the machine as wall
+time does.
 
 ``summary`` turns a record into rows per size and configuration: median first call and rate
 over the rounds, and the ratio to the ``command`` run of the same round (median, lowest,
@@ -81,13 +82,11 @@ def measure(spec: dict) -> dict:
 
     task = jaxforce.Task(duration=spec["steps"] * 1e-3)
     key = jax.random.key(0)
-    events: dict = {}  # JAX's trace, lower and compile seconds of the first call
+    events: dict = {}  # JAX's trace, lower and compile seconds, summed per event
 
     def listen(event: str, duration: float, **_) -> None:
-        if first_call:
-            events[event] = events.get(event, 0.0) + duration
+        events[event] = events.get(event, 0.0) + duration
 
-    first_call = True
     jax.monitoring.register_event_duration_secs_listener(listen)
     n, iters = spec["n"], 1
 
@@ -103,7 +102,7 @@ def measure(spec: dict) -> dict:
         c0, t0 = cpu(), time.perf_counter()
         r = tune()
         first, first_cpu = time.perf_counter() - t0, cpu() - c0
-    first_call = False
+    first_events = {k.rsplit("/", 1)[-1]: v for k, v in events.items()}  # the first call's
     helper = fusion.timings()
     times, steady_cpu = harness.timed_calls(tune, spec["repeats"], cpu)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -121,7 +120,7 @@ def measure(spec: dict) -> dict:
         "bits": np.asarray(r.fitness).tobytes().hex() + np.asarray(r.params).tobytes().hex(),
         "warnings": [str(w.message) for w in caught],
         "devices": len(jax.devices()),
-        "first_call_phases_s": phases(first, {k.rsplit("/", 1)[-1]: v for k, v in events.items()}, helper),
+        "first_call_phases_s": phases(first, first_events, helper),
     }
 
 

@@ -95,9 +95,8 @@ def test_the_first_calls_phases_are_multiples_of_the_command_runs_first_call():
         "load": 0,
         "rest": 0.1,
     }
-    lib = rows["library"][
-        "phases_ratio"
-    ]  # round 0: 0.25, 0.7, 0.1, 0.05, 0.1; round 1: 0.2, 0.7, 0.15, 0.05, 0
+    # the library's phases: round 0 gives 0.25, 0.7, 0.1, 0.05, 0.1; round 1 0.2, 0.7, 0.15, 0.05, 0
+    lib = rows["library"]["phases_ratio"]
     assert lib == pytest.approx(
         {"trace_lower": 0.225, "compile": 0.7, "helper": 0.125, "load": 0.05, "rest": 0.05}
     )
