@@ -268,7 +268,7 @@ def compile_in_helper(fn: Callable, args: tuple, static: dict, timeout: float = 
     raises ``HelperError`` when it cannot be (the caller then compiles it itself).
 
     The program's ``seconds`` (wall clock): in this process ``export`` (trace and lower to
-    StableHLO, while the helper starts), ``wait`` (from sending the program to the reply) and
+    StableHLO, while the helper starts), ``wait`` (from pickling the program to the reply) and
     ``load`` (the executable loaded); in the helper ``import`` (Python's start not included),
     ``lower``, ``compile`` and ``serialize``. The helper's import runs beside the export; what
     outlasts it, its lower and serialize and the program's round trip lie within ``wait``."""
